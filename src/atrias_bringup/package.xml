@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>atrias_bringup</name>
+  <version>0.1.0</version>
+  <description>Python entrypoint that starts the ATRIAS walking graph, and the atrias CLI (run, topic list/echo/hz, bag record) for pip-only installs.</description>
+  <maintainer email="atrias-walking@example.org">ATRIAS walking maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>atrias_msgs</exec_depend>
+  <exec_depend>atrias_sim</exec_depend>
+  <exec_depend>atrias_perception</exec_depend>
+  <exec_depend>atrias_control</exec_depend>
+  <exec_depend>python3-rosbags</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,45 @@
+# Planar ATRIAS, parameter set v06 (Grizzle lab model, springs removed; D. Da, 2015-07-10).
+# The single source of truth for the robot: the CasADi dynamics, the gait optimizer, the
+# controller, the reference simulator and the generated MuJoCo MJCF all read this file.
+# Source: ../shared/spec/atrias_reference.md section 1. SI units.
+name: atrias_planar_v06
+gravity: 9.81
+
+# Four-bar leg. Link 1 (shin upper link) and link 2 (thigh) hinge at the hip; link 3
+# (four-bar link) hinges on link 1 at L1 and stays parallel to link 2; link 4 (lower leg)
+# hinges on link 2 at the knee (L2) and stays parallel to link 1. The toe is L4 down link 4.
+links:
+  # length [m], mass [kg], inertia about COM [kg m^2], COM along link / lateral [m]
+  link1: {length: 0.40, mass: 0.7671, inertia: 0.0628,  com_along: 0.1435, com_lateral: 0.0253}
+  link2: {length: 0.50, mass: 0.7555, inertia: 0.0709,  com_along: 0.1822, com_lateral: -0.0157}
+  link3: {length: 0.50, mass: 0.6460, inertia: 0.0176,  com_along: 0.1137, com_lateral: 0.0014}
+  link4: {length: 0.55, mass: 0.6400, inertia: 0.07196, com_along: 0.4900, com_lateral: 0.00017}
+
+# Hip (both hip shafts lumped at the hip joint, rotating with the torso).
+hip: {mass: 31.68, inertia: 0.21582}
+
+# Torso: COM above the hip along the torso axis, lateral offset, inertia about COM.
+torso: {mass: 24.3106, length: 0.58, com_along: 0.3024, com_lateral: -0.0181, inertia: 1.969}
+
+motor:
+  gear_ratio: 50.0          # harmonic drive, joint torque = 50 x motor torque
+  rotor_inertia: 7.0e-4     # rotor, reflected as rotor_inertia * gear_ratio^2 = 1.75 kg m^2
+  gear_inertia: 2.85377e-3  # gear output inertia, rotates with its link
+  torque_limit: 7.0         # motor side [N m] (paper Table I)
+  joint_speed_limit: 10.0   # joint side [rad/s]
+
+# Rigid-model limits used by the gait optimizer (paper Table I + reference section 3).
+limits:
+  knee_min_deg: 35.0        # q_b - q_a
+  knee_max_deg: 100.0
+  motor_angle_min_deg: 100.0
+  motor_angle_max_deg: 260.0
+  torso_pitch_max_deg: 2.0
+  impact_impulse_max: 15.0  # [N s]
+  friction_coefficient: 0.6 # |Fx| <= mu Fz
+  vertical_grf_min: 200.0   # [N]
+  mid_step_clearance: 0.10  # swing toe height at s = 0.5 [m]
+  touchdown_speed_min: -2.0 # swing toe vertical speed at impact [m/s]
+
+# Planar model width (only used to place the legs in the MuJoCo model; not in the dynamics).
+hip_half_width: 0.16

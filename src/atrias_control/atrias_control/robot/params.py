@@ -1,0 +1,123 @@
+"""Load the planar ATRIAS parameter file into a frozen dataclass (one source of truth)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import yaml
+
+DEFAULT_PARAMS_FILE = Path(__file__).with_name("atrias_v06.yaml")
+
+
+@dataclasses.dataclass(frozen=True)
+class Link:
+    length: float
+    mass: float
+    inertia: float
+    com_along: float
+    com_lateral: float
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotParams:
+    name: str
+    gravity: float
+    link1: Link
+    link2: Link
+    link3: Link
+    link4: Link
+    hip_mass: float
+    hip_inertia: float
+    torso_mass: float
+    torso_length: float
+    torso_com_along: float
+    torso_com_lateral: float
+    torso_inertia: float
+    gear_ratio: float
+    rotor_inertia: float
+    gear_inertia: float
+    torque_limit: float
+    joint_speed_limit: float
+    knee_min: float
+    knee_max: float
+    motor_angle_min: float
+    motor_angle_max: float
+    torso_pitch_max: float
+    impact_impulse_max: float
+    friction_coefficient: float
+    vertical_grf_min: float
+    mid_step_clearance: float
+    touchdown_speed_min: float
+    hip_half_width: float
+    source: str
+
+    @property
+    def leg_mass(self) -> float:
+        return sum(link.mass for link in (self.link1, self.link2, self.link3, self.link4))
+
+    @property
+    def total_mass(self) -> float:
+        return self.hip_mass + self.torso_mass + 2.0 * self.leg_mass
+
+    @property
+    def reflected_rotor_inertia(self) -> float:
+        """Rotor inertia seen at the joint; enters the model as joint armature."""
+        return self.rotor_inertia * self.gear_ratio**2
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ValueError(f"robot parameter {name} must be a positive finite number, got {value}")
+    return value
+
+
+def load_robot_params(path: str | Path | None = None) -> RobotParams:
+    path = Path(path) if path is not None else DEFAULT_PARAMS_FILE
+    with open(path, encoding="utf-8") as stream:
+        raw = yaml.safe_load(stream)
+    links = {}
+    for key in ("link1", "link2", "link3", "link4"):
+        entry = raw["links"][key]
+        links[key] = Link(
+            length=_positive(f"{key}.length", entry["length"]),
+            mass=_positive(f"{key}.mass", entry["mass"]),
+            inertia=_positive(f"{key}.inertia", entry["inertia"]),
+            com_along=float(entry["com_along"]),
+            com_lateral=float(entry["com_lateral"]),
+        )
+    if abs(links["link3"].length - links["link2"].length) > 1e-12:
+        raise ValueError("the four-bar must be a parallelogram: link3.length == link2.length")
+    motor, limits, torso = raw["motor"], raw["limits"], raw["torso"]
+    deg = math.radians
+    return RobotParams(
+        name=str(raw["name"]),
+        gravity=_positive("gravity", raw["gravity"]),
+        **links,
+        hip_mass=_positive("hip.mass", raw["hip"]["mass"]),
+        hip_inertia=_positive("hip.inertia", raw["hip"]["inertia"]),
+        torso_mass=_positive("torso.mass", torso["mass"]),
+        torso_length=_positive("torso.length", torso["length"]),
+        torso_com_along=float(torso["com_along"]),
+        torso_com_lateral=float(torso["com_lateral"]),
+        torso_inertia=_positive("torso.inertia", torso["inertia"]),
+        gear_ratio=_positive("motor.gear_ratio", motor["gear_ratio"]),
+        rotor_inertia=_positive("motor.rotor_inertia", motor["rotor_inertia"]),
+        gear_inertia=_positive("motor.gear_inertia", motor["gear_inertia"]),
+        torque_limit=_positive("motor.torque_limit", motor["torque_limit"]),
+        joint_speed_limit=_positive("motor.joint_speed_limit", motor["joint_speed_limit"]),
+        knee_min=deg(limits["knee_min_deg"]),
+        knee_max=deg(limits["knee_max_deg"]),
+        motor_angle_min=deg(limits["motor_angle_min_deg"]),
+        motor_angle_max=deg(limits["motor_angle_max_deg"]),
+        torso_pitch_max=deg(limits["torso_pitch_max_deg"]),
+        impact_impulse_max=_positive("limits.impact_impulse_max", limits["impact_impulse_max"]),
+        friction_coefficient=_positive("limits.friction_coefficient", limits["friction_coefficient"]),
+        vertical_grf_min=_positive("limits.vertical_grf_min", limits["vertical_grf_min"]),
+        mid_step_clearance=_positive("limits.mid_step_clearance", limits["mid_step_clearance"]),
+        touchdown_speed_min=float(limits["touchdown_speed_min"]),
+        hip_half_width=_positive("hip_half_width", raw["hip_half_width"]),
+        source=str(path),
+    )

@@ -1,0 +1,7 @@
+# Motor torque command for the four ATRIAS leg motors, one per control tick.
+# Motor-side torque: the joint torque is the gear ratio (50) times this value.
+
+std_msgs/Header header       # stamp: sim time of the state this command answers
+uint64 tick                  # simulator tick this command answers (lockstep)
+string[] joint_names         # e.g. left_motor_a, left_motor_b, right_motor_a, right_motor_b
+float64[] motor_torque       # [N m], same order as joint_names

@@ -1,0 +1,12 @@
+# Estimate of the upcoming step length, made from one torso-camera image taken at foot impact.
+# All distances are along the walking direction (+x of the odom frame, REP 103/105) in metres.
+
+std_msgs/Header header       # stamp: sim time of the image; frame_id: the stance toe frame
+uint32 step_index            # index of the step this estimate is for (the step about to start)
+float64 step_length_m        # stance toe -> next stone centre = camera_to_stone_m + camera_offset_m
+float64 camera_to_stone_m    # what the CNN predicts: camera -> next stone centre
+float64 camera_offset_m      # camera minus stance toe, from joint encoders (forward kinematics)
+float64 uncertainty_m        # one-sigma uncertainty of step_length_m (NaN if the model gives none)
+bool valid                   # false: the numbers above must not be used
+float64 inference_latency_s  # wall time from image receipt to this estimate
+string status                # "ok", or why the estimate is invalid

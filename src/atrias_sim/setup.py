@@ -1,0 +1,24 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "atrias_sim"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={package_name: ["**/*.yaml", "**/*.json", "**/*.xml", "**/*.npz", "**/*.pt"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="ATRIAS walking maintainers",
+    maintainer_email="atrias-walking@example.org",
+    description="MuJoCo simulator of planar ATRIAS on stepping stones with the torso camera, and the simulator node.",
+    license="Apache-2.0",
+    entry_points={"console_scripts": ["simulator_node = atrias_sim.simulator_node:main"]},
+)
