@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# One-command setup, idempotent: .venv with the pinned requirements, photo textures, and the
+# colcon build of ros2_ws/. A second run skips every step whose inputs did not change.
+set -euo pipefail
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+VENV="$ROOT/.venv"
+REQ="$ROOT/requirements/requirements.txt"
+PYTHON=${PYTHON:-python3}
+SECONDS=0
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "[setup] creating $VENV"
+  "$PYTHON" -m venv "$VENV"
+fi
+
+req_hash=$(sha256sum "$REQ" | cut -d' ' -f1)
+if [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
+  echo "[setup] installing pinned requirements (first time: a few minutes)"
+  # PIP_PROGRESS_BAR etc. stay as the user has them; the filter drops pip's noise about
+  # local mirror folders that do not exist on this machine.
+  "$VENV/bin/pip" install --disable-pip-version-check -q -r "$REQ" 2>&1 \
+    | grep -v "is ignored: it is neither a file nor a directory" || true
+  "$VENV/bin/python" -c "import rclpy, mujoco, casadi, cv2, torch, rosbags" \
+    || { echo "[setup] ERROR: the pinned requirements did not install"; exit 1; }
+  echo "$req_hash" > "$VENV/.requirements.sha256"
+fi
+
+if [ -x "$ROOT/scripts/fetch_textures.sh" ]; then
+  "$ROOT/scripts/fetch_textures.sh"
+fi
+
+# Rebuild the workspace when anything colcon installs changed (python sources are linked by
+# --symlink-install, so editing a .py file needs no rebuild).
+src_hash=$(cd "$ROOT" && find src -type f ! -name '*.py' ! -path '*/__pycache__/*' -print0 \
+  | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
+src_hash="$src_hash-$(cd "$ROOT" && find src -name '*.py' | sort | sha256sum | cut -d' ' -f1)"
+if [ "$(cat "$ROOT/ros2_ws/install/.src.sha256" 2>/dev/null)" != "$src_hash" ]; then
+  echo "[setup] colcon build in ros2_ws/"
+  (
+    cd "$ROOT/ros2_ws"
+    export PATH="$VENV/bin:$PATH" AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV"
+    colcon --log-base log build --symlink-install --event-handlers console_cohesion- summary+ \
+      --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
+  )
+  echo "$src_hash" > "$ROOT/ros2_ws/install/.src.sha256"
+fi
+
+# `atrias` on PATH inside the venv: the project CLI with the workspace sourced.
+cat > "$VENV/bin/atrias" <<SH
+#!/usr/bin/env bash
+. "$ROOT/scripts/env.sh"
+exec python -m atrias_bringup.cli "\$@"
+SH
+chmod +x "$VENV/bin/atrias"
+
+echo "[setup] done in ${SECONDS} s"

@@ -1,0 +1,1 @@
+"""Gait design: Bezier virtual constraints, 2-step periodic optimization, the gait library."""

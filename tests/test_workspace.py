@@ -1,0 +1,176 @@
+"""Workspace foundation: package manifests, interfaces over real DDS, the project CLI and bags."""
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ["atrias_msgs", "atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"]
+
+
+@pytest.mark.parametrize("name", PACKAGES)
+def test_package_xml_is_valid_format_3(name):
+    from catkin_pkg.package import parse_package
+
+    package = parse_package(str(ROOT / "src" / name / "package.xml"))
+    package.validate()
+    assert package.name == name
+    assert package.package_format == 3
+    build_type = package.get_build_type()
+    assert build_type == ("ament_cmake" if name == "atrias_msgs" else "ament_python")
+
+
+@pytest.mark.parametrize("name", PACKAGES[1:])
+def test_python_packages_install_executables_where_ros2_run_looks(name):
+    from ament_index_python.packages import get_package_prefix
+
+    lib = Path(get_package_prefix(name)) / "lib" / name
+    assert lib.is_dir(), f"{lib} missing: setup.cfg must set install_scripts=$base/lib/{name}"
+
+
+def _spin_until(executor, predicate, timeout_s=10.0):
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+def test_step_length_estimate_crosses_real_dds(rclpy_context, unique_topic):
+    from rclpy.executors import SingleThreadedExecutor
+
+    from atrias_msgs.msg import StepLengthEstimate
+
+    rclpy = rclpy_context
+    talker = rclpy.create_node("test_talker")
+    listener = rclpy.create_node("test_listener")
+    received = []
+    listener.create_subscription(StepLengthEstimate, unique_topic, received.append, 10)
+    publisher = talker.create_publisher(StepLengthEstimate, unique_topic, 10)
+    executor = SingleThreadedExecutor()
+    executor.add_node(talker)
+    executor.add_node(listener)
+    message = StepLengthEstimate(step_index=7, step_length_m=0.634, camera_to_stone_m=0.512,
+                                 camera_offset_m=0.122, uncertainty_m=0.01, valid=True,
+                                 inference_latency_s=0.004, status="ok")
+    message.header.stamp.sec = 12
+    message.header.frame_id = "stance_toe"
+    try:
+        assert _spin_until(executor, lambda: publisher.get_subscription_count() > 0)
+        deadline = time.monotonic() + 10
+        while not received and time.monotonic() < deadline:
+            publisher.publish(message)
+            executor.spin_once(timeout_sec=0.1)
+        assert received, "no message arrived over DDS"
+        got = received[0]
+        assert got.step_index == 7 and got.valid and got.status == "ok"
+        assert got.step_length_m == pytest.approx(0.634)
+        assert got.header.stamp.sec == 12 and got.header.frame_id == "stance_toe"
+    finally:
+        executor.shutdown()
+        talker.destroy_node()
+        listener.destroy_node()
+
+
+def _cli(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "atrias_bringup.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, env=dict(os.environ))
+
+
+class _Publisher:
+    """Publishes messages from a background thread while a CLI subprocess runs."""
+
+    def __init__(self, rclpy, topic, make_message, msg_type, period=0.05):
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = rclpy.create_node("test_cli_publisher")
+        self.publisher = self.node.create_publisher(msg_type, topic, 10)
+        self.sent = []
+        self.make_message = make_message
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, args=(period,), daemon=True)
+
+    def _run(self, period):
+        while not self.stop.is_set():
+            message = self.make_message(len(self.sent))
+            self.publisher.publish(message)
+            self.sent.append(message)
+            self.executor.spin_once(timeout_sec=period)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def _torque_command(i):
+    from atrias_msgs.msg import JointTorqueCommand
+
+    message = JointTorqueCommand(tick=i, joint_names=["left_motor_a", "left_motor_b"], motor_torque=[0.5 * i, -1.25])
+    message.header.stamp.sec = i
+    return message
+
+
+def test_cli_records_an_mcap_bag_that_rosbags_reads_back(rclpy_context, unique_topic, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    from atrias_bringup.bag import project_typestore
+    from atrias_msgs.msg import JointTorqueCommand
+
+    bag_dir = tmp_path / "bag"
+    with _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand) as pub:
+        result = _cli("bag", "record", "-o", str(bag_dir), "--duration", "3", "--wait", "5", unique_topic)
+        sent = list(pub.sent)
+    assert result.returncode == 0, result.stderr
+    assert list(bag_dir.glob("*.mcap")), "no MCAP file written"
+    with AnyReader([bag_dir], default_typestore=project_typestore()) as reader:
+        connections = [c for c in reader.connections if c.topic == unique_topic]
+        assert connections and connections[0].msgtype == "atrias_msgs/msg/JointTorqueCommand"
+        messages = [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=connections)]
+    assert len(messages) >= 5
+    by_tick = {m.tick: m for m in sent}
+    for message in messages:
+        original = by_tick[message.tick]
+        assert list(message.joint_names) == list(original.joint_names)
+        assert list(message.motor_torque) == pytest.approx(list(original.motor_torque))
+        assert message.header.stamp.sec == original.header.stamp.sec
+
+
+def test_cli_topic_echo_prints_yaml(rclpy_context, unique_topic):
+    import yaml
+
+    from atrias_msgs.msg import JointTorqueCommand
+
+    with _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand):
+        result = _cli("topic", "echo", unique_topic, "-n", "1")
+    assert result.returncode == 0, result.stderr
+    document = yaml.safe_load(result.stdout.split("---")[0])
+    assert document["joint_names"] == ["left_motor_a", "left_motor_b"]
+    assert document["motor_torque"][1] == pytest.approx(-1.25)
+
+
+def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
+    from atrias_msgs.msg import JointTorqueCommand
+
+    with _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand, period=0.02):
+        listing = _cli("topic", "list", "-t", "--wait", "2")
+        rate = _cli("topic", "hz", unique_topic, "--duration", "2")
+    assert f"{unique_topic} [atrias_msgs/msg/JointTorqueCommand]" in listing.stdout
+    assert rate.returncode == 0 and "average rate" in rate.stdout
+
+
+def test_cli_run_reports_unknown_executable():
+    result = _cli("run", "atrias_control", "no_such_node")
+    assert result.returncode != 0
+    assert "no executable 'no_such_node'" in result.stderr
