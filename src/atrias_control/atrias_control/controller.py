@@ -37,6 +37,9 @@ class ControlOutput:
     saturated: bool
 
 
+S_MIN, S_MAX = -0.2, 1.3
+
+
 class NonFiniteInput(ValueError):
     pass
 
@@ -99,9 +102,12 @@ class IOLinearizingController:
         gait = self.gait
         span = gait.theta_end - gait.theta_start
         s_raw = (float(H_THETA @ q5) - gait.theta_start) / span
-        s = min(max(s_raw, 0.0), 1.0)
+        # Extrapolate the Bezier polynomials a little past [0, 1]: an interpolated gait may touch
+        # down slightly after s = 1, and freezing h_d there would jerk the legs (a torque spike
+        # that lifts the stance foot). Far outside, hold the posture.
+        s = min(max(s_raw, S_MIN), S_MAX)
         hd, dhd, ddhd = bezier.derivatives(gait.alpha, s)
-        if s_raw != s:  # outside [0, 1] hold the end posture
+        if s_raw != s:
             dhd = np.zeros_like(dhd)
             ddhd = np.zeros_like(ddhd)
         ds_dq = H_THETA / span

@@ -126,6 +126,18 @@ class GaitLibrary:
         w = ((i, j, (1 - ti) * (1 - tj)), (i + 1, j, ti * (1 - tj)), (i, j + 1, (1 - ti) * tj), (i + 1, j + 1, ti * tj))
         q = sum(wk * self._start_q[a, b] for a, b, wk in w)
         dq = sum(wk * self._start_dq[a, b] for a, b, wk in w)
+        # Put the interpolated state on the interpolated gait's zero dynamics (y = 0, dy = 0),
+        # keeping its phase rate: H0 q = alpha[:, 0], theta(q) = theta_start.
+        from atrias_control.gaits import bezier
+        from atrias_control.robot.model import H0, H_THETA
+
+        gait = self.gait(previous_step_length, step_length)
+        self.clamp_count = 0
+        rows = np.vstack([H0, H_THETA])
+        q = np.linalg.solve(rows, np.concatenate([gait.alpha[:, 0], [gait.theta_start]]))
+        theta_rate = float(H_THETA @ dq)
+        _, dhd, _ = bezier.derivatives(gait.alpha, 0.0)
+        dq = np.linalg.solve(rows, np.concatenate([dhd * theta_rate / (gait.theta_end - gait.theta_start), [theta_rate]]))
         return q, dq
 
 
