@@ -4,18 +4,21 @@
   u  = u* + (LgLf y)^-1 mu,     u* = -(LgLf y)^-1 Lf^2 y,   mu = -Kp y - Kd dy
 then saturated to the motor torque limit. The gait (alpha, theta_start, theta_end) is chosen at
 each impact by bilinear interpolation in the gait library for (previous, next) step lengths.
-Pure NumPy at call time, plus one CasADi-generated function for D(q), H(q, dq).
+At call time one CasADi-generated C function evaluates the whole law (no rclpy, no CasADi VM).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
+import casadi as ca
 import numpy as np
 
 from atrias_control.gaits import bezier
 from atrias_control.gaits.library import Gait, GaitLibrary
+from atrias_control.robot.codegen import CompiledFunction
 from atrias_control.robot.model import H0, H_THETA, PlanarAtriasModel, default_model
 
 
@@ -60,6 +63,8 @@ class IOLinearizingController:
         self.torque_limit = self.model.params.torque_limit
         self.footstep_correction = footstep_correction
         self._input_matrix = self.model.input_matrix5
+        self._law = control_law(self.model)
+        self._gait_vector = None
         self.gait: Gait | None = None
         self.commanded_step_length = math.nan
         self.previous_commanded_step_length = math.nan
@@ -82,6 +87,8 @@ class IOLinearizingController:
         self.previous_commanded_step_length = self.commanded_step_length
         self.commanded_step_length = self.library.clamp(command)
         self.gait = self.library.gait(previous_step_length, self.commanded_step_length)
+        self._gait_vector = np.concatenate([self.gait.alpha.ravel(order="F"),
+                                            [self.gait.theta_start, self.gait.theta_end, self.gains.kp, self.gains.kd]])
         return self.gait
 
     def record_touchdown(self, actual_step_length: float):
@@ -99,30 +106,34 @@ class IOLinearizingController:
             raise RuntimeError("start_step() must select a gait before compute()")
         q5 = _check_finite("joint positions", q5)
         dq5 = _check_finite("joint velocities", dq5)
-        gait = self.gait
-        span = gait.theta_end - gait.theta_start
-        s_raw = (float(H_THETA @ q5) - gait.theta_start) / span
-        # Extrapolate the Bezier polynomials a little past [0, 1]: an interpolated gait may touch
-        # down slightly after s = 1, and freezing h_d there would jerk the legs (a torque spike
-        # that lifts the stance foot). Far outside, hold the posture.
-        s = min(max(s_raw, S_MIN), S_MAX)
-        hd, dhd, ddhd = bezier.derivatives(gait.alpha, s)
-        if s_raw != s:
-            dhd = np.zeros_like(dhd)
-            ddhd = np.zeros_like(ddhd)
-        ds_dq = H_THETA / span
-        ds = float(ds_dq @ dq5)
-        jac_y = H0 - np.outer(dhd, ds_dq)
-        y = H0 @ q5 - hd
-        dy = jac_y @ dq5
-        d5, h5 = self.model.pinned_terms(q5, dq5)
-        d5 = np.asarray(d5)
-        rhs = np.linalg.solve(d5, np.column_stack([-np.asarray(h5).ravel(), self._input_matrix]))
-        drift, gain = rhs[:, 0], rhs[:, 1:]
-        lf2y = jac_y @ drift - ddhd * ds**2
-        lglf = jac_y @ gain
-        mu = -self.gains.kp * y - self.gains.kd * dy
-        u = np.linalg.solve(lglf, mu - lf2y)
+        u, y, dy, s = self._law(q5, dq5, self._gait_vector)
         u_sat = np.clip(u, -self.torque_limit, self.torque_limit)
-        return ControlOutput(torque=u_sat, torque_unsaturated=u, y=y, dy=dy, s=s_raw,
+        return ControlOutput(torque=u_sat, torque_unsaturated=u, y=y, dy=dy, s=float(s[0]),
                              saturated=bool(np.any(u_sat != u)))
+
+
+@functools.lru_cache(maxsize=4)
+def control_law(model: PlanarAtriasModel) -> CompiledFunction:
+    """The whole I-O linearizing law as one compiled function of (q5, dq5, gait vector).
+
+    gait vector = [alpha (4x6, column-major), theta_start, theta_end, kp, kd].
+    Past S_MIN/S_MAX the phase saturates, so its derivatives vanish and h_d holds still.
+    """
+    q = ca.SX.sym("q5", 5)
+    dq = ca.SX.sym("dq5", 5)
+    gait = ca.SX.sym("gait", 4 * (bezier.DEGREE + 1) + 4)
+    alpha = ca.reshape(gait[: 4 * (bezier.DEGREE + 1)], 4, bezier.DEGREE + 1)
+    theta_start, theta_end, kp, kd = (gait[-4 + i] for i in range(4))
+    s_raw = (ca.dot(ca.DM(H_THETA), q) - theta_start) / (theta_end - theta_start)
+    s = ca.fmin(ca.fmax(s_raw, S_MIN), S_MAX)
+    hd = alpha @ ca.vertcat(*bezier.basis(s))
+    y = ca.DM(H0) @ q - hd
+    jac_y = ca.jacobian(y, q)
+    dy = jac_y @ dq
+    d5, h5 = model.pinned_terms(q, dq)
+    drift = ca.solve(d5, -h5)
+    gain = ca.solve(d5, ca.DM(model.input_matrix5))
+    lf2y = jac_y @ drift + ca.jacobian(dy, q) @ dq
+    lglf = jac_y @ gain
+    u = ca.solve(lglf, -kp * y - kd * dy - lf2y)
+    return CompiledFunction(ca.Function("io_control_law", [q, dq, gait], [u, y, dy, s_raw]))

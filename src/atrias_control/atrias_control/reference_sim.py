@@ -67,10 +67,11 @@ class ReferenceSimulator:
         self.dt = control_period
         self.max_step_time = max_step_time
         self._b = self.model.input_matrix5
+        self._fast = self.model.fast
 
     def _accel(self, q, dq, u):
-        d5, h5 = self.model.pinned_terms(q, dq)
-        return np.linalg.solve(np.asarray(d5), self._b @ u - np.asarray(h5).ravel())
+        d5, h5 = self._fast.pinned_terms(q, dq)
+        return np.linalg.solve(d5, self._b @ u - h5.ravel())
 
     def _rk4(self, q, dq, u, h):
         k1q, k1v = dq, self._accel(q, dq, u)
@@ -81,7 +82,7 @@ class ReferenceSimulator:
                 dq + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
 
     def _swing_height(self, q, dq):
-        pos, vel = self.model.swing_toe(q, dq)
+        pos, vel = self._fast.swing_toe(q, dq)
         return float(pos[1]), float(vel[1]), float(pos[0])
 
     def walk(self, controller: IOLinearizingController, stone_positions: Sequence[float],
@@ -110,7 +111,7 @@ class ReferenceSimulator:
             while t < self.max_step_time:
                 out = controller.compute(q, dq)
                 u = out.torque
-                _, grf = self.model.forward_dynamics(q, dq, u)
+                grf = self._fast.grf(q, dq, self._accel(q, dq, u))
                 fx, fz = float(grf[0]), float(grf[1])
                 max_u = max(max_u, float(np.max(np.abs(u))))
                 max_u_raw = max(max_u_raw, float(np.max(np.abs(out.torque_unsaturated))))
@@ -139,7 +140,7 @@ class ReferenceSimulator:
                 q, dq, height, t = q_new, dq_new, new_height, t + self.dt
                 if abs(q[0]) > 0.6 or not np.all(np.isfinite(q)):
                     return WalkResult(steps, True, f"step {index}: torso pitch {q[0]:.2f} rad", stance_x)
-                hip_z = float(self.model.hip(q, dq)[0][1])
+                hip_z = float(self._fast.hip(q, dq)[0][1])
                 if hip_z < 0.45:
                     return WalkResult(steps, True, f"step {index}: hip height {hip_z:.2f} m", stance_x)
             if touchdown is None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import math
 import sys
@@ -141,16 +140,12 @@ class GaitLibrary:
         return q, dq
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def build(grid: list[float], out: Path, nodes: int) -> dict:
     from tqdm import tqdm
 
     from atrias_control.gaits.optimize import GaitOptimizer, OptimizerSettings
     from atrias_control.robot.model import PlanarAtriasModel
-    from atrias_control.robot.params import DEFAULT_PARAMS_FILE
+    from atrias_control.robot.params import DEFAULT_PARAMS_FILE, dynamics_fingerprint
 
     model = PlanarAtriasModel()
     settings = OptimizerSettings(nodes=nodes)
@@ -210,7 +205,7 @@ def build(grid: list[float], out: Path, nodes: int) -> dict:
         "nodes": nodes,
         "optimizer_settings": dataclasses.asdict(settings),
         "robot_params_file": DEFAULT_PARAMS_FILE.name,
-        "robot_params_sha256": file_sha256(DEFAULT_PARAMS_FILE),
+        "robot_dynamics_fingerprint": dynamics_fingerprint(model.params),
         "total_wall_time_s": time.perf_counter() - started,
         "command": "python -m atrias_control.gaits.library build --grid " + ",".join(f"{g:g}" for g in grid)
                    + f" --nodes {nodes}",

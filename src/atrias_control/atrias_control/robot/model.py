@@ -179,6 +179,20 @@ class PlanarAtriasModel:
         )
 
     # ---- numeric helpers -------------------------------------------------------------------
+    @functools.cached_property
+    def fast(self):
+        """Compiled (C via ctypes) versions of the functions used at control rate."""
+        from types import SimpleNamespace
+
+        from atrias_control.robot.codegen import CompiledFunction
+
+        return SimpleNamespace(
+            pinned_terms=CompiledFunction(self.pinned_terms),
+            swing_toe=CompiledFunction(self.swing_toe),
+            grf=CompiledFunction(self.grf),
+            hip=CompiledFunction(self.hip),
+        )
+
     def impact(self, q5: np.ndarray, dq5: np.ndarray):
         """Rigid, inelastic, non-slipping touchdown of the swing toe, then leg relabelling.
 

@@ -21,6 +21,28 @@ class Link:
 
 
 @dataclasses.dataclass(frozen=True)
+class CameraMount:
+    forward: float
+    up: float
+    pitch_down: float  # [rad]
+    fovy: float  # [rad]
+    render_size: int
+    crop_fraction: float
+
+    @property
+    def crop_pixels(self) -> int:
+        return int(round(self.render_size * self.crop_fraction))
+
+    @property
+    def image_width(self) -> int:
+        return self.render_size - 2 * self.crop_pixels
+
+    @property
+    def image_height(self) -> int:
+        return self.render_size
+
+
+@dataclasses.dataclass(frozen=True)
 class RobotParams:
     name: str
     gravity: float
@@ -51,6 +73,7 @@ class RobotParams:
     mid_step_clearance: float
     touchdown_speed_min: float
     hip_half_width: float
+    camera: "CameraMount"
     source: str
 
     @property
@@ -119,5 +142,25 @@ def load_robot_params(path: str | Path | None = None) -> RobotParams:
         mid_step_clearance=_positive("limits.mid_step_clearance", limits["mid_step_clearance"]),
         touchdown_speed_min=float(limits["touchdown_speed_min"]),
         hip_half_width=_positive("hip_half_width", raw["hip_half_width"]),
+        camera=CameraMount(
+            forward=float(raw["camera"]["forward"]),
+            up=float(raw["camera"]["up"]),
+            pitch_down=deg(raw["camera"]["pitch_down_deg"]),
+            fovy=deg(_positive("camera.fovy_deg", raw["camera"]["fovy_deg"])),
+            render_size=int(raw["camera"]["render_size"]),
+            crop_fraction=float(raw["camera"]["crop_fraction"]),
+        ),
         source=str(path),
     )
+
+
+def dynamics_fingerprint(params: RobotParams) -> str:
+    """Hash of every parameter the dynamics and the gait constraints depend on (not the camera,
+    the leg spacing or the file path): what a stored gait library must match."""
+    import hashlib
+    import json
+
+    fields = dataclasses.asdict(params)
+    for key in ("camera", "source", "hip_half_width", "name"):
+        fields.pop(key)
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()

@@ -1,0 +1,37 @@
+<!-- Scene for the planar ATRIAS: physics options, ground, light, side camera.
+     Stepping stones are added per terrain by atrias_sim.world (MjSpec), textures by materials. -->
+<mujoco model="atrias_stepping_stones">
+  <include file="robot/atrias_planar.xml"/>
+
+  <!-- 0.5 ms steps with an elliptic friction cone, Newton solver and implicitfast integration:
+       stiff, slip-resistant point-foot contact (README "Choices"). -->
+  <option timestep="0.0005" integrator="implicitfast" solver="Newton" cone="elliptic" impratio="10"
+          iterations="50" tolerance="1e-10">
+    <flag energy="enable"/>
+  </option>
+
+  <visual>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4"/>
+    <global offwidth="640" offheight="480"/>
+    <quality shadowsize="1024"/>
+  </visual>
+
+  <default>
+    <default class="terrain">
+      <geom friction="1.0 0.005 0.0001" solref="0.002 1" solimp="0.95 0.99 0.001" condim="3"/>
+    </default>
+  </default>
+
+  <asset>
+    <texture name="ground_grid" type="2d" builtin="checker" rgb1="0.35 0.42 0.3" rgb2="0.3 0.36 0.26" width="256" height="256"/>
+    <material name="ground_default" texture="ground_grid" texrepeat="8 8"/>
+    <material name="stone_default" rgba="0.55 0.55 0.52 1"/>
+  </asset>
+
+  <worldbody>
+    <!-- The ground lies 0.15 m below the stone tops: a foot that misses a stone falls. -->
+    <geom name="ground" class="terrain" type="plane" size="0 0 0.05" material="ground_default" conaffinity="14"/>
+    <light name="sun" mode="fixed" directional="true" pos="0 0 6" dir="0 0 -1" castshadow="false"/>
+    <camera name="side" mode="trackcom" pos="0 -4 1.1" xyaxes="1 0 0 0 0 1"/>
+  </worldbody>
+</mujoco>

@@ -1,0 +1,56 @@
+"""Map between MuJoCo's qpos/qvel and the CasADi model's coordinates.
+
+MuJoCo has two passive hinges per leg (four-bar links 3 and 4) whose angles are fixed by the
+motor angles: link 3 turns qb - qa relative to link 1, link 4 turns qa - qb relative to link 2.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+LEG_JOINTS = ("motor_a", "link3_hinge", "motor_b", "link4_hinge")
+
+
+class JointMap:
+    def __init__(self, model: mujoco.MjModel):
+        def adr(name):
+            return int(model.jnt_qposadr[model.joint(name).id]), int(model.jnt_dofadr[model.joint(name).id])
+
+        self.base = [adr(n) for n in ("base_x", "base_z", "base_pitch")]
+        self.legs = {side: {j: adr(f"{side}_{j}") for j in LEG_JOINTS} for side in ("left", "right")}
+        self.nq, self.nv = model.nq, model.nv
+
+    def floating_to_qpos_matrix(self, stance: str) -> np.ndarray:
+        """J with qvel = J @ dq7 for q7 = [x, z, pitch, qa_st, qb_st, qa_sw, qb_sw]."""
+        swing = "right" if stance == "left" else "left"
+        jac = np.zeros((self.nv, 7))
+        for col, (_, dof) in enumerate(self.base):
+            jac[dof, col] = 1.0
+        for side, col in ((stance, 3), (swing, 5)):
+            leg = self.legs[side]
+            jac[leg["motor_a"][1], col] = 1.0
+            jac[leg["motor_b"][1], col + 1] = 1.0
+            jac[leg["link3_hinge"][1], [col, col + 1]] = (-1.0, 1.0)
+            jac[leg["link4_hinge"][1], [col, col + 1]] = (1.0, -1.0)
+        return jac
+
+    def set_floating(self, data: mujoco.MjData, q7, dq7, stance: str):
+        jac = self.floating_to_qpos_matrix(stance)
+        # Every joint is a scalar hinge or slide, so qpos and qvel share the same layout.
+        data.qpos[:] = jac @ np.asarray(q7, dtype=float)
+        data.qvel[:] = jac @ np.asarray(dq7, dtype=float)
+
+    def floating(self, data: mujoco.MjData, stance: str):
+        swing = "right" if stance == "left" else "left"
+        q = [data.qpos[a] for a, _ in self.base]
+        dq = [data.qvel[d] for _, d in self.base]
+        for side in (stance, swing):
+            leg = self.legs[side]
+            q += [data.qpos[leg["motor_a"][0]], data.qpos[leg["motor_b"][0]]]
+            dq += [data.qvel[leg["motor_a"][1]], data.qvel[leg["motor_b"][1]]]
+        return np.array(q), np.array(dq)
+
+    def actuator_order(self, stance: str):
+        """Indices into [qa_st, qb_st, qa_sw, qb_sw] for actuators (left a, left b, right a, right b)."""
+        return (0, 1, 2, 3) if stance == "left" else (2, 3, 0, 1)
