@@ -1,0 +1,204 @@
+"""MuJoCo physics of planar ATRIAS on stepping stones: the task layer above the compiled model.
+
+It owns stance bookkeeping, touchdown detection (an event that closes a step), fall detection
+and per-step contact measurements. It knows nothing of ROS or of the controller: callers pass
+motor torques in stance/swing order and read the pinned-model state the controller expects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from atrias_control.robot.model import default_model
+from atrias_sim.mjcf import FOOT_RADIUS
+from atrias_sim.robot_state import JointMap
+from atrias_sim.terrain import Terrain
+from atrias_sim.world import build_model
+
+SIDES = ("left", "right")
+
+
+def other(side: str) -> str:
+    return "right" if side == "left" else "left"
+
+
+@dataclasses.dataclass
+class Impact:
+    step_index: int  # the step that just ended
+    time: float
+    stance_leg: str  # the new stance leg
+    stone_index: int  # stone landed on, -1 if none
+    on_stone: bool
+    foot_placement_error: float  # toe contact x minus the target stone's centre x
+    target_stone_index: int
+    actual_step_length: float
+    toe_position: np.ndarray
+    camera_position: np.ndarray
+    stance_slip: float  # how far the previous stance toe slid during its stance [m]
+    stance_penetration: float  # deepest penetration of that toe into its stone [m]
+
+
+@dataclasses.dataclass
+class Fall:
+    time: float
+    step_index: int
+    reason: str
+
+
+class AtriasSimulator:
+    def __init__(self, terrain: Terrain, control_period: float = 1e-3, textures=None):
+        self.terrain = terrain
+        self.model = build_model(terrain, textures)
+        self.data = mujoco.MjData(self.model)
+        self.control_period = control_period
+        self.substeps = max(1, int(round(control_period / self.model.opt.timestep)))
+        if abs(self.substeps * self.model.opt.timestep - control_period) > 1e-12:
+            raise ValueError(f"control period {control_period} is not a multiple of the physics step "
+                             f"{self.model.opt.timestep}")
+        self.joints = JointMap(self.model)
+        self.robot = default_model()
+        self._foot_geom = {side: self.model.geom(f"{side}_foot").id for side in SIDES}
+        self._stone_geom = {self.model.geom(f"stone_{i}").id: i for i in range(len(terrain.stones))}
+        self._ground_geom = self.model.geom("ground").id
+        self._torso_geom = self.model.geom("torso").id
+        self._toe_site = {side: self.model.site(f"{side}_toe").id for side in SIDES}
+        self._camera = self.model.camera("torso_camera").id
+        self._actuators = [self.model.actuator(f"{side}_motor_{m}").id for side in SIDES for m in "ab"]
+        self.stance = "left"
+        self.step_index = 0
+        self.target_stone = 1
+
+    # ---- state ----------------------------------------------------------------------------
+    def reset(self, q5: np.ndarray, dq5: np.ndarray, stance: str = "left"):
+        """Place the robot in pinned state (q5, dq5) with the stance toe on stone 0's centre."""
+        stone = self.terrain.stones[0]
+        if stone.side != stance:
+            raise ValueError(f"stone 0 is on the {stone.side} side, the stance foot is {stance}")
+        q7, dq7 = (np.asarray(v, dtype=float).ravel() for v in self.robot.lift(q5, dq5))
+        q7[0] += stone.x
+        q7[1] += stone.height + FOOT_RADIUS
+        mujoco.mj_resetData(self.model, self.data)
+        self.joints.set_floating(self.data, q7, dq7, stance)
+        mujoco.mj_forward(self.model, self.data)
+        self.stance = stance
+        self.step_index = 0
+        self.target_stone = 1
+        self._stance_toe_start = self.toe(stance).copy()
+        self._step_start_time = 0.0
+        self._slip = 0.0
+        self._penetration = 0.0
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def toe(self, side: str) -> np.ndarray:
+        return self.data.site_xpos[self._toe_site[side]]
+
+    def camera_position(self) -> np.ndarray:
+        return self.data.cam_xpos[self._camera].copy()
+
+    def floating_state(self):
+        """(q7, dq7) in stance/swing order."""
+        return self.joints.floating(self.data, self.stance)
+
+    def pinned_state(self):
+        """(q5, dq5) for the controller: pitch and the four motor angles, stance leg first."""
+        q7, dq7 = self.floating_state()
+        return q7[2:], dq7[2:]
+
+    # ---- stepping -------------------------------------------------------------------------
+    def set_torque(self, torque_stance_swing: np.ndarray):
+        """Motor torques [qa_st, qb_st, qa_sw, qb_sw] in N m (motor side)."""
+        u = np.asarray(torque_stance_swing, dtype=float)
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"torque must be 4 finite numbers, got {u}")
+        stance_first = self.stance == "left"
+        ordered = u if stance_first else u[[2, 3, 0, 1]]
+        self.data.ctrl[self._actuators] = ordered
+
+    def step(self):
+        """Advance one control period. Returns an Impact, a Fall, or None."""
+        for _ in range(self.substeps):
+            mujoco.mj_step(self.model, self.data)
+        return self._check_events()
+
+    def _contacts(self):
+        contacts = []
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            contacts.append((int(c.geom1), int(c.geom2)))
+        return contacts
+
+    def _check_events(self):
+        t = self.time
+        stance_toe = self.toe(self.stance)
+        self._slip = max(self._slip, abs(float(stance_toe[0] - self._stance_toe_start[0])))
+        stone = self.terrain.stones[self.target_stone - 1] if self.target_stone >= 1 else None
+        if stone is not None:
+            self._penetration = max(self._penetration, stone.height - (float(stance_toe[2]) - FOOT_RADIUS))
+        q7, _ = self.floating_state()
+        if not np.all(np.isfinite(self.data.qpos)):
+            return Fall(t, self.step_index, "simulation diverged (non-finite state)")
+        if abs(q7[2]) > 0.6:
+            return Fall(t, self.step_index, f"torso pitch {math.degrees(q7[2]):.0f} deg")
+        hip_height = q7[1] - float(stance_toe[2]) + FOOT_RADIUS
+        if hip_height < 0.5:
+            return Fall(t, self.step_index, f"hip height {hip_height:.2f} m above the stance foot")
+        swing = other(self.stance)
+        swing_geom = self._foot_geom[swing]
+        for g1, g2 in self._contacts():
+            if self._torso_geom in (g1, g2):
+                return Fall(t, self.step_index, "torso touched the terrain")
+            if swing_geom not in (g1, g2):
+                continue
+            swing_toe = self.toe(swing)
+            # Touchdown guard: the swing foot has passed the stance foot, and the step is not
+            # just starting (the trailing foot may scuff at lift-off).
+            if t - self._step_start_time < 0.15 or swing_toe[0] <= stance_toe[0]:
+                continue
+            other_geom = g2 if g1 == swing_geom else g1
+            return self._touchdown(other_geom)
+        if t - self._step_start_time > 3.0:
+            return Fall(t, self.step_index, "no touchdown within 3 s")
+        return None
+
+    def _touchdown(self, geom: int) -> Impact | Fall:
+        swing = other(self.stance)
+        toe = self.toe(swing).copy()
+        old_toe = self.toe(self.stance).copy()
+        stone_index = self._stone_geom.get(geom, -1)
+        target = self.terrain.stones[self.target_stone]
+        on_stone = stone_index >= 0 and self.terrain.stones[stone_index].contains_x(float(toe[0]))
+        impact = Impact(
+            step_index=self.step_index,
+            time=self.time,
+            stance_leg=swing,
+            stone_index=stone_index,
+            on_stone=bool(on_stone),
+            foot_placement_error=float(toe[0] - target.x),
+            target_stone_index=self.target_stone,
+            actual_step_length=float(toe[0] - old_toe[0]),
+            toe_position=toe,
+            camera_position=self.camera_position(),
+            stance_slip=self._slip,
+            stance_penetration=self._penetration,
+        )
+        self.stance = swing
+        self.step_index += 1
+        self.target_stone += 1
+        self._step_start_time = self.time
+        self._stance_toe_start = toe
+        self._slip = 0.0
+        self._penetration = 0.0
+        return impact
+
+    @property
+    def next_stone(self):
+        if self.target_stone >= len(self.terrain.stones):
+            return None
+        return self.terrain.stones[self.target_stone]
