@@ -25,9 +25,7 @@ if [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
   echo "$req_hash" > "$VENV/.requirements.sha256"
 fi
 
-if [ -x "$ROOT/scripts/fetch_textures.sh" ]; then
-  "$ROOT/scripts/fetch_textures.sh"
-fi
+"$VENV/bin/python" "$ROOT/scripts/fetch_textures.py"
 
 # Rebuild the workspace when anything colcon installs changed (python sources are linked by
 # --symlink-install, so editing a .py file needs no rebuild).

@@ -31,7 +31,9 @@
   <worldbody>
     <!-- The ground lies 0.15 m below the stone tops: a foot that misses a stone falls. -->
     <geom name="ground" class="terrain" type="plane" size="0 0 0.05" material="ground_default" conaffinity="14"/>
-    <light name="sun" mode="fixed" directional="true" pos="0 0 6" dir="0 0 -1" castshadow="false"/>
+    <!-- Moved per image onto a 6 m dome around the current stone, pointing at it. -->
+    <light name="dome" mode="fixed" pos="0 0 6" dir="0 0 -1" cutoff="70" exponent="1" diffuse="0.75 0.75 0.72"
+           specular="0.1 0.1 0.1" castshadow="false"/>
     <camera name="side" mode="trackcom" pos="0 -4 1.1" xyaxes="1 0 0 0 0 1"/>
   </worldbody>
 </mujoco>

@@ -1,0 +1,77 @@
+"""The torso camera: offscreen render at 223 x 223, cropped left and right to 223 x 149.
+
+Rendering needs MUJOCO_GL=egl (or osmesa) on a headless machine; scripts/env.sh sets it.
+Intrinsics of the cropped image (pinhole, square pixels, principal point at the centre):
+fy = fx = (H / 2) / tan(fovy / 2), cx = (W - 1) / 2, cy = (H - 1) / 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import mujoco
+import numpy as np
+
+from atrias_control.robot.params import CameraMount
+
+
+def ensure_gl_backend():
+    if not os.environ.get("MUJOCO_GL"):
+        raise RuntimeError("set MUJOCO_GL=egl (or osmesa) for offscreen rendering; scripts/env.sh does")
+
+
+@dataclasses.dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+
+def intrinsics(mount: CameraMount) -> Intrinsics:
+    f = (mount.render_size / 2) / math.tan(mount.fovy / 2)
+    return Intrinsics(mount.image_width, mount.image_height, f, f, (mount.image_width - 1) / 2,
+                      (mount.image_height - 1) / 2)
+
+
+class TorsoCamera:
+    def __init__(self, model: mujoco.MjModel, mount: CameraMount, camera_name: str = "torso_camera"):
+        ensure_gl_backend()
+        self.mount = mount
+        self.renderer = mujoco.Renderer(model, mount.render_size, mount.render_size)
+        self.camera = model.camera(camera_name).id
+        self.crop = mount.crop_pixels
+        self.intrinsics = intrinsics(mount)
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        """RGB uint8 image, (223, 149, 3) row-major: what the estimator receives."""
+        self.renderer.update_scene(data, camera=self.camera)
+        image = self.renderer.render()
+        return np.ascontiguousarray(image[:, self.crop:image.shape[1] - self.crop])
+
+    def close(self):
+        self.renderer.close()
+
+
+def dome_light(model: mujoco.MjModel, light: int, target: np.ndarray, rng: np.random.Generator,
+               radius: float = 6.0, min_elevation_deg: float = 20.0):
+    """Put the light on a dome of `radius` around `target`, pointing at it (paper Sec. IV-A).
+
+    The elevation is kept above min_elevation_deg: low lights give shadow acne on the ground and
+    long shadows that the paper names as a failure mode.
+    """
+    azimuth = rng.uniform(0, 2 * math.pi)
+    elevation = math.radians(rng.uniform(min_elevation_deg, 90.0))
+    offset = radius * np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
+                                math.sin(elevation)])
+    model.light_pos[light] = target + offset
+    model.light_dir[light] = -offset / radius
+    return model.light_pos[light].copy()

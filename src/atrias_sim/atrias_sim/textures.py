@@ -1,0 +1,67 @@
+"""Photo textures: load the fetched set into a model once, then switch materials per image.
+
+The files come from `scripts/fetch_textures.py` (run by the setup command); their sources and
+licenses are in assets/textures/manifest.json.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from atrias_sim.mjcf import ASSETS
+
+TEXTURE_DIR = ASSETS / "textures"
+MANIFEST = TEXTURE_DIR / "manifest.json"
+
+
+class TexturesMissing(FileNotFoundError):
+    pass
+
+
+class TextureSet:
+    """The 12 background and 14 stone textures, as materials `bg_<name>` and `stone_<name>`."""
+
+    def __init__(self, directory: Path = TEXTURE_DIR):
+        manifest = Path(directory) / "manifest.json"
+        if not manifest.exists():
+            raise TexturesMissing(
+                f"photo textures not found ({manifest} missing): run the setup step "
+                "`bash scripts/setup.sh` (it runs scripts/fetch_textures.py)")
+        entries = json.loads(manifest.read_text())["textures"]
+        self.directory = Path(directory)
+        self.background = [e for e in entries if e["role"] == "background"]
+        self.stone = [e for e in entries if e["role"] == "stone"]
+        for entry in entries:
+            if not (self.directory / entry["file"]).exists():
+                raise TexturesMissing(f"texture {entry['file']} missing: rerun `bash scripts/setup.sh`")
+        self._model = None
+
+    def add_to_spec(self, spec: mujoco.MjSpec):
+        for role, prefix, repeat in (("background", "bg", (6.0, 6.0)), ("stone", "stone", (1.0, 1.0))):
+            for entry in getattr(self, role):
+                texture = spec.add_texture()
+                texture.name = f"tex_{prefix}_{entry['name']}"
+                texture.type = mujoco.mjtTexture.mjTEXTURE_2D
+                texture.file = str(self.directory / entry["file"])
+                material = spec.add_material()
+                material.name = f"{prefix}_{entry['name']}"
+                material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture.name
+                material.texrepeat = repeat
+                material.texuniform = role == "background"
+                material.specular = 0.1
+                material.shininess = 0.1
+
+    def material_ids(self, model: mujoco.MjModel):
+        background = [model.material(f"bg_{e['name']}").id for e in self.background]
+        stone = [model.material(f"stone_{e['name']}").id for e in self.stone]
+        return np.array(background), np.array(stone)
+
+
+def apply_pair(model: mujoco.MjModel, ground_geom: int, stone_geoms, background_material: int, stone_material: int):
+    """Switch the ground and every stone to one (background, stone) texture pair (~microseconds)."""
+    model.geom_matid[ground_geom] = background_material
+    model.geom_matid[list(stone_geoms)] = stone_material
