@@ -8,6 +8,17 @@ REQ="$ROOT/requirements/requirements.txt"
 PYTHON=${PYTHON:-python3}
 SECONDS=0
 
+# System tools the build needs (all present on this project's Debian image; installed if not).
+missing=()
+command -v cmake >/dev/null || missing+=(cmake)
+command -v g++ >/dev/null || missing+=(g++)
+command -v dpkg-deb >/dev/null || missing+=(dpkg)
+ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || missing+=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0)
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "[setup] installing system packages: ${missing[*]}"
+  apt-get update -qq && apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
 if [ ! -x "$VENV/bin/python" ]; then
   echo "[setup] creating $VENV"
   "$PYTHON" -m venv "$VENV"

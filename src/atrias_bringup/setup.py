@@ -18,7 +18,10 @@ setup(
     zip_safe=False,
     maintainer="ATRIAS walking maintainers",
     maintainer_email="atrias-walking@example.org",
-    description="Python entrypoint that starts the ATRIAS walking graph, and the atrias CLI (run, topic list/echo/hz, bag record) for pip-only installs.",
+    description=(
+        "Python entrypoint that starts the ATRIAS walking graph, and the atrias CLI (run, topic "
+        "list/echo/hz, bag record) for pip-only installs."
+    ),
     license="Apache-2.0",
     entry_points={"console_scripts": ["atrias = atrias_bringup.cli:main", "walk = atrias_bringup.walk:main"]},
 )

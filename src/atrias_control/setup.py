@@ -18,7 +18,11 @@ setup(
     zip_safe=False,
     maintainer="ATRIAS walking maintainers",
     maintainer_email="atrias-walking@example.org",
-    description="Planar ATRIAS model (single parameter source), 2-step periodic HZD gait library, input-output linearizing controller, rigid hybrid reference simulator, and the controller node.",
+    description=(
+        "Planar ATRIAS model (single parameter source), 2-step periodic HZD gait library, "
+        "input-output linearizing controller, rigid hybrid reference simulator, and the controller "
+        "node."
+    ),
     license="Apache-2.0",
     entry_points={"console_scripts": ["controller_node = atrias_control.controller_node:main"]},
 )

@@ -18,7 +18,10 @@ setup(
     zip_safe=False,
     maintainer="ATRIAS walking maintainers",
     maintainer_email="atrias-walking@example.org",
-    description="Synthetic Outdoor Dataset generator, step-length CNN (training, evaluation, shipped weights) and the step-length estimator node.",
+    description=(
+        "Synthetic Outdoor Dataset generator, step-length CNN (training, evaluation, shipped "
+        "weights) and the step-length estimator node."
+    ),
     license="Apache-2.0",
     entry_points={"console_scripts": ["step_length_estimator = atrias_perception.estimator_node:main"]},
 )

@@ -18,7 +18,10 @@ setup(
     zip_safe=False,
     maintainer="ATRIAS walking maintainers",
     maintainer_email="atrias-walking@example.org",
-    description="MuJoCo simulator of planar ATRIAS on stepping stones with the torso camera, and the simulator node.",
+    description=(
+        "MuJoCo simulator of planar ATRIAS on stepping stones with the torso camera, and the "
+        "simulator node."
+    ),
     license="Apache-2.0",
     entry_points={"console_scripts": ["simulator_node = atrias_sim.simulator_node:main"]},
 )

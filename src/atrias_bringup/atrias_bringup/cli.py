@@ -22,7 +22,7 @@ def _find_executable(package: str, executable: str) -> str:
     try:
         prefix = get_package_prefix(package)
     except PackageNotFoundError:
-        raise SystemExit(f"atrias run: package '{package}' not found (is ros2_ws built and sourced?)")
+        raise SystemExit(f"atrias run: package '{package}' not found (is ros2_ws built and sourced?)") from None
     path = os.path.join(prefix, "lib", package, executable)
     if not os.access(path, os.X_OK):
         available = sorted(os.listdir(os.path.join(prefix, "lib", package))) if os.path.isdir(

@@ -50,10 +50,14 @@ class TorsoCamera:
         self.camera = model.camera(camera_name).id
         self.crop = mount.crop_pixels
         self.intrinsics = intrinsics(mount)
+        # The robot's own geoms (group 1) are hidden: the dataset scenes have no robot in them,
+        # and the walking images must look like the dataset.
+        self.scene_option = mujoco.MjvOption()
+        self.scene_option.geomgroup[1] = 0
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """RGB uint8 image, (223, 149, 3) row-major: what the estimator receives."""
-        self.renderer.update_scene(data, camera=self.camera)
+        self.renderer.update_scene(data, camera=self.camera, scene_option=self.scene_option)
         image = self.renderer.render()
         return np.ascontiguousarray(image[:, self.crop:image.shape[1] - self.crop])
 

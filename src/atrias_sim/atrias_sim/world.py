@@ -7,9 +7,23 @@ import mujoco
 from atrias_sim.mjcf import CONTACT_BITS, SCENE_MJCF
 from atrias_sim.terrain import Terrain
 
+DATASET_CAMERA = "dataset_camera"
+DATASET_RIG = "dataset_rig"
 
-def build_spec(terrain: Terrain, textures=None) -> mujoco.MjSpec:
+
+def build_spec(terrain: Terrain, textures=None, dataset_camera: bool = False) -> mujoco.MjSpec:
+    """dataset_camera adds a free-floating (mocap) copy of the torso camera, for dataset scenes."""
     spec = mujoco.MjSpec.from_file(str(SCENE_MJCF))
+    if dataset_camera:
+        torso_camera = spec.camera("torso_camera")
+        rig = spec.worldbody.add_body()
+        rig.name = DATASET_RIG
+        rig.mocap = True
+        camera = rig.add_camera()
+        camera.name = DATASET_CAMERA
+        camera.fovy = torso_camera.fovy
+        camera.alt = torso_camera.alt  # same orientation (xyaxes) as on the torso
+        camera.quat = torso_camera.quat
     if textures is not None:
         textures.add_to_spec(spec)
     terrain_default = spec.find_default("terrain")
@@ -26,5 +40,5 @@ def build_spec(terrain: Terrain, textures=None) -> mujoco.MjSpec:
     return spec
 
 
-def build_model(terrain: Terrain, textures=None) -> mujoco.MjModel:
-    return build_spec(terrain, textures).compile()
+def build_model(terrain: Terrain, textures=None, dataset_camera: bool = False) -> mujoco.MjModel:
+    return build_spec(terrain, textures, dataset_camera).compile()

@@ -73,7 +73,7 @@ class RobotParams:
     mid_step_clearance: float
     touchdown_speed_min: float
     hip_half_width: float
-    camera: "CameraMount"
+    camera: CameraMount
     source: str
 
     @property

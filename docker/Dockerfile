@@ -1,0 +1,19 @@
+# The same set-up the README runs, on a plain Debian 12 / Python 3.11 base.
+# (No Docker engine exists on the build machines of this project; this file is not built in CI.)
+FROM python:3.11-slim-bookworm
+
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends \
+      build-essential cmake git make \
+      libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6 \
+ && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /workspace
+COPY . /workspace
+
+# scripts/setup.sh: .venv from requirements/requirements.txt, photo textures (apt-get download +
+# pip download), colcon build of ros2_ws/. `make test` and `make walk` run it first anyway.
+RUN bash scripts/setup.sh
+
+ENV MUJOCO_GL=egl
+CMD ["make", "walk"]

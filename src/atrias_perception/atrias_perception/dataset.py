@@ -1,0 +1,289 @@
+"""Synthetic Outdoor Dataset (paper Sec. IV-A), rendered with the walking simulator's world
+builder, materials, light and camera class.
+
+Each sample: a stance stone under the stance foot, 1-5 stones ahead at step lengths drawn from
+0.15-0.95 m (alternating sides, 0.30-0.35 m off the centre line, 0.10-0.20 m long, 0.60-0.90 m
+wide, 0.15 m high); the camera at an offset from the stance foot drawn from
+[-0.10, 0.20] x [-0.10, 0.10] x [0.80, 1.20] m with the torso camera's orientation (plus a
++-2 deg torso pitch jitter); a light on a 6 m dome facing the stance stone; a random
+(background, stone) texture pair. Label: next stone centre minus camera, along +x [m].
+
+Scenes whose next stone centre falls outside the cropped image are redrawn (and counted).
+Samples are seeded one by one (seed, index), so any worker renders any sample identically.
+
+Storage: `shard_XXXX.npy` (uint8, N x 223 x 149 x 3) + `shard_XXXX.json` (labels and scene
+parameters) + `index.json` (version, seed, splits, shard sizes, checksums).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from atrias_control.robot.params import load_robot_params
+from atrias_sim.camera import TorsoCamera, dome_light
+from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_stones
+from atrias_sim.textures import TextureSet, apply_pair
+from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model
+
+DATASET_VERSION = "sod-1"
+SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
+MAX_STONES = 7  # stance stone, one behind, up to five ahead
+SHARD_SIZE = 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class Randomization:
+    camera_x: tuple[float, float] = (-0.10, 0.20)
+    camera_y: tuple[float, float] = (-0.10, 0.10)
+    camera_z: tuple[float, float] = (0.80, 1.20)
+    pitch_jitter_deg: float = 2.0
+    step_length: tuple[float, float] = DATASET_STEP_RANGE
+    stones_ahead: tuple[int, int] = (1, 5)
+    light_radius: float = 6.0
+
+
+class DatasetError(RuntimeError):
+    pass
+
+
+def _placeholder_terrain(config: TerrainConfig):
+    # Compiled once with MAX_STONES boxes; each sample moves and resizes them.
+    stones = [Stone(x=2.0 * i, y=(0.3 if i % 2 == 0 else -0.3), length=0.15, width=0.7, height=config.stone_height)
+              for i in range(MAX_STONES)]
+    return from_stones(stones, config)
+
+
+class SceneRenderer:
+    """One MuJoCo world + renderer; draws and renders samples."""
+
+    def __init__(self, randomization: Randomization | None = None):
+        self.rand = randomization or Randomization()
+        self.params = load_robot_params()
+        self.terrain_config = TerrainConfig(step_length_range=self.rand.step_length)
+        self.textures = TextureSet()
+        self.model = build_model(_placeholder_terrain(self.terrain_config), self.textures, dataset_camera=True)
+        self.data = mujoco.MjData(self.model)
+        self.camera = TorsoCamera(self.model, self.params.camera, camera_name=DATASET_CAMERA)
+        self.stone_geoms = [self.model.geom(f"stone_{i}").id for i in range(MAX_STONES)]
+        self.ground = self.model.geom("ground").id
+        self.light = self.model.light("dome").id
+        self.rig_mocap = int(self.model.body_mocapid[self.model.body(DATASET_RIG).id])
+        self.background_ids, self.stone_ids = self.textures.material_ids(self.model)
+        self.base_quat = self.model.cam_quat[self.model.camera(DATASET_CAMERA).id].copy()
+        self.model.cam_quat[self.model.camera(DATASET_CAMERA).id] = self.base_quat
+
+    def draw(self, rng: np.random.Generator) -> dict:
+        r, c = self.rand, self.terrain_config
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        stance_x = 0.0
+        n_ahead = int(rng.integers(r.stones_ahead[0], r.stones_ahead[1] + 1))
+        # [behind, stance (foot near its centre), next (step length from the foot), further ...]
+        xs = [stance_x - rng.uniform(*r.step_length), stance_x + rng.uniform(-0.03, 0.03),
+              stance_x + rng.uniform(*r.step_length)]
+        for _ in range(n_ahead - 1):
+            xs.append(xs[-1] + rng.uniform(*r.step_length))
+        stones = []
+        for i, x in enumerate(xs):
+            s = side if i % 2 == 1 else -side  # index 1 is the stance stone
+            stones.append({"x": float(x), "y": float(s * rng.uniform(*c.lateral_offset_range)),
+                           "length": float(rng.uniform(*c.stone_length_range)),
+                           "width": float(rng.uniform(*c.stone_width_range)), "height": c.stone_height})
+        camera = np.array([stance_x + rng.uniform(*r.camera_x), rng.uniform(*r.camera_y),
+                           c.stone_height + rng.uniform(*r.camera_z)])
+        return {
+            "stones": stones,
+            "stance_x": stance_x,
+            "step_length": float(xs[2] - stance_x),
+            "camera": camera.tolist(),
+            "camera_offset": (camera - np.array([stance_x, 0.0, c.stone_height])).tolist(),
+            "label": float(xs[2] - camera[0]),
+            "pitch_jitter": float(math.radians(rng.uniform(-r.pitch_jitter_deg, r.pitch_jitter_deg))),
+            "background": int(rng.integers(len(self.background_ids))),
+            "stone_texture": int(rng.integers(len(self.stone_ids))),
+            "light_seed": int(rng.integers(2**31)),
+        }
+
+    def _in_view(self, scene) -> bool:
+        # Project the next stone's top centre with the pinhole model of the cropped image.
+        cam_id = self.model.camera(DATASET_CAMERA).id
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        rot = self.data.cam_xmat[cam_id].reshape(3, 3)
+        nxt = scene["stones"][2]
+        # The stone is wide: test where it crosses the camera's vertical plane.
+        point = np.array([nxt["x"], self.data.cam_xpos[cam_id][1], nxt["height"]])
+        local = rot.T @ (point - self.data.cam_xpos[cam_id])
+        if local[2] >= 0:  # behind the camera (MuJoCo cameras look along -z)
+            return False
+        k = self.camera.intrinsics
+        u = k.cx + k.fx * local[0] / -local[2]
+        v = k.cy - k.fy * local[1] / -local[2]
+        return 0 <= u < k.width and 0 <= v < k.height
+
+    def apply(self, scene):
+        m = self.model
+        for geom, stone in zip(self.stone_geoms, scene["stones"] + [None] * MAX_STONES):
+            if stone is None:
+                m.geom_pos[geom] = (0.0, 0.0, -50.0)  # parked out of sight
+                continue
+            m.geom_pos[geom] = (stone["x"], stone["y"], stone["height"] / 2)
+            m.geom_size[geom] = (stone["length"] / 2, stone["width"] / 2, stone["height"] / 2)
+        apply_pair(m, self.ground, self.stone_geoms, self.background_ids[scene["background"]],
+                   self.stone_ids[scene["stone_texture"]])
+        self.data.mocap_pos[self.rig_mocap] = scene["camera"]
+        half = scene["pitch_jitter"] / 2  # positive jitter pitches the camera further down
+        self.data.mocap_quat[self.rig_mocap] = (math.cos(half), 0.0, math.sin(half), 0.0)
+        stance = scene["stones"][1]
+        light = dome_light(m, self.light, np.array([stance["x"], stance["y"], stance["height"]]),
+                           np.random.default_rng(scene["light_seed"]), radius=self.rand.light_radius)
+        scene["light"] = light.tolist()
+
+    def sample(self, seed: int, index: int):
+        """(image, scene) for one dataset index; redraws scenes whose next stone is out of view."""
+        rng = np.random.default_rng([seed, index])
+        for attempt in range(100):
+            scene = self.draw(rng)
+            self.apply(scene)
+            if self._in_view(scene):
+                scene["redraws"] = attempt
+                return self.camera.render(self.data), scene
+        raise DatasetError(f"sample {index}: next stone out of view in 100 draws")
+
+
+# ---- generation ------------------------------------------------------------------------------
+def _render_shard(job):
+    out_dir, seed, shard, start, count = job
+    renderer = SceneRenderer()
+    images = np.zeros((count, renderer.params.camera.image_height, renderer.params.camera.image_width, 3), np.uint8)
+    scenes = []
+    for i in range(count):
+        images[i], scene = renderer.sample(seed, start + i)
+        scenes.append(scene)
+    np.save(out_dir / f"shard_{shard:04d}.npy", images)
+    meta = {"start": start, "count": count, "labels": [s["label"] for s in scenes],
+            "step_lengths": [s["step_length"] for s in scenes],
+            "camera_offsets": [s["camera_offset"] for s in scenes],
+            "redraws": int(sum(s["redraws"] for s in scenes)), "scenes": scenes}
+    (out_dir / f"shard_{shard:04d}.json").write_text(json.dumps(meta))
+    return shard, count, meta["redraws"]
+
+
+def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int = SHARD_SIZE,
+             splits: dict | None = None) -> dict:
+    from tqdm import tqdm
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    splits = splits or _scaled_splits(total)
+    jobs = [(out_dir, seed, k, start, min(shard_size, total - start))
+            for k, start in enumerate(range(0, total, shard_size))]
+    done = {}
+    started = time.perf_counter()
+    todo = [j for j in jobs if not _shard_complete(out_dir, j[2], j[4])]  # resume: keep finished shards
+    with mp.get_context("spawn").Pool(workers) as pool, tqdm(total=total, unit="img", desc="rendering") as bar:
+        bar.update(total - sum(j[4] for j in todo))
+        for shard, count, redraws in pool.imap_unordered(_render_shard, todo):
+            done[shard] = redraws
+            bar.update(count)
+    shards = []
+    redraw_total = 0
+    for _, _, k, start, count in jobs:
+        path = out_dir / f"shard_{k:04d}.npy"
+        meta = json.loads((out_dir / f"shard_{k:04d}.json").read_text())
+        redraw_total += meta["redraws"]
+        shards.append({"file": path.name, "start": start, "count": count, "bytes": path.stat().st_size,
+                       "sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
+    index = {"version": DATASET_VERSION, "seed": seed, "total": total, "splits": splits, "shards": shards,
+             "image_shape": [223, 149, 3], "out_of_view_redraws": redraw_total,
+             "randomization": dataclasses.asdict(Randomization()),
+             "generation_wall_time_s": time.perf_counter() - started, "workers": workers}
+    (out_dir / "index.json").write_text(json.dumps(index, indent=1))
+    return index
+
+
+def _scaled_splits(total: int) -> dict:
+    full = sum(SPLITS.values())
+    train = int(round(total * SPLITS["train"] / full))
+    val = int(round(total * SPLITS["val"] / full))
+    return {"train": train, "val": val, "test": total - train - val}
+
+
+def _shard_complete(out_dir: Path, shard: int, count: int) -> bool:
+    path, meta = out_dir / f"shard_{shard:04d}.npy", out_dir / f"shard_{shard:04d}.json"
+    if not (path.exists() and meta.exists()):
+        return False
+    try:
+        return np.load(path, mmap_mode="r").shape[0] == count
+    except (ValueError, OSError):
+        return False
+
+
+# ---- loading ---------------------------------------------------------------------------------
+class SODataset:
+    """Loads a generated dataset into RAM (uint8) and checks every shard against the index."""
+
+    def __init__(self, directory: Path):
+        self.directory = Path(directory)
+        index_path = self.directory / "index.json"
+        if not index_path.exists():
+            raise DatasetError(f"{index_path} not found: generate the dataset with `make dataset`")
+        self.index = json.loads(index_path.read_text())
+        images, labels, step_lengths, offsets = [], [], [], []
+        for shard in self.index["shards"]:
+            path = self.directory / shard["file"]
+            if not path.exists():
+                raise DatasetError(f"shard {path} is missing")
+            if path.stat().st_size != shard["bytes"]:
+                raise DatasetError(f"shard {path} is truncated: {path.stat().st_size} bytes, index says {shard['bytes']}")
+            try:
+                array = np.load(path)
+            except ValueError as error:
+                raise DatasetError(f"shard {path} is corrupt: {error}") from error
+            if array.shape[0] != shard["count"] or array.dtype != np.uint8:
+                raise DatasetError(f"shard {path} holds {array.shape} {array.dtype}, index says {shard['count']} uint8")
+            meta = json.loads(path.with_suffix(".json").read_text())
+            images.append(array)
+            labels += meta["labels"]
+            step_lengths += meta["step_lengths"]
+            offsets += meta["camera_offsets"]
+        self.images = np.concatenate(images)
+        self.labels = np.asarray(labels, dtype=np.float32)
+        self.step_lengths = np.asarray(step_lengths, dtype=np.float32)
+        self.camera_offsets = np.asarray(offsets, dtype=np.float32)
+        splits = self.index["splits"]
+        edges = np.cumsum([0, splits["train"], splits["val"], splits["test"]])
+        self.split_slices = {name: slice(int(edges[i]), int(edges[i + 1])) for i, name in enumerate(("train", "val", "test"))}
+
+    def split(self, name: str):
+        s = self.split_slices[name]
+        return self.images[s], self.labels[s]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("data/sod"))
+    parser.add_argument("--total", type=int, default=sum(SPLITS.values()))
+    parser.add_argument("--seed", type=int, default=2017)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--shard-size", type=int, default=SHARD_SIZE)
+    args = parser.parse_args(argv)
+    index = generate(args.out, args.total, args.seed, args.workers, args.shard_size)
+    size = sum(s["bytes"] for s in index["shards"])
+    print(json.dumps({"images": index["total"], "splits": index["splits"], "bytes": size,
+                      "wall_time_s": round(index["generation_wall_time_s"], 1),
+                      "out_of_view_redraws": index["out_of_view_redraws"], "dir": str(args.out)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""Step-length estimation from one torso-camera image (no rclpy).
+
+step_length = CNN(image) [camera -> next stone centre] + camera offset from the stance toe
+(forward kinematics from the joint encoders, computed by the caller).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, NetworkConfig, StepLengthCNN
+from atrias_perception.train import CM, bf16_is_fast, to_tensor
+
+WEIGHTS_DIR = Path(__file__).with_name("weights")
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "step_length_cnn.pt"
+WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
+
+
+class WeightsError(RuntimeError):
+    pass
+
+
+class ImageError(ValueError):
+    pass
+
+
+def save_weights(model: StepLengthCNN, path: Path, metadata: dict):
+    """Weights + the network config + metadata in one file, and the metadata as JSON beside it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save(model.state_dict(), buffer)
+    blob = buffer.getvalue()
+    payload = {"format": WEIGHTS_FORMAT, "network": dataclasses.asdict(model.config),
+               "input_shape": list(model.input_shape), "state_dict_sha256": hashlib.sha256(blob).hexdigest(),
+               "metadata": metadata}
+    torch.save({**payload, "state_dict": model.state_dict()}, path)
+    path.with_suffix(".json").write_text(json.dumps(payload, indent=1, default=str))
+
+
+def load_weights(path: Path = DEFAULT_WEIGHTS) -> tuple[StepLengthCNN, dict]:
+    path = Path(path)
+    if not path.exists():
+        raise WeightsError(f"weights file {path} not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for corrupt pickles/zips
+        raise WeightsError(f"weights file {path} is corrupt or not a torch file: {error}") from error
+    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
+        raise WeightsError(f"{path} is not an {WEIGHTS_FORMAT} weights file")
+    network = NetworkConfig(**{**payload["network"], "kernel": tuple(payload["network"]["kernel"])})
+    model = StepLengthCNN(network, *payload["input_shape"][1:])
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as error:
+        raise WeightsError(f"weights in {path} do not match the network they declare: {error}") from error
+    buffer = io.BytesIO()
+    torch.save(model.state_dict(), buffer)
+    model.eval()
+    return model, payload["metadata"]
+
+
+def check_image(image: np.ndarray) -> np.ndarray:
+    """Refuse anything but an RGB uint8 image of 223 x 149."""
+    if not isinstance(image, np.ndarray):
+        raise ImageError(f"image must be a NumPy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ImageError(f"image must be uint8, got {image.dtype}")
+    if image.shape != (IMAGE_HEIGHT, IMAGE_WIDTH, 3):
+        raise ImageError(f"image must be {IMAGE_HEIGHT} x {IMAGE_WIDTH} x 3 (rgb8), got {image.shape}")
+    return image
+
+
+@dataclasses.dataclass
+class Estimate:
+    camera_to_stone_m: float
+    camera_offset_m: float
+    step_length_m: float
+    uncertainty_m: float
+    latency_s: float
+    valid: bool
+    status: str
+
+
+class StepLengthEstimator:
+    def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None):
+        torch.set_num_threads(threads)
+        self.model, self.metadata = load_weights(weights)
+        self.model = self.model.to(memory_format=torch.channels_last)
+        self.bf16 = bf16_is_fast() if bf16 is None else bf16
+        # The baseline predicts no uncertainty: report its validation residual spread instead.
+        self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
+        self.warm_up()
+
+    def warm_up(self, n: int = 5):
+        blank = np.zeros((1, IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8)
+        for _ in range(n):
+            self._forward(blank)
+
+    def _forward(self, batch: np.ndarray):
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            return self.model(to_tensor(batch)).float().numpy()
+
+    def estimate(self, image: np.ndarray, camera_offset_m: float) -> Estimate:
+        start = time.perf_counter()
+        if not math.isfinite(camera_offset_m):
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera offset is not finite")
+        try:
+            check_image(image)
+        except ImageError as error:
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
+        out = self._forward(image[None])[0]
+        distance = float(out[0]) / CM
+        sigma = float(np.exp(0.5 * out[1])) / CM if out.shape[0] > 1 else self.default_sigma
+        latency = time.perf_counter() - start
+        if not math.isfinite(distance):
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite")
+        return Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, True, "ok")

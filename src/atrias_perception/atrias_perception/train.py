@@ -1,0 +1,196 @@
+"""Train the step-length CNN on the Synthetic Outdoor Dataset (`make train`).
+
+Paper settings: MSE loss, Adam with lr 1e-4 and a decay schedule, L2 (0.01) on the dense
+layers only, batch 50. Labels are in centimetres, the unit the paper reports and the scale its
+Keras L2 default (0.01) was used at. CPU speed-ups (measured in toolchain notes): channels_last
+and bfloat16 autocast. Checkpoints every epoch, `--resume` continues from the last one, fixed
+seed, a JSON-lines log, and at the end the weights with their metadata beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from atrias_perception.dataset import SODataset
+from atrias_perception.network import NetworkConfig, StepLengthCNN, count_parameters
+
+CM = 100.0
+
+
+def bf16_is_fast() -> bool:
+    """bfloat16 autocast only pays on CPUs with native bf16 (AVX512-BF16 / AMX); elsewhere it is
+    emulated and ~50x slower than fp32."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    epochs: int = 20
+    batch_size: int = 50
+    lr: float = 1e-4
+    lr_decay: float = 0.93  # per epoch (exponential)
+    l2_dense: float = 0.01
+    seed: int = 0
+    bf16: bool = dataclasses.field(default_factory=bf16_is_fast)
+    threads: int = 2
+    loss: str = "mse"  # or "gaussian_nll" for the uncertainty-predicting variant
+
+
+def to_tensor(images_uint8: np.ndarray) -> torch.Tensor:
+    """uint8 (N, H, W, 3) RGB -> float (N, 3, H, W) in [0, 1], channels_last memory."""
+    tensor = torch.from_numpy(np.ascontiguousarray(images_uint8)).permute(0, 3, 1, 2).float().div_(255.0)
+    return tensor.contiguous(memory_format=torch.channels_last)
+
+
+def predict(model: StepLengthCNN, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None):
+    """Predictions in metres (and sigma in metres when the model predicts uncertainty)."""
+    model.eval()
+    bf16 = bf16_is_fast() if bf16 is None else bf16
+    means, sigmas = [], []
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        for start in range(0, len(images), batch_size):
+            out = model(to_tensor(images[start:start + batch_size])).float()
+            means.append(out[:, 0].numpy() / CM)
+            if out.shape[1] > 1:
+                sigmas.append(np.exp(0.5 * out[:, 1].numpy()) / CM)
+    mean = np.concatenate(means)
+    return (mean, np.concatenate(sigmas)) if sigmas else (mean, None)
+
+
+def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
+    """The paper's Table II: mean |error|, std, % above 5 cm, max (cm)."""
+    err = np.abs(pred_m - true_m) * CM
+    return {"mean_cm": float(err.mean()), "std_cm": float(err.std()), "pct_above_5cm": float(100 * np.mean(err > 5)),
+            "max_cm": float(err.max()), "n": int(len(err))}
+
+
+def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: NetworkConfig, resume: bool,
+          weights_out: Path | None = None, limit: int | None = None) -> dict:
+    from tqdm import tqdm
+
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    data = SODataset(dataset_dir)
+    train_x, train_y = data.split("train")
+    val_x, val_y = data.split("val")
+    if limit:
+        train_x, train_y = train_x[:limit], train_y[:limit]
+    model = StepLengthCNN(network).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / "train_log.jsonl"
+    start_epoch = 0
+    best = {"val_max_cm": math.inf}
+    checkpoints = sorted(out_dir.glob("checkpoint_epoch_*.pt"))
+    if resume and checkpoints:
+        state = torch.load(checkpoints[-1], map_location="cpu", weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        rng = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        start_epoch, best = state["epoch"] + 1, state["best"]
+        print(f"resumed from {checkpoints[-1].name}")
+    elif not resume and log_path.exists():
+        log_path.unlink()
+    print(f"{count_parameters(model):,} trainable parameters; {len(train_x)} train / {len(val_x)} val images")
+    for epoch in range(start_epoch, config.epochs):
+        model.train()
+        order = rng.permutation(len(train_x))
+        started = time.perf_counter()
+        losses = []
+        bar = tqdm(range(0, len(order) - config.batch_size + 1, config.batch_size), desc=f"epoch {epoch + 1}/{config.epochs}",
+                   unit="batch", file=sys.stdout, mininterval=5)
+        for start in bar:
+            idx = np.sort(order[start:start + config.batch_size])
+            images = to_tensor(train_x[idx])
+            target = torch.from_numpy(train_y[idx] * CM)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+                out = model(images).float()
+            if config.loss == "gaussian_nll":
+                log_var = out[:, 1].clamp(-6, 8)
+                loss = 0.5 * (torch.exp(-log_var) * (out[:, 0] - target) ** 2 + log_var).mean()
+            else:
+                loss = torch.mean((out[:, 0] - target) ** 2)
+            reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
+            optimizer.zero_grad(set_to_none=True)
+            (loss + reg).backward()
+            optimizer.step()
+            losses.append(float(loss))
+            if len(losses) % 20 == 0:
+                bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+        scheduler.step()
+        pred, _ = predict(model, val_x, bf16=config.bf16)
+        val = error_table(pred, val_y)
+        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": optimizer.param_groups[0]["lr"],
+                  "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"],
+                  "epoch_time_s": time.perf_counter() - started,
+                  "images_per_s": len(order) / (time.perf_counter() - started)}
+        print(json.dumps(record), flush=True)
+        with open(log_path, "a", encoding="utf-8") as log:
+            log.write(json.dumps(record) + "\n")
+        if val["max_cm"] < best["val_max_cm"]:  # the paper tunes for the worst-case error
+            best = {"val_max_cm": val["max_cm"], "val_mean_cm": val["mean_cm"], "epoch": epoch + 1,
+                    "val_residual_std_m": float(np.std(pred - val_y))}
+            torch.save(model.state_dict(), out_dir / "best_model.pt")
+        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                    "epoch": epoch, "best": best, "rng": rng, "torch_rng": torch.get_rng_state()},
+                   out_dir / f"checkpoint_epoch_{epoch + 1:03d}.pt")
+        for old in sorted(out_dir.glob("checkpoint_epoch_*.pt"))[:-2]:
+            old.unlink()
+    if weights_out is not None:
+        export(out_dir / "best_model.pt", weights_out, network, config, data.index, best, dataset_dir)
+    return best
+
+
+def export(state_path: Path, weights_out: Path, network: NetworkConfig, config: TrainConfig, index: dict, best: dict,
+           dataset_dir: Path):
+    from atrias_perception.estimator import save_weights
+
+    model = StepLengthCNN(network)
+    model.load_state_dict(torch.load(state_path, map_location="cpu", weights_only=True))
+    save_weights(model, weights_out, {
+        "dataset_version": index["version"], "dataset_seed": index["seed"], "dataset_total": index["total"],
+        "dataset_dir": str(dataset_dir), "train_config": dataclasses.asdict(config), "best": best,
+        "command": " ".join(sys.argv),
+    })
+    print(f"wrote {weights_out}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--out", type=Path, default=Path("data/train/paper_cnn"))
+    parser.add_argument("--weights-out", type=Path, default=None)
+    parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--uncertainty", action="store_true", help="also predict a log-variance (Gaussian NLL)")
+    parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
+    args = parser.parse_args(argv)
+    config = TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads,
+                         loss="gaussian_nll" if args.uncertainty else "mse")
+    network = NetworkConfig(predict_uncertainty=args.uncertainty)
+    best = train(args.data, args.out, config, network, args.resume, args.weights_out, args.limit)
+    print(json.dumps(best))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

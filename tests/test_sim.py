@@ -1,0 +1,90 @@
+"""Terrain, MuJoCo world, camera and the blind closed loop."""
+
+import numpy as np
+import pytest
+
+from atrias_sim.terrain import Stone, TerrainConfig, TerrainError, from_stones, generate
+
+
+def test_terrain_is_seeded_and_within_the_paper_ranges():
+    a, b = generate(50, seed=3), generate(50, seed=3)
+    assert a.stones == b.stones
+    steps = a.step_lengths
+    assert np.all((steps >= 0.45) & (steps <= 0.85))
+    for i, stone in enumerate(a.stones):
+        assert 0.30 <= abs(stone.y) <= 0.35 and 0.10 <= stone.length <= 0.20 and 0.60 <= stone.width <= 0.90
+        assert stone.height == 0.15
+        assert stone.side == ("left" if i % 2 == 0 else "right")
+    assert generate(50, seed=4).stones != a.stones
+
+
+@pytest.mark.parametrize("config, message", [
+    (TerrainConfig(step_length_range=(0.8, 0.4)), "empty"),
+    (TerrainConfig(stone_length_range=(-0.1, 0.2)), "positive"),
+    (TerrainConfig(stone_height=0.0), "stone_height"),
+    (TerrainConfig(step_length_range=(0.05, 0.1)), "overlap"),
+])
+def test_invalid_terrain_parameters_are_refused(config, message):
+    with pytest.raises(TerrainError, match=message):
+        generate(5, 0, config)
+
+
+def test_overlapping_or_same_side_stones_are_refused():
+    left, right = 0.3, -0.3
+    with pytest.raises(TerrainError, match="same side"):
+        from_stones([Stone(0, left, 0.1, 0.7, 0.15), Stone(0.5, left, 0.1, 0.7, 0.15)])
+    with pytest.raises(TerrainError, match="overlap"):
+        from_stones([Stone(0, left, 0.2, 0.7, 0.15), Stone(0.05, right, 0.1, 0.7, 0.15),
+                     Stone(0.15, left, 0.2, 0.7, 0.15)])
+
+
+def test_missing_textures_name_the_setup_step(tmp_path):
+    from atrias_sim.textures import TextureSet, TexturesMissing
+
+    with pytest.raises(TexturesMissing, match="scripts/setup.sh"):
+        TextureSet(tmp_path)
+
+
+def test_torso_camera_renders_the_cropped_image():
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_sim.camera import TorsoCamera
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.textures import TextureSet
+
+    library = GaitLibrary.load()
+    sim = AtriasSimulator(generate(5, 0), textures=TextureSet())
+    sim.reset(*library.start_state(0.6, 0.6))
+    camera = TorsoCamera(sim.model, sim.robot.params.camera)
+    image = camera.render(sim.data)
+    camera.close()
+    assert image.shape == (223, 149, 3) and image.dtype == np.uint8
+    assert image.std() > 5  # a textured scene, not a blank frame
+
+
+def test_blind_walk_on_stones_places_every_foot():
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_sim.blind_walk import walk
+
+    log = walk(generate(14, seed=5), GaitLibrary.load(), steps=12)
+    assert log.fall is None, log.fall
+    assert len(log.impacts) == 12
+    assert all(impact.on_stone for impact in log.impacts)
+    summary = log.summary()
+    assert summary["fpe_max_m"] < 0.05
+    assert summary["slip_max_m"] < 0.02
+    # Stance legs alternate and every impact lands on its target stone.
+    assert [i.stance_leg for i in log.impacts[:4]] == ["right", "left", "right", "left"]
+    assert all(i.stone_index == i.target_stone_index for i in log.impacts)
+
+
+def test_a_foot_that_misses_the_stone_ends_the_walk():
+    """Perception that reports 25 cm too short a step makes the foot land before the stone."""
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_sim.blind_walk import walk
+
+    terrain = generate(8, seed=1)
+    log = walk(terrain, GaitLibrary.load(), steps=6, footstep_correction=False,
+               step_length_for=lambda sim, impact: sim.next_stone.x - impact.toe_position[0] - 0.25)
+    assert log.fall is not None
+    assert "missed stone" in log.fall.reason
+    assert not log.impacts[-1].on_stone
