@@ -56,12 +56,14 @@ def _check_finite(name: str, value: np.ndarray) -> np.ndarray:
 
 class IOLinearizingController:
     def __init__(self, library: GaitLibrary, model: PlanarAtriasModel | None = None,
-                 gains: ControllerGains | None = None, footstep_correction: bool = False):
+                 gains: ControllerGains | None = None, footstep_correction: bool = False,
+                 impact_blend: bool = True):
         self.model = model if model is not None else default_model()
         self.library = library
         self.gains = gains or ControllerGains()
         self.torque_limit = self.model.params.torque_limit
         self.footstep_correction = footstep_correction
+        self.impact_blend = impact_blend
         self._input_matrix = self.model.input_matrix5
         self._law = control_law(self.model)
         self._gait_vector = None
@@ -71,11 +73,18 @@ class IOLinearizingController:
         self.last_placement_error = 0.0
 
     # ---- gait switching at impact ---------------------------------------------------------
-    def start_step(self, previous_step_length: float, desired_step_length: float) -> Gait:
+    def start_step(self, previous_step_length: float, desired_step_length: float,
+                   q5: np.ndarray | None = None, dq5: np.ndarray | None = None) -> Gait:
         """Select the gait for the step that starts now.
 
         previous_step_length: the step just taken (the gait library's l0);
         desired_step_length: where the next foothold is (l1), before footstep correction.
+        q5, dq5: the post-impact state. When given, the gait's first two Bezier coefficients
+        (and theta_start) are reset so that y = 0 and dy = 0 right after the impact: the
+        interpolated gait rarely starts exactly where the last step ended, and the output
+        error would otherwise ask for a torque spike that saturates the motors and can lift the
+        stance foot. The end of the step (coefficients 2-5, theta_end) and with it the foot
+        placement are unchanged.
         """
         for name, value in (("previous step length", previous_step_length),
                             ("desired step length", desired_step_length)):
@@ -87,9 +96,25 @@ class IOLinearizingController:
         self.previous_commanded_step_length = self.commanded_step_length
         self.commanded_step_length = self.library.clamp(command)
         self.gait = self.library.gait(previous_step_length, self.commanded_step_length)
+        if q5 is not None and dq5 is not None and self.impact_blend:
+            self.gait = self._blend_into(self.gait, _check_finite("post-impact positions", q5),
+                                         _check_finite("post-impact velocities", dq5))
         self._gait_vector = np.concatenate([self.gait.alpha.ravel(order="F"),
                                             [self.gait.theta_start, self.gait.theta_end, self.gains.kp, self.gains.kd]])
         return self.gait
+
+    @staticmethod
+    def _blend_into(gait: Gait, q5: np.ndarray, dq5: np.ndarray) -> Gait:
+        theta0 = float(H_THETA @ q5)
+        span = gait.theta_end - theta0
+        theta_rate = float(H_THETA @ dq5)
+        if span * (gait.theta_end - gait.theta_start) <= 0 or abs(span) < 0.05 or theta_rate * span <= 0:
+            return gait  # the phase would not advance from here: keep the library gait
+        alpha = gait.alpha.copy()
+        degree = alpha.shape[1] - 1
+        alpha[:, 0] = H0 @ q5
+        alpha[:, 1] = alpha[:, 0] + (H0 @ dq5) * span / (degree * theta_rate)
+        return dataclasses.replace(gait, alpha=alpha, theta_start=theta0)
 
     def record_touchdown(self, actual_step_length: float):
         """Footstep-error feedback: remember how far the last step missed its command."""

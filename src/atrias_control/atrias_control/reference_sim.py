@@ -104,7 +104,7 @@ class ReferenceSimulator:
         steps: list[StepRecord] = []
         for index in range(len(stones) - 1):
             true_next = float(stones[index + 1] - stance_x)
-            controller.start_step(previous, perceive(index, true_next))
+            controller.start_step(previous, perceive(index, true_next), q, dq)
             t, max_u, max_u_raw, min_fz, max_ratio, saturated = 0.0, 0.0, 0.0, math.inf, 0.0, 0
             height, _, _ = self._swing_height(q, dq)
             touchdown = None

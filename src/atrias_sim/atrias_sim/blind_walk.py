@@ -44,9 +44,9 @@ class WalkLog:
 
 
 def walk(terrain, library: GaitLibrary, steps: int, footstep_correction: bool = True,
-         on_tick=None, step_length_for=None) -> WalkLog:
+         on_tick=None, step_length_for=None, sim: AtriasSimulator | None = None) -> WalkLog:
     """Walk `steps` steps. step_length_for(sim, impact) -> desired step length (default: truth)."""
-    sim = AtriasSimulator(terrain)
+    sim = sim or AtriasSimulator(terrain)
     controller = IOLinearizingController(library, footstep_correction=footstep_correction)
     stones = terrain.stones
     previous = stones[1].x - stones[0].x
@@ -79,7 +79,10 @@ def walk(terrain, library: GaitLibrary, steps: int, footstep_correction: bool = 
                 break
             truth = nxt.x - float(event.toe_position[0])
             desired = truth if step_length_for is None else step_length_for(sim, event)
-            controller.start_step(event.actual_step_length, desired)
+            # Blend the new gait into the state the rigid impact map predicts (the soft MuJoCo
+            # contact has not finished the velocity jump at the detection tick).
+            q_plus, dq_plus, _, _ = sim.robot.impact(event.pre_impact_q5, event.pre_impact_dq5)
+            controller.start_step(event.actual_step_length, desired, q_plus, dq_plus)
     wall = time.perf_counter() - started
     clamps = library.clamp_count
     library.clamp_count = 0
@@ -93,12 +96,22 @@ def main(argv=None) -> int:
     parser.add_argument("--low", type=float, default=0.45)
     parser.add_argument("--high", type=float, default=0.85)
     parser.add_argument("--no-footstep-correction", action="store_true")
+    parser.add_argument("--video", default=None, help="write the first seed's walk as MP4 + PNG strip here")
     args = parser.parse_args(argv)
     library = GaitLibrary.load()
     runs = []
     for seed in args.seeds:
         terrain = generate(args.steps + 2, seed, TerrainConfig(step_length_range=(args.low, args.high)))
-        log = walk(terrain, library, args.steps, footstep_correction=not args.no_footstep_correction)
+        recorder = None
+        sim = AtriasSimulator(terrain)
+        if args.video and seed == args.seeds[0]:
+            from atrias_sim.video import SideRecorder
+
+            recorder = SideRecorder(sim.model)
+        log = walk(terrain, library, args.steps, footstep_correction=not args.no_footstep_correction,
+                   on_tick=recorder, sim=sim)
+        if recorder is not None:
+            recorder.write(args.video, str(args.video).rsplit(".", 1)[0] + "_strip.png")
         summary = log.summary()
         summary["seed"] = seed
         runs.append(summary)

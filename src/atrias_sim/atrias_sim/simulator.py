@@ -40,6 +40,8 @@ class Impact:
     camera_position: np.ndarray
     stance_slip: float  # how far the previous stance toe slid during its stance [m]
     stance_penetration: float  # deepest penetration of that toe into its stone [m]
+    pre_impact_q5: np.ndarray  # pinned state just before touchdown, old stance leg first
+    pre_impact_dq5: np.ndarray
 
 
 @dataclasses.dataclass
@@ -174,6 +176,7 @@ class AtriasSimulator:
         stone_index = self._stone_geom.get(geom, -1)
         target = self.terrain.stones[self.target_stone]
         on_stone = stone_index >= 0 and self.terrain.stones[stone_index].contains_x(float(toe[0]))
+        q5_pre, dq5_pre = self.pinned_state()
         impact = Impact(
             step_index=self.step_index,
             time=self.time,
@@ -187,6 +190,8 @@ class AtriasSimulator:
             camera_position=self.camera_position(),
             stance_slip=self._slip,
             stance_penetration=self._penetration,
+            pre_impact_q5=q5_pre,
+            pre_impact_dq5=dq5_pre,
         )
         self.stance = swing
         self.step_index += 1

@@ -34,6 +34,6 @@
     <!-- Moved per image onto a 6 m dome around the current stone, pointing at it. -->
     <light name="dome" mode="fixed" pos="0 0 6" dir="0 0 -1" cutoff="70" exponent="1" diffuse="0.75 0.75 0.72"
            specular="0.1 0.1 0.1" castshadow="false"/>
-    <camera name="side" mode="trackcom" pos="0 -4 1.1" xyaxes="1 0 0 0 0 1"/>
+    <camera name="side" mode="trackcom" pos="0.3 -3.2 0.9" xyaxes="1 0 0 0 0.2 1"/>
   </worldbody>
 </mujoco>

@@ -7,6 +7,8 @@
       <joint axis="0 -1 0" damping="0"/>
       <geom contype="0" conaffinity="0" group="1" rgba="0.55 0.57 0.6 1"/>
       <site group="4" size="0.005"/>
+      <!-- The four-bar closure must not stretch: a soft loop soaks up the gait's energy. -->
+      <equality solref="0.001 1" solimp="0.99 0.999 0.0001"/>
       <default class="motor">
         <joint armature="1.75" range="1.39532925 4.88785606"/>
         <motor gear="50" ctrlrange="-7 7"/>
@@ -18,11 +20,11 @@
         <geom type="capsule" size="0.018" rgba="0.75 0.3 0.2 1"/>
       </default>
       <default class="left_foot">
-        <geom type="sphere" size="0.01" contype="2" conaffinity="0"
+        <geom type="sphere" size="0.003" contype="2" conaffinity="0"
               condim="3" rgba="0.1 0.1 0.1 1"/>
       </default>
       <default class="right_foot">
-        <geom type="sphere" size="0.01" contype="4" conaffinity="0"
+        <geom type="sphere" size="0.003" contype="4" conaffinity="0"
               condim="3" rgba="0.1 0.1 0.1 1"/>
       </default>
     </default>
@@ -96,8 +98,8 @@
   </worldbody>
 
   <equality>
-    <connect name="left_four_bar" site1="left_link3_tip" site2="left_link4_pin"/>
-    <connect name="right_four_bar" site1="right_link3_tip" site2="right_link4_pin"/>
+    <connect name="left_four_bar" class="atrias" site1="left_link3_tip" site2="left_link4_pin"/>
+    <connect name="right_four_bar" class="atrias" site1="right_link3_tip" site2="right_link4_pin"/>
   </equality>
 
   <actuator>
