@@ -78,13 +78,12 @@ def test_blind_walk_on_stones_places_every_foot():
 
 
 def test_a_foot_that_misses_the_stone_ends_the_walk():
-    """Perception that reports 25 cm too short a step makes the foot land before the stone."""
+    """Perception that reports 12 cm too short a step makes the foot land before the stone."""
     from atrias_control.gaits.library import GaitLibrary
     from atrias_sim.blind_walk import walk
 
     terrain = generate(8, seed=1)
     log = walk(terrain, GaitLibrary.load(), steps=6, footstep_correction=False,
-               step_length_for=lambda sim, impact: sim.next_stone.x - impact.toe_position[0] - 0.25)
+               step_length_for=lambda sim, impact: sim.next_stone.x - impact.toe_position[0] - 0.12)
     assert log.fall is not None
-    assert "missed stone" in log.fall.reason
-    assert not log.impacts[-1].on_stone
+    assert "missed stone 2" in log.fall.reason

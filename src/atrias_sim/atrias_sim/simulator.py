@@ -153,12 +153,18 @@ class AtriasSimulator:
             return Fall(t, self.step_index, f"hip height {hip_height:.2f} m above the stance foot")
         swing = other(self.stance)
         swing_geom = self._foot_geom[swing]
+        swing_toe = self.toe(swing)
+        target = self.terrain.stones[min(self.target_stone, len(self.terrain.stones) - 1)]
+        if float(swing_toe[2]) - FOOT_RADIUS < target.height - 0.03:
+            # All stone tops are level and the ground is lower: a swing foot this low has
+            # passed beside its stone.
+            return Fall(t, self.step_index, f"swing foot dropped below the stone tops at x = {swing_toe[0]:.3f} m: "
+                                            f"missed stone {self.target_stone} (centre {target.x:.3f} m)")
         for g1, g2 in self._contacts():
             if self._torso_geom in (g1, g2):
                 return Fall(t, self.step_index, "torso touched the terrain")
             if swing_geom not in (g1, g2):
                 continue
-            swing_toe = self.toe(swing)
             # Touchdown guard: the swing foot has passed the stance foot, and the step is not
             # just starting (the trailing foot may scuff at lift-off).
             if t - self._step_start_time < 0.15 or swing_toe[0] <= stance_toe[0]:
@@ -175,7 +181,9 @@ class AtriasSimulator:
         old_toe = self.toe(self.stance).copy()
         stone_index = self._stone_geom.get(geom, -1)
         target = self.terrain.stones[self.target_stone]
-        on_stone = stone_index >= 0 and self.terrain.stones[stone_index].contains_x(float(toe[0]))
+        # On the stone = touching a stone's top face (not its side, not the ground).
+        on_stone = (stone_index >= 0 and self.terrain.stones[stone_index].contains_x(float(toe[0]))
+                    and float(toe[2]) - FOOT_RADIUS > self.terrain.stones[stone_index].height - 0.01)
         q5_pre, dq5_pre = self.pinned_state()
         impact = Impact(
             step_index=self.step_index,
