@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk lint gaits eval-control bench-control
+.PHONY: setup test walk lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn
 
 setup:
 	@bash scripts/setup.sh
@@ -26,3 +26,25 @@ eval-control: setup
 
 bench-control: setup
 	@$(ENV) python bench/bench_controller.py
+
+# --- MuJoCo simulator (issue: simulator) -----------------------------------------------------
+eval-blind: setup
+	@$(ENV) python -m atrias_sim.blind_walk --steps 100 --seeds $(SEEDS) --video runs/blind/walk.mp4
+
+bench-sim: setup
+	@$(ENV) python bench/bench_sim.py
+
+# --- dataset and CNN (issue: perception) -----------------------------------------------------
+TUNE := GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736
+dataset: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod --workers 2
+
+train: setup
+	@$(ENV) $(TUNE) python -m atrias_perception.train --data data/sod --out data/train/paper_cnn --resume \
+	  --weights-out src/atrias_perception/atrias_perception/weights/step_length_cnn.pt
+
+eval-cnn: setup
+	@$(ENV) python -m atrias_perception.evaluate --data data/sod
+
+bench-cnn: setup
+	@$(ENV) python bench/bench_cnn.py

@@ -17,7 +17,7 @@ from atrias_control.reference_sim import ReferenceSimulator
 
 def stone_positions(steps: int, low: float, high: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.concatenate([[0.0], np.cumsum(rng.uniform(low, high, steps + 1))])
+    return np.concatenate([[0.0], np.cumsum(rng.uniform(low, high, steps))])
 
 
 def walk_report(library, low, high, steps, seed, footstep_correction):

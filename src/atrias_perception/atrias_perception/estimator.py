@@ -18,10 +18,11 @@ import numpy as np
 import torch
 
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, NetworkConfig, StepLengthCNN
-from atrias_perception.train import CM, bf16_is_fast, to_tensor
+from atrias_perception.train import CM, bf16_is_fast, downsample_images, to_tensor
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "step_length_cnn.pt"
+# The shipped model: the paper network trained on 112 x 75 (half-resolution) images; see README.
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
@@ -99,10 +100,11 @@ class StepLengthEstimator:
         self.bf16 = bf16_is_fast() if bf16 is None else bf16
         # The baseline predicts no uncertainty: report its validation residual spread instead.
         self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
+        self.downsample = int(self.metadata.get("downsample", 1))
         self.warm_up()
 
     def warm_up(self, n: int = 5):
-        blank = np.zeros((1, IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8)
+        blank = np.zeros((1, *self.model.input_shape[1:], 3), np.uint8)
         for _ in range(n):
             self._forward(blank)
 
@@ -118,7 +120,7 @@ class StepLengthEstimator:
             check_image(image)
         except ImageError as error:
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
-        out = self._forward(image[None])[0]
+        out = self._forward(downsample_images(image[None], self.downsample))[0]
         distance = float(out[0]) / CM
         sigma = float(np.exp(0.5 * out[1])) / CM if out.shape[0] > 1 else self.default_sigma
         latency = time.perf_counter() - start

@@ -47,6 +47,19 @@ class TrainConfig:
     bf16: bool = dataclasses.field(default_factory=bf16_is_fast)
     threads: int = 2
     loss: str = "mse"  # or "gaussian_nll" for the uncertainty-predicting variant
+    downsample: int = 1  # 2: train on 112 x 75 images (the same scenes, 4x fewer pixels)
+
+
+def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
+    """Area-average resize of uint8 (N, H, W, 3) images by an integer factor (what the estimator
+    applies to its input for a model trained this way)."""
+    if factor == 1:
+        return images
+    import cv2
+
+    h, w = images.shape[1:3]
+    size = ((w + factor - 1) // factor, (h + factor - 1) // factor)
+    return np.stack([cv2.resize(image, size, interpolation=cv2.INTER_AREA) for image in images])
 
 
 def to_tensor(images_uint8: np.ndarray) -> torch.Tensor:
@@ -89,7 +102,13 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: Networ
     val_x, val_y = data.split("val")
     if limit:
         train_x, train_y = train_x[:limit], train_y[:limit]
-    model = StepLengthCNN(network).to(memory_format=torch.channels_last)
+    train_x = downsample_images(train_x, config.downsample)
+    val_x = downsample_images(val_x, config.downsample)
+    model = StepLengthCNN(network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
+    with torch.no_grad():
+        # Start the output at the mean label: Adam moves each weight by ~lr per step, so at
+        # lr 1e-4 a zero-initialised bias would need ~5e5 steps to reach ~50 cm.
+        model.output.bias[0] = float(train_y.mean() * CM)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -148,26 +167,30 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: Networ
             best = {"val_max_cm": val["max_cm"], "val_mean_cm": val["mean_cm"], "epoch": epoch + 1,
                     "val_residual_std_m": float(np.std(pred - val_y))}
             torch.save(model.state_dict(), out_dir / "best_model.pt")
+            if weights_out is not None:
+                export(out_dir / "best_model.pt", weights_out, network, config, data.index, best, dataset_dir,
+                       train_x.shape[1:3])
         torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
                     "epoch": epoch, "best": best, "rng": rng, "torch_rng": torch.get_rng_state()},
                    out_dir / f"checkpoint_epoch_{epoch + 1:03d}.pt")
         for old in sorted(out_dir.glob("checkpoint_epoch_*.pt"))[:-2]:
             old.unlink()
     if weights_out is not None:
-        export(out_dir / "best_model.pt", weights_out, network, config, data.index, best, dataset_dir)
+        export(out_dir / "best_model.pt", weights_out, network, config, data.index, best, dataset_dir,
+               train_x.shape[1:3])
     return best
 
 
 def export(state_path: Path, weights_out: Path, network: NetworkConfig, config: TrainConfig, index: dict, best: dict,
-           dataset_dir: Path):
+           dataset_dir: Path, input_hw=(223, 149)):
     from atrias_perception.estimator import save_weights
 
-    model = StepLengthCNN(network)
+    model = StepLengthCNN(network, *input_hw)
     model.load_state_dict(torch.load(state_path, map_location="cpu", weights_only=True))
     save_weights(model, weights_out, {
         "dataset_version": index["version"], "dataset_seed": index["seed"], "dataset_total": index["total"],
         "dataset_dir": str(dataset_dir), "train_config": dataclasses.asdict(config), "best": best,
-        "command": " ".join(sys.argv),
+        "command": " ".join(sys.argv), "downsample": config.downsample,
     })
     print(f"wrote {weights_out}")
 
@@ -183,9 +206,10 @@ def main(argv=None) -> int:
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--uncertainty", action="store_true", help="also predict a log-variance (Gaussian NLL)")
     parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
+    parser.add_argument("--downsample", type=int, default=1, help="2: train at 112 x 75")
     args = parser.parse_args(argv)
     config = TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads,
-                         loss="gaussian_nll" if args.uncertainty else "mse")
+                         loss="gaussian_nll" if args.uncertainty else "mse", downsample=args.downsample)
     network = NetworkConfig(predict_uncertainty=args.uncertainty)
     best = train(args.data, args.out, config, network, args.resume, args.weights_out, args.limit)
     print(json.dumps(best))

@@ -1,0 +1,114 @@
+"""`make eval-cnn`: the paper's Table II on the 6,000 test images, and its figures
+(predicted vs true, error histogram, best-8 and worst-8 images annotated with the true (red) and
+predicted (blue) step lines and the foot placement point (yellow)). Last line: JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from atrias_perception.dataset import SODataset
+from atrias_perception.estimator import DEFAULT_WEIGHTS, load_weights
+from atrias_perception.train import downsample_images, error_table, predict
+
+
+def _project(point, camera_pos, pitch_down, fy, cx, cy):
+    """Pixel of a world point for the dataset camera (looking +x, pitched down, no roll)."""
+    d = np.asarray(point) - np.asarray(camera_pos)
+    # camera frame: x right (-y world), y up, looking along the pitched +x axis
+    c, s = math.cos(pitch_down), math.sin(pitch_down)
+    forward = d[0] * c - d[2] * s
+    up = d[0] * s + d[2] * c
+    right = -d[1]
+    if forward <= 1e-6:
+        return None
+    return cx + fy * right / forward, cy - fy * up / forward
+
+
+def annotate(image, scene, predicted_label, mount):
+    import cv2
+
+    from atrias_sim.camera import intrinsics
+
+    k = intrinsics(mount)
+    out = cv2.cvtColor(image, cv2.COLOR_RGB2BGR).copy()
+    cam = scene["camera"]
+    pitch = mount.pitch_down + scene["pitch_jitter"]
+    top = scene["stones"][2]["height"]
+    for x, colour in ((cam[0] + scene["label"], (0, 0, 255)), (cam[0] + predicted_label, (255, 0, 0))):
+        a = _project((x, cam[1] - 1.0, top), cam, pitch, k.fy, k.cx, k.cy)
+        b = _project((x, cam[1] + 1.0, top), cam, pitch, k.fy, k.cx, k.cy)
+        if a and b:
+            cv2.line(out, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), colour, 1)
+    foot = _project((cam[0] + predicted_label, scene["stones"][2]["y"], top), cam, pitch, k.fy, k.cx, k.cy)
+    if foot and 0 <= foot[0] < out.shape[1]:
+        cv2.circle(out, (int(foot[0]), int(foot[1])), 3, (0, 255, 255), -1)
+    return out
+
+
+def figures(out_dir: Path, pred, true, images, scenes, mount):
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    err_cm = (pred - true) * 100
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].scatter(true * 100, pred * 100, s=2, alpha=0.4)
+    lim = [min(true.min(), pred.min()) * 100, max(true.max(), pred.max()) * 100]
+    ax[0].plot(lim, lim, "k--", lw=1)
+    ax[0].set(xlabel="true camera-to-stone distance [cm]", ylabel="predicted [cm]", title="Predicted vs true")
+    ax[1].hist(err_cm, bins=80)
+    ax[1].set(xlabel="prediction error [cm]", ylabel="images", title="Prediction error histogram")
+    fig.tight_layout()
+    fig.savefig(out_dir / "pred_vs_true_and_histogram.png", dpi=120)
+    plt.close(fig)
+    order = np.argsort(np.abs(err_cm))
+    for name, picks in (("best8", order[:8]), ("worst8", order[-8:][::-1])):
+        tiles = []
+        for i in picks:
+            tile = annotate(images[i], scenes[i], float(pred[i]), mount)
+            cv2.putText(tile, f"{err_cm[i]:+.2f} cm", (3, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+            tiles.append(tile)
+        cv2.imwrite(str(out_dir / f"{name}.png"), np.hstack(tiles))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS)
+    parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
+    args = parser.parse_args(argv)
+    model, meta = load_weights(args.weights)
+    data = SODataset(args.data)
+    images, labels = data.split("test")
+    pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))))
+    table = error_table(pred, labels)
+    table["weights"] = str(args.weights)
+    table["paper"] = {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}
+    scenes = []
+    start = data.split_slices["test"].start
+    for shard in data.index["shards"]:
+        if shard["start"] + shard["count"] <= start:
+            continue
+        meta_shard = json.loads((args.data / shard["file"]).with_suffix(".json").read_text())
+        scenes += meta_shard["scenes"][max(0, start - shard["start"]):]
+    from atrias_control.robot.params import load_robot_params
+
+    figures(args.figures, pred, labels, images, scenes, load_robot_params().camera)
+    print(f"test set ({table['n']} images): mean |error| {table['mean_cm']:.3f} cm, std {table['std_cm']:.3f} cm, "
+          f"{table['pct_above_5cm']:.3f} % above 5 cm, max {table['max_cm']:.2f} cm "
+          f"(paper: 1.618, 1.32, 2.116 %, 10.38); figures in {args.figures}")
+    print(json.dumps(table))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
