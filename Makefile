@@ -22,7 +22,7 @@ gaits: setup
 	@$(ENV) python -m atrias_control.gaits.library build --grid $${GRID:-0.2,0.9}
 
 eval-control: setup
-	@$(ENV) python -m atrias_control.evaluate --steps 100 --seed 0
+	@$(ENV) python -m atrias_control.evaluate --steps 100
 
 bench-control: setup
 	@$(ENV) python bench/bench_controller.py
