@@ -1,24 +1,266 @@
 """The README's main command: walk ATRIAS on random stepping stones with vision in the loop.
 
-The node graph it starts (separate processes by default):
+Starts the node graph (separate processes by default, `--in-process` for one), walks N steps
+on a seeded random terrain, optionally records every topic to an MCAP bag, and writes a run
+folder: steps.csv, the paper's two plots (prediction error per step; foot placement error with
+perception vs without), summary.json. Exit code 0 only if the robot did not fall.
 
-  atrias_sim/simulator_node          --/joint_states, /clock, /camera/image_raw, /impact-->
-  atrias_perception/step_length_estimator  --/step_length_estimate-->
-  atrias_control/controller_node     --/joint_torque_command--> simulator
+  atrias_sim/simulator_node  --/clock /joint_states /camera/image_raw /atrias/impact /atrias/ground_truth-->
+  atrias_perception/step_length_estimator  --/atrias/step_length_estimate-->
+  atrias_control/controller_node  --/atrias/joint_torque_command--> simulator
 """
 
 from __future__ import annotations
 
+import argparse
+import csv
+import json
+import math
+import os
+import subprocess
 import sys
+import time
+from pathlib import Path
 
-GRAPH = __doc__
+import rclpy
+import rclpy.executors
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from atrias_msgs.msg import GroundTruthStep, ImpactEvent, StepLengthEstimate
+
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Monitor(Node):
+    """Collects the walk's per-step record from the graph's topics."""
+
+    def __init__(self):
+        super().__init__("atrias_walk_monitor")
+        self.impacts: dict[int, ImpactEvent] = {}
+        self.truths: dict[int, GroundTruthStep] = {}
+        self.estimates: dict[int, StepLengthEstimate] = {}
+        self.status = None
+        self.report = {}
+        self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), RELIABLE)
+        self.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: self.truths.__setitem__(m.step_index, m),
+                                 RELIABLE)
+        self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate",
+                                 lambda m: self.estimates.__setitem__(m.step_index, m), RELIABLE)
+        self.create_subscription(String, "/atrias/sim_status", self._on_status, QoSProfile(depth=10))
+        self.create_subscription(String, "/atrias/controller_report", self._on_report, QoSProfile(depth=10))
+
+    def _on_status(self, msg):
+        self.status = json.loads(msg.data)
+
+    def _on_report(self, msg):
+        self.report = json.loads(msg.data)
+
+    def rows(self):
+        rows = []
+        for step in sorted(self.impacts):
+            impact = self.impacts[step]
+            truth = self.truths.get(step)  # ground truth of the step that ended here
+            estimate = self.estimates.get(step)
+            true_length = truth.step_length_m if truth else math.nan
+            predicted = estimate.step_length_m if estimate and estimate.valid else math.nan
+            rows.append({
+                "step": step,
+                "true_step_length_m": true_length,
+                "predicted_step_length_m": predicted,
+                "prediction_error_m": predicted - true_length,
+                "estimate_valid": bool(estimate.valid) if estimate else False,
+                "inference_latency_s": estimate.inference_latency_s if estimate else math.nan,
+                "actual_step_length_m": impact.step_length_actual_m,
+                "foot_placement_error_m": impact.foot_placement_error_m,
+                "on_stone": bool(impact.on_stone),
+            })
+        return rows
+
+
+def _executable(package, name):
+    from atrias_bringup.cli import _find_executable
+
+    return _find_executable(package, name)
+
+
+def run_graph(args, mode: str, out_dir: Path) -> dict:
+    sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
+                  "wait_for_estimator": mode == "perception"}
+    ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
+    processes = []
+    bag = None
+    rclpy.init()
+    monitor = Monitor()
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(monitor)
+    started = time.monotonic()
+    try:
+        if args.record:
+            from atrias_bringup.bag import BagRecorder
+
+            bag_topics = ["/clock", "/joint_states", "/camera/image_raw", "/camera/camera_info", "/atrias/impact",
+                          "/atrias/ground_truth", "/atrias/step_length_estimate", "/atrias/joint_torque_command"]
+            types = {"/clock": "rosgraph_msgs/msg/Clock", "/joint_states": "sensor_msgs/msg/JointState",
+                     "/camera/image_raw": "sensor_msgs/msg/Image", "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
+                     "/atrias/impact": "atrias_msgs/msg/ImpactEvent", "/atrias/ground_truth": "atrias_msgs/msg/GroundTruthStep",
+                     "/atrias/step_length_estimate": "atrias_msgs/msg/StepLengthEstimate",
+                     "/atrias/joint_torque_command": "atrias_msgs/msg/JointTorqueCommand"}
+            bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=bag_topics,
+                              available=[(t, [types[t]]) for t in bag_topics])
+        if args.in_process:
+            from atrias_control.controller_node import ControllerNode
+            from atrias_perception.estimator_node import EstimatorNode
+            from atrias_sim.simulator_node import SimulatorNode
+
+            sim = SimulatorNode(**sim_params)
+            nodes = [ControllerNode(**ctl_params)]
+            if mode == "perception":
+                nodes.append(EstimatorNode())
+            for node in (sim, *nodes):
+                executor.add_node(node)
+            result = sim.run(executor)
+            for _ in range(20):
+                executor.spin_once(timeout_sec=0.01)
+            sim.camera.close()
+        else:
+            def ros_args(params):
+                return ["--ros-args", *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")]]
+
+            env = dict(os.environ)
+            processes.append(subprocess.Popen([_executable("atrias_control", "controller_node"),
+                                               *ros_args({**ctl_params, "use_sim_time": True})], env=env))
+            if mode == "perception":
+                processes.append(subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
+                                                   *ros_args({"use_sim_time": True})], env=env))
+            sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
+            processes.append(sim_process)
+            deadline = started + args.timeout
+            while monitor.status is None or monitor.status.get("state") == "running":
+                executor.spin_once(timeout_sec=0.1)
+                if sim_process.poll() is not None:
+                    for _ in range(20):
+                        executor.spin_once(timeout_sec=0.05)
+                    break
+                if time.monotonic() > deadline:
+                    monitor.status = {"state": "aborted", "reason": f"walk exceeded {args.timeout} s"}
+                    break
+                if args.progress and monitor.impacts:
+                    sys.stderr.write(f"\r[{mode}] step {max(monitor.impacts) + 1}/{args.steps}")
+            result = monitor.status or {"state": "aborted", "reason": "simulator exited without a status"}
+        wall = time.monotonic() - started
+    finally:
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            try:
+                process.wait(5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        if bag is not None:
+            bag.close()
+        rows = monitor.rows()
+        report = dict(monitor.report)
+        executor.shutdown()
+        rclpy.try_shutdown()
+    if args.progress:
+        sys.stderr.write("\n")
+    return {"mode": mode, "result": result, "rows": rows, "controller": report, "wall_time_s": wall}
+
+
+def _stats(values):
+    values = [v for v in values if math.isfinite(v)]
+    if not values:
+        return {"mean": math.nan, "std": math.nan, "max": math.nan}
+    import numpy as np
+
+    a = np.abs(np.array(values))
+    return {"mean": float(a.mean()), "std": float(a.std()), "max": float(a.max())}
+
+
+def write_outputs(out_dir: Path, runs: dict, args) -> dict:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = {"seed": args.seed, "steps_requested": args.steps, "range_m": [args.low, args.high]}
+    for mode, run in runs.items():
+        rows = run["rows"]
+        with open(out_dir / f"steps_{mode}.csv", "w", newline="", encoding="utf-8") as stream:
+            writer = csv.DictWriter(stream, fieldnames=list(rows[0]) if rows else ["step"])
+            writer.writeheader()
+            writer.writerows(rows)
+        fell = run["result"].get("state") != "finished"
+        summary[mode] = {
+            "steps": len(rows), "fell": fell, "state": run["result"].get("state"), "reason": run["result"].get("reason", ""),
+            "prediction_error_m": _stats([r["prediction_error_m"] for r in rows]),
+            "foot_placement_error_m": _stats([r["foot_placement_error_m"] for r in rows]),
+            "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"]) if mode == "perception" else 0,
+            "controller": run["controller"], "wall_time_s": run["wall_time_s"],
+            "real_time_factor": (run["result"].get("sim_time_s", math.nan) / run["wall_time_s"]) if run["wall_time_s"] else math.nan,
+        }
+    try:
+        _plots(out_dir, runs)
+    except Exception as error:  # plots are a convenience; the CSV and JSON are the record
+        summary["plot_error"] = str(error)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _plots(out_dir: Path, runs: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if "perception" in runs:
+        rows = runs["perception"]["rows"]
+        fig, ax = plt.subplots(figsize=(8, 3))
+        ax.plot([r["step"] for r in rows], [100 * r["prediction_error_m"] for r in rows], ".-")
+        ax.axhline(5, color="r", lw=0.5)
+        ax.axhline(-5, color="r", lw=0.5)
+        ax.set(xlabel="step", ylabel="prediction error [cm]", title="Prediction error (predicted - true step length)")
+        fig.tight_layout()
+        fig.savefig(out_dir / "prediction_error.png", dpi=120)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3))
+    for mode, label in (("truth", "WOP (without perception)"), ("perception", "SOD (with perception)")):
+        if mode in runs:
+            rows = runs[mode]["rows"]
+            ax.plot([r["step"] for r in rows], [100 * r["foot_placement_error_m"] for r in rows], ".-", label=label)
+    ax.set(xlabel="step", ylabel="foot placement error [cm]", title="Foot placement error (contact - stone centre)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "foot_placement_error.png", dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
-    print(GRAPH)
-    print("not built yet: the simulator, estimator and controller nodes are still being written "
-          "(issues 4-6); `make eval-control` walks the rigid reference model already.", file=sys.stderr)
-    return 2
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--low", type=float, default=0.45)
+    parser.add_argument("--high", type=float, default=0.85)
+    parser.add_argument("--mode", choices=["perception", "truth", "both"], default="both",
+                        help="both: vision in the loop, then the same terrain with the true step lengths")
+    parser.add_argument("--in-process", action="store_true", help="all nodes in this process")
+    parser.add_argument("--record", action="store_true", help="record all topics to MCAP bags in the run folder")
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--estimate-timeout", type=float, default=2.0)
+    parser.add_argument("--timeout", type=float, default=1800.0, help="abort a walk after this many wall seconds")
+    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    args = parser.parse_args(argv)
+    out_dir = args.out or Path("runs") / f"walk_seed{args.seed}"
+    modes = ["perception", "truth"] if args.mode == "both" else [args.mode]
+    runs = {mode: run_graph(args, mode, out_dir) for mode in modes}
+    summary = write_outputs(out_dir, runs, args)
+    for mode in modes:
+        s = summary[mode]
+        print(f"{mode}: {s['steps']} steps, {'FELL: ' + s['reason'] if s['fell'] else 'no fall'}; "
+              f"|prediction error| mean {100 * s['prediction_error_m']['mean']:.2f} cm max {100 * s['prediction_error_m']['max']:.2f} cm; "
+              f"|foot placement error| mean {100 * s['foot_placement_error_m']['mean']:.2f} cm "
+              f"max {100 * s['foot_placement_error_m']['max']:.2f} cm")
+    print(f"run folder: {out_dir}")
+    print(json.dumps(summary))
+    return 0 if not any(summary[m]["fell"] for m in modes) else 1
 
 
 if __name__ == "__main__":

@@ -193,6 +193,19 @@ class PlanarAtriasModel:
             hip=CompiledFunction(self.hip),
         )
 
+    def camera_position(self, q7: np.ndarray) -> np.ndarray:
+        """Torso camera optical centre (x, z) from the floating coordinates (forward kinematics)."""
+        cam = self.params.camera
+        pitch = float(q7[2])
+        # Torso frame: "up" along e(pitch) = [-sin, cos], "forward" along [cos, sin].
+        return np.array([q7[0] + cam.forward * np.cos(pitch) - cam.up * np.sin(pitch),
+                         q7[1] + cam.forward * np.sin(pitch) + cam.up * np.cos(pitch)])
+
+    def camera_offset(self, q7: np.ndarray) -> np.ndarray:
+        """Camera minus stance toe (x, z) [m]: what the estimator adds to the CNN's distance."""
+        stance_toe = np.asarray(self.toes7(q7)[0]).ravel()
+        return self.camera_position(q7) - stance_toe
+
     def impact(self, q5: np.ndarray, dq5: np.ndarray):
         """Rigid, inelastic, non-slipping touchdown of the swing toe, then leg relabelling.
 
