@@ -195,7 +195,8 @@ def write_outputs(out_dir: Path, runs: dict, args) -> dict:
             "foot_placement_error_m": _stats([r["foot_placement_error_m"] for r in rows]),
             "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"]) if mode == "perception" else 0,
             "controller": run["controller"], "wall_time_s": run["wall_time_s"],
-            "real_time_factor": (run["result"].get("sim_time_s", math.nan) / run["wall_time_s"]) if run["wall_time_s"] else math.nan,
+            "real_time_factor": (run["result"].get("sim_time_s", math.nan) / run["wall_time_s"]
+                                 if run["wall_time_s"] else math.nan),
         }
     try:
         _plots(out_dir, runs)
@@ -255,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     for mode in modes:
         s = summary[mode]
         print(f"{mode}: {s['steps']} steps, {'FELL: ' + s['reason'] if s['fell'] else 'no fall'}; "
-              f"|prediction error| mean {100 * s['prediction_error_m']['mean']:.2f} cm max {100 * s['prediction_error_m']['max']:.2f} cm; "
+              f"|prediction error| mean {100 * s['prediction_error_m']['mean']:.2f} cm "
+              f"max {100 * s['prediction_error_m']['max']:.2f} cm; "
               f"|foot placement error| mean {100 * s['foot_placement_error_m']['mean']:.2f} cm "
               f"max {100 * s['foot_placement_error_m']['max']:.2f} cm")
     print(f"run folder: {out_dir}")

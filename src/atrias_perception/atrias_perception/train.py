@@ -202,13 +202,15 @@ def main(argv=None) -> int:
     parser.add_argument("--weights-out", type=Path, default=None)
     parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lr", type=float, default=TrainConfig.lr)
+    parser.add_argument("--lr-decay", type=float, default=TrainConfig.lr_decay)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--uncertainty", action="store_true", help="also predict a log-variance (Gaussian NLL)")
     parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
     parser.add_argument("--downsample", type=int, default=1, help="2: train at 112 x 75")
     args = parser.parse_args(argv)
-    config = TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads,
+    config = TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads, lr=args.lr, lr_decay=args.lr_decay,
                          loss="gaussian_nll" if args.uncertainty else "mse", downsample=args.downsample)
     network = NetworkConfig(predict_uncertainty=args.uncertainty)
     best = train(args.data, args.out, config, network, args.resume, args.weights_out, args.limit)

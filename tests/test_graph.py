@@ -1,0 +1,191 @@
+"""The ROS 2 node graph: real nodes spun in-process over real DDS (no mocks)."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Image, JointState
+
+from atrias_msgs.msg import GroundTruthStep, JointTorqueCommand, StepLengthEstimate
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def spin_until(executor, predicate, timeout_s=20.0):
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    return predicate()
+
+
+@pytest.fixture
+def graph(rclpy_context):
+    rclpy = rclpy_context
+    executor = SingleThreadedExecutor()
+    nodes = []
+
+    def add(node):
+        nodes.append(node)
+        executor.add_node(node)
+        return node
+
+    helper = add(rclpy.create_node("test_graph_helper"))
+    yield executor, add, helper
+    executor.shutdown()
+    for node in nodes:
+        node.destroy_node()
+
+
+def start_state_joint_message(stance="left"):
+    """A JointState of the robot standing on the 0.6 m orbit's start (left stance)."""
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_control.robot.model import default_model
+
+    q5, dq5 = GaitLibrary.load().start_state(0.6, 0.6)
+    q7, dq7 = (np.asarray(v).ravel() for v in default_model().lift(q5, dq5))
+    msg = JointState(name=["base_x", "base_z", "base_pitch", "left_motor_a", "left_motor_b", "right_motor_a",
+                           "right_motor_b"], position=q7.tolist(), velocity=dq7.tolist())
+    msg.header.stamp.sec = 0
+    return msg, q5, dq5
+
+
+def rendered_image():
+    from atrias_perception.dataset import SceneRenderer
+
+    image, scene = SceneRenderer().sample(seed=99, index=0)
+    return image, scene
+
+
+def image_message(array, encoding="rgb8"):
+    msg = Image(height=array.shape[0], width=array.shape[1], encoding=encoding, step=array.shape[1] * 3,
+                data=array.tobytes())
+    return msg
+
+
+def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
+    from atrias_control.controller import IOLinearizingController
+    from atrias_control.controller_node import ControllerNode
+    from atrias_control.gaits.library import GaitLibrary
+
+    executor, add, helper = graph
+    add(ControllerNode(mode="truth"))
+    commands = []
+    helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
+    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    pub_truth = helper.create_publisher(GroundTruthStep, "/atrias/ground_truth", RELIABLE)
+    assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_truth.get_subscription_count() > 0)
+    pub_truth.publish(GroundTruthStep(step_index=0, step_length_m=0.6))
+    spin_until(executor, lambda: False, timeout_s=0.3)
+    msg, q5, dq5 = start_state_joint_message()
+    pub_state.publish(msg)
+    assert spin_until(executor, lambda: commands)
+    reference = IOLinearizingController(GaitLibrary.load(), footstep_correction=True)
+    reference.start_step(0.6, 0.6)
+    expected = reference.compute(q5, dq5).torque  # stance = left: [left a, left b, right a, right b]
+    assert commands[0].tick == 0
+    assert list(commands[0].joint_names) == ["left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
+    assert np.allclose(commands[0].motor_torque, expected, atol=1e-9)
+
+
+def test_controller_falls_back_when_the_estimate_is_invalid(graph):
+    from atrias_control.controller_node import ControllerNode
+
+    executor, add, helper = graph
+    controller = add(ControllerNode(mode="perception", estimate_timeout_s=5.0))
+    commands = []
+    helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
+    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    pub_est = helper.create_publisher(StepLengthEstimate, "/atrias/step_length_estimate", RELIABLE)
+    assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_est.get_subscription_count() > 0)
+    msg, _, _ = start_state_joint_message()
+    pub_state.publish(msg)
+    spin_until(executor, lambda: False, timeout_s=0.5)
+    assert not commands, "the controller must hold the first command until the step length is known"
+    pub_est.publish(StepLengthEstimate(step_index=0, valid=False, step_length_m=math.nan, status="test: bad image"))
+    assert spin_until(executor, lambda: commands)
+    assert controller.counters["fallbacks"] == 1 and controller.counters["invalid_estimates"] == 1
+    assert all(math.isfinite(u) for u in commands[0].motor_torque)
+
+
+def test_controller_falls_back_when_no_estimate_comes(graph):
+    from atrias_control.controller_node import ControllerNode
+
+    executor, add, helper = graph
+    controller = add(ControllerNode(mode="perception", estimate_timeout_s=0.3))
+    commands = []
+    helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
+    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0)
+    pub_state.publish(start_state_joint_message()[0])
+    assert spin_until(executor, lambda: commands, timeout_s=5)
+    assert controller.counters["late_estimates"] == 1 and controller.counters["fallbacks"] == 1
+
+
+def test_estimator_answers_a_published_image(graph):
+    from atrias_perception.estimator_node import EstimatorNode
+
+    executor, add, helper = graph
+    add(EstimatorNode())
+    estimates = []
+    helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
+    pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0 and pub_state.get_subscription_count() > 0)
+    state, _, _ = start_state_joint_message()
+    pub_state.publish(state)
+    spin_until(executor, lambda: False, timeout_s=0.3)
+    image, _ = rendered_image()
+    msg = image_message(image)
+    msg.header.stamp = state.header.stamp
+    pub_image.publish(msg)
+    assert spin_until(executor, lambda: estimates)
+    est = estimates[0]
+    assert est.valid and est.status == "ok" and est.step_index == 0
+    assert est.step_length_m == pytest.approx(est.camera_to_stone_m + est.camera_offset_m)
+    from atrias_control.robot.model import default_model
+
+    expected_offset = default_model().camera_offset(np.asarray(state.position))[0]
+    assert est.camera_offset_m == pytest.approx(expected_offset)
+    assert est.inference_latency_s > 0
+
+
+@pytest.mark.parametrize("make_bad", [
+    lambda image: image_message(image, encoding="bgr8"),
+    lambda image: image_message(image[:100]),
+    lambda image: Image(height=223, width=149, encoding="rgb8", step=447, data=b""),
+])
+def test_estimator_flags_bad_images_invalid(graph, make_bad):
+    from atrias_perception.estimator_node import EstimatorNode
+
+    executor, add, helper = graph
+    add(EstimatorNode())
+    estimates = []
+    helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
+    pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0)
+    image = np.zeros((223, 149, 3), np.uint8)
+    pub_image.publish(make_bad(image))
+    assert spin_until(executor, lambda: estimates)
+    assert not estimates[0].valid and math.isnan(estimates[0].step_length_m) and estimates[0].status
+
+
+def test_truth_mode_walk_through_the_graph(graph):
+    from atrias_control.controller_node import ControllerNode
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    impacts = []
+    from atrias_msgs.msg import ImpactEvent
+
+    helper.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
+    sim = add(SimulatorNode(steps=4, seed=3, wait_for_estimator=False))
+    add(ControllerNode(mode="truth"))
+    result = sim.run(executor)
+    sim.camera.close()
+    spin_until(executor, lambda: len(impacts) >= 4, timeout_s=2)
+    assert result["state"] == "finished", result
+    assert len(impacts) == 4 and all(i.on_stone for i in impacts)
+    assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
