@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn
+.PHONY: setup test walk bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn
 
 setup:
 	@bash scripts/setup.sh
@@ -15,7 +15,10 @@ lint: setup
 	@$(ENV) ruff check src tests bench
 
 walk: setup
-	@$(ENV) python -m atrias_bringup.walk
+	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seed $${SEED:-0}
+
+bench-graph: setup
+	@$(ENV) python bench/bench_graph.py
 
 # --- robot model, gait library, controller (issue: control) -------------------------------
 gaits: setup

@@ -89,3 +89,27 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
     shard.write_bytes(shard.read_bytes()[:-5000])
     with pytest.raises(DatasetError, match="truncated"):
         SODataset(copy)
+
+
+def test_shipped_weights_load_and_beat_a_constant_guess_on_freshly_rendered_images():
+    """The committed model on 32 scenes rendered now (seed not used for training)."""
+    from atrias_perception.dataset import SceneRenderer
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+
+    estimator = StepLengthEstimator(DEFAULT_WEIGHTS)
+    assert estimator.metadata["dataset_version"] == "sod-1"
+    renderer = SceneRenderer()
+    truth, predicted = [], []
+    for index in range(32):
+        image, scene = renderer.sample(seed=4242, index=index)
+        estimate = estimator.estimate(image, camera_offset_m=scene["camera_offset"][0])
+        assert estimate.valid
+        assert estimate.step_length_m == pytest.approx(estimate.camera_to_stone_m + scene["camera_offset"][0])
+        truth.append(scene["label"])
+        predicted.append(estimate.camera_to_stone_m)
+    truth, predicted = np.array(truth), np.array(predicted)
+    model_error = np.mean(np.abs(predicted - truth))
+    constant_error = np.mean(np.abs(truth - truth.mean()))
+    # Trained weights, not a random or constant network. The paper-level target (mean 1.6 cm)
+    # is reported by `make eval-cnn`, not asserted here.
+    assert model_error < 0.8 * constant_error, (model_error, constant_error)

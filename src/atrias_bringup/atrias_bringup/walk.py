@@ -25,7 +25,8 @@ from pathlib import Path
 import rclpy
 import rclpy.executors
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from atrias_msgs.msg import GroundTruthStep, ImpactEvent, StepLengthEstimate
@@ -46,10 +47,23 @@ class Monitor(Node):
         self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), RELIABLE)
         self.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: self.truths.__setitem__(m.step_index, m),
                                  RELIABLE)
-        self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate",
-                                 lambda m: self.estimates.__setitem__(m.step_index, m), RELIABLE)
+        self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", self._on_estimate, RELIABLE)
         self.create_subscription(String, "/atrias/sim_status", self._on_status, QoSProfile(depth=10))
+        # Wall-clock receipt of each image and of its estimate: the graph's image -> estimate latency.
+        self.image_seen: dict[tuple[int, int], float] = {}
+        self.estimate_seen: dict[tuple[int, int], float] = {}
+        self.create_subscription(Image, "/camera/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_subscription(String, "/atrias/controller_report", self._on_report, QoSProfile(depth=10))
+
+    def _on_image(self, msg):
+        self.image_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
+
+    def _on_estimate(self, msg):
+        self.estimates[msg.step_index] = msg
+        self.estimate_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
+
+    def latencies(self):
+        return [self.estimate_seen[k] - self.image_seen[k] for k in self.estimate_seen if k in self.image_seen]
 
     def _on_status(self, msg):
         self.status = json.loads(msg.data)
@@ -162,11 +176,13 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
             bag.close()
         rows = monitor.rows()
         report = dict(monitor.report)
+        latencies = monitor.latencies()
         executor.shutdown()
         rclpy.try_shutdown()
     if args.progress:
         sys.stderr.write("\n")
-    return {"mode": mode, "result": result, "rows": rows, "controller": report, "wall_time_s": wall}
+    return {"mode": mode, "result": result, "rows": rows, "controller": report, "wall_time_s": wall,
+            "image_to_estimate_latency_s": latencies}
 
 
 def _stats(values):
@@ -195,6 +211,7 @@ def write_outputs(out_dir: Path, runs: dict, args) -> dict:
             "foot_placement_error_m": _stats([r["foot_placement_error_m"] for r in rows]),
             "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"]) if mode == "perception" else 0,
             "controller": run["controller"], "wall_time_s": run["wall_time_s"],
+            "image_to_estimate_latency_ms": _stats([1e3 * v for v in run["image_to_estimate_latency_s"]]),
             "real_time_factor": (run["result"].get("sim_time_s", math.nan) / run["wall_time_s"]
                                  if run["wall_time_s"] else math.nan),
         }

@@ -9,6 +9,7 @@ invalid, never a number.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import numpy as np
 import rclpy
@@ -53,7 +54,7 @@ class EstimatorNode(Node):
         self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]))
         self.model = default_model()
         self.stance = p["initial_stance_leg"]
-        self.states: dict[tuple[int, int], JointState] = {}
+        self.states: OrderedDict[tuple[int, int], JointState] = OrderedDict()
         self.step_of_stamp: dict[tuple[int, int], int] = {}
         self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, RELIABLE)
         self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
@@ -67,8 +68,7 @@ class EstimatorNode(Node):
     def _on_joint_state(self, msg: JointState):
         self.states[self._key(msg.header.stamp)] = msg
         if len(self.states) > 50:  # only the latest few ticks are ever needed
-            for key in sorted(self.states)[:-50]:
-                del self.states[key]
+            self.states.popitem(last=False)
 
     def _on_impact(self, msg: ImpactEvent):
         self.stance = "left" if msg.stance_leg == ImpactEvent.LEFT else "right"
@@ -78,7 +78,7 @@ class EstimatorNode(Node):
     def camera_offset(self, stamp) -> float:
         state = self.states.get(self._key(stamp))
         if state is None and self.states:
-            state = self.states[max(self.states)]  # the impact tick's state comes one tick later
+            state = next(reversed(self.states.values()))  # the impact tick's state may still be in flight
         if state is None:
             return math.nan
         q = np.asarray(state.position)

@@ -23,6 +23,8 @@
   </default>
 
   <asset>
+    <!-- Sky for the side view only: the torso camera's top edge stays 30 deg below the horizon. -->
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.62 0.72 0.86" rgb2="0.25 0.3 0.38" width="256" height="256"/>
     <texture name="ground_grid" type="2d" builtin="checker" rgb1="0.35 0.42 0.3" rgb2="0.3 0.36 0.26" width="256" height="256"/>
     <material name="ground_default" texture="ground_grid" texrepeat="8 8"/>
     <material name="stone_default" rgba="0.55 0.55 0.52 1"/>
@@ -34,6 +36,6 @@
     <!-- Moved per image onto a 6 m dome around the current stone, pointing at it. -->
     <light name="dome" mode="fixed" pos="0 0 6" dir="0 0 -1" cutoff="70" exponent="1" diffuse="0.75 0.75 0.72"
            specular="0.1 0.1 0.1" castshadow="false"/>
-    <camera name="side" mode="trackcom" pos="0.3 -3.2 0.9" xyaxes="1 0 0 0 0.2 1"/>
+    <camera name="side" mode="trackcom" pos="0.3 -3.0 0.5" xyaxes="1 0 0 0 0.3 1"/>
   </worldbody>
 </mujoco>
