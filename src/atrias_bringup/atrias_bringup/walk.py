@@ -25,7 +25,7 @@ from pathlib import Path
 import rclpy
 import rclpy.executors
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
@@ -47,7 +47,9 @@ class Monitor(Node):
         self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), RELIABLE)
         self.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: self.truths.__setitem__(m.step_index, m),
                                  RELIABLE)
-        self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", self._on_estimate, RELIABLE)
+        self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", self._on_estimate,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_subscription(String, "/atrias/sim_status", self._on_status, QoSProfile(depth=10))
         # Wall-clock receipt of each image and of its estimate: the graph's image -> estimate latency.
         self.image_seen: dict[tuple[int, int], float] = {}
@@ -101,7 +103,9 @@ def _executable(package, name):
 
 def run_graph(args, mode: str, out_dir: Path) -> dict:
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
-                  "wait_for_estimator": mode == "perception"}
+                  "wait_for_estimator": mode == "perception",
+                  # controller + this monitor (+ the estimator): nobody misses step 0
+                  "wait_for_impact_subscribers": 3 if mode == "perception" else 2}
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
     processes = []
     bag = None
@@ -162,6 +166,9 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
                     break
                 if args.progress and monitor.impacts:
                     sys.stderr.write(f"\r[{mode}] step {max(monitor.impacts) + 1}/{args.steps}")
+            drain = time.monotonic() + 0.5  # the last impact may arrive after the final status
+            while time.monotonic() < drain:
+                executor.spin_once(timeout_sec=0.05)
             result = monitor.status or {"state": "aborted", "reason": "simulator exited without a status"}
         wall = time.monotonic() - started
     finally:

@@ -16,6 +16,7 @@ import time
 import numpy as np
 import rclpy
 import rclpy.executors
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -65,7 +66,9 @@ class ControllerNode(Node):
         self.create_subscription(StepLengthEstimate, TOPIC_ESTIMATE, self._on_estimate, RELIABLE)
         self.create_subscription(GroundTruthStep, TOPIC_GROUND_TRUTH, self._on_truth, RELIABLE)
         self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_state, RELIABLE)
-        self.create_timer(0.05, self._check_timeout)  # wall-clock watchdog for a missing estimate
+        # Watchdog for a missing estimate, on the wall clock: with use_sim_time a sim-time timer
+        # would never fire while the lockstep simulator waits for us.
+        self.create_timer(0.05, self._check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.pending_impact: ImpactEvent | None = None
         self.pending_state: JointState | None = None
         self.pending_since = 0.0

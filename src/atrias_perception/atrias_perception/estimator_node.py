@@ -14,7 +14,7 @@ from collections import OrderedDict
 import numpy as np
 import rclpy
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 
 from atrias_control.robot.model import default_model
@@ -27,6 +27,8 @@ TOPIC_JOINT_STATES = "/joint_states"
 TOPIC_IMPACT = "/atrias/impact"
 TOPIC_ESTIMATE = "/atrias/step_length_estimate"
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Late joiners (a recorder, the walk monitor) still get the first estimates.
+ESTIMATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
     "threads": 1,
@@ -56,7 +58,7 @@ class EstimatorNode(Node):
         self.stance = p["initial_stance_leg"]
         self.states: OrderedDict[tuple[int, int], JointState] = OrderedDict()
         self.step_of_stamp: dict[tuple[int, int], int] = {}
-        self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, RELIABLE)
+        self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, ESTIMATE_QOS)
         self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
         self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_state, RELIABLE)
         self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)

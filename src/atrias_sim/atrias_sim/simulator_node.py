@@ -47,6 +47,7 @@ PARAMETERS = {
     "real_time_factor": 1.0,  # free-running mode only
     "initial_stance_leg": "left",
     "wait_for_estimator": True,  # start only once an estimator subscribes to the image
+    "wait_for_impact_subscribers": 1,  # e.g. controller + estimator + a recorder/monitor
     "startup_timeout_s": 30.0,
 }
 JOINT_NAMES = ["base_x", "base_z", "base_pitch", "left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
@@ -145,10 +146,16 @@ class SimulatorNode(Node):
     def _wait_for_graph(self, executor) -> bool:
         deadline = time.monotonic() + float(self.p["startup_timeout_s"])
         while time.monotonic() < deadline and rclpy.ok():
-            ready = self.pub_joints.get_subscription_count() > 0 and self.pub_truth.get_subscription_count() > 0
+            ready = (self.pub_joints.get_subscription_count() > 0 and self.pub_truth.get_subscription_count() > 0
+                     and self.pub_impact.get_subscription_count() >= int(self.p["wait_for_impact_subscribers"]))
             if self.p["wait_for_estimator"]:
                 ready = ready and self.pub_image.get_subscription_count() > 0
             if ready:
+                # Matched on our side does not mean matched on theirs yet: a best-effort first
+                # image sent now could be lost. Give discovery a moment to settle.
+                settle = time.monotonic() + 1.0
+                while time.monotonic() < settle:
+                    executor.spin_once(timeout_sec=0.05)
                 return True
             executor.spin_once(timeout_sec=0.05)
         return False
