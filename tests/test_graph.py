@@ -189,3 +189,46 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert result["state"] == "finished", result
     assert len(impacts) == 4 and all(i.on_stone for i in impacts)
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
+
+
+def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
+    """Separate processes: the estimator dies after the first impact; the controller falls back
+    (counted) and the simulator still finishes the walk."""
+    import json
+    import os
+    import signal
+    import subprocess
+
+    from std_msgs.msg import String
+
+    from atrias_bringup.cli import _find_executable
+    from atrias_msgs.msg import ImpactEvent
+
+    rclpy = rclpy_context
+    node = rclpy.create_node("test_kill_monitor")
+    impacts, reports, status = [], [], []
+    node.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
+    node.create_subscription(String, "/atrias/controller_report", lambda m: reports.append(json.loads(m.data)), 10)
+    node.create_subscription(String, "/atrias/sim_status", lambda m: status.append(json.loads(m.data)), 10)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    env = dict(os.environ)
+    estimator = subprocess.Popen([_find_executable("atrias_perception", "step_length_estimator")], env=env)
+    controller = subprocess.Popen([_find_executable("atrias_control", "controller_node"), "--ros-args",
+                                   "-p", "estimate_timeout_s:=0.5"], env=env)
+    sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=4",
+                            "-p", "wait_for_impact_subscribers:=3"], env=env)
+    try:
+        assert spin_until(executor, lambda: impacts, timeout_s=120), "no first impact"
+        estimator.send_signal(signal.SIGKILL)
+        assert spin_until(executor, lambda: status, timeout_s=120), "the walk hung after the estimator died"
+        assert sim.wait(30) == 0
+        assert status[-1]["state"] in ("finished", "fell")
+        assert spin_until(executor, lambda: reports and reports[-1]["late_estimates"] >= 1, timeout_s=5)
+    finally:
+        for process in (sim, controller, estimator):
+            if process.poll() is None:
+                process.kill()
+            process.wait(10)
+        executor.shutdown()
+        node.destroy_node()
