@@ -17,6 +17,7 @@ import numpy as np
 import rclpy
 import rclpy.executors
 from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -197,8 +198,8 @@ def main(args=None):
     node = ControllerNode()
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C, or the walk entrypoint terminating its child processes
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -13,6 +13,7 @@ from collections import OrderedDict
 
 import numpy as np
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
@@ -122,8 +123,8 @@ def main(args=None):
     node = EstimatorNode()
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C, or the walk entrypoint terminating its child processes
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -13,6 +13,7 @@ import rclpy
 import rclpy.executors
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
@@ -243,8 +244,8 @@ def main(args=None):
     try:
         result = node.run(executor)
         node.get_logger().info(json.dumps(result))
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C, or the walk entrypoint terminating its child processes
     finally:
         node.camera.close()
         node.destroy_node()
