@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn
+.PHONY: setup test walk bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -51,3 +51,6 @@ eval-cnn: setup
 
 bench-cnn: setup
 	@$(ENV) python bench/bench_cnn.py
+
+hparam-study: setup
+	@$(ENV) $(TUNE) python -m atrias_perception.hparam_study --data data/sod

@@ -44,7 +44,10 @@ class StepLengthCNN(nn.Module):
                 layers.append(nn.Dropout2d(config.dropout))
         self.features = nn.Sequential(*layers)
         with torch.no_grad():
-            flat = self.features(torch.zeros(1, 3, in_height, in_width)).numel()
+            try:
+                flat = self.features(torch.zeros(1, 3, in_height, in_width)).numel()
+            except RuntimeError as error:
+                raise ValueError(f"a {in_height} x {in_width} input is too small for {config}: {error}") from error
         head: list[nn.Module] = [nn.Flatten(), nn.Linear(flat, config.dense), nn.ReLU(inplace=True)]
         if config.dropout > 0:
             head.append(nn.Dropout(config.dropout))
