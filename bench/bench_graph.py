@@ -22,7 +22,8 @@ def main(argv=None):
         sim_time = run["result"].get("sim_time_s", float("nan"))
         lat = sorted(run["image_to_estimate_latency_s"])
         key = "one_process" if in_process else "separate_processes"
-        results[key] = {"real_time_factor": round(sim_time / run["wall_time_s"], 3), "sim_time_s": round(sim_time, 2),
+        results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
+                        "sim_time_s": round(sim_time, 2),
                         "steps": len(run["rows"]), "state": run["result"].get("state"),
                         "image_to_estimate_ms_median": round(1e3 * lat[len(lat) // 2], 2) if lat else None,
                         "image_to_estimate_ms_max": round(1e3 * lat[-1], 2) if lat else None}

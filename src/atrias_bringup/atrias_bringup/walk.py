@@ -219,8 +219,7 @@ def write_outputs(out_dir: Path, runs: dict, args) -> dict:
             "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"]) if mode == "perception" else 0,
             "controller": run["controller"], "wall_time_s": run["wall_time_s"],
             "image_to_estimate_latency_ms": _stats([1e3 * v for v in run["image_to_estimate_latency_s"]]),
-            "real_time_factor": (run["result"].get("sim_time_s", math.nan) / run["wall_time_s"]
-                                 if run["wall_time_s"] else math.nan),
+            "real_time_factor": run["result"].get("real_time_factor", math.nan),  # stepping loop only
         }
     try:
         _plots(out_dir, runs)

@@ -130,7 +130,10 @@ class SimulatorNode(Node):
                                impact.step_index + 1)
 
     def _finish(self, state: str, reason: str = ""):
-        self.result = {"state": state, "steps": self.sim.step_index, "reason": reason, "sim_time_s": self.sim.time}
+        loop_wall = time.monotonic() - self._loop_started if hasattr(self, "_loop_started") else float("nan")
+        self.result = {"state": state, "steps": self.sim.step_index, "reason": reason, "sim_time_s": self.sim.time,
+                       "loop_wall_time_s": loop_wall,
+                       "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan")}
         self.pub_status.publish(String(data=json.dumps(self.result)))
         if reason:
             self.get_logger().warning(f"{state}: {reason}")
@@ -192,6 +195,7 @@ class SimulatorNode(Node):
         if not self._wait_for_graph(executor):
             self._finish("aborted", "controller/estimator did not subscribe in time")
             return self.result
+        self._loop_started = time.monotonic()  # the real-time factor excludes start-up
         self._publish_state()  # tick 0's state first, so the estimator has it for the image
         self._publish_first_view()
         lockstep = bool(self.p["lockstep"])
