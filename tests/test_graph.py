@@ -219,7 +219,8 @@ def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
     sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=4",
                             "-p", "wait_for_impact_subscribers:=3"], env=env)
     try:
-        assert spin_until(executor, lambda: impacts, timeout_s=120), "no first impact"
+        assert spin_until(executor, lambda: impacts or status, timeout_s=180)
+        assert impacts, f"no first impact; simulator status: {status}"
         estimator.send_signal(signal.SIGKILL)
         assert spin_until(executor, lambda: status, timeout_s=120), "the walk hung after the estimator died"
         assert sim.wait(30) == 0

@@ -49,7 +49,7 @@ PARAMETERS = {
     "initial_stance_leg": "left",
     "wait_for_estimator": True,  # start only once an estimator subscribes to the image
     "wait_for_impact_subscribers": 1,  # e.g. controller + estimator + a recorder/monitor
-    "startup_timeout_s": 30.0,
+    "startup_timeout_s": 120.0,
 }
 JOINT_NAMES = ["base_x", "base_z", "base_pitch", "left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
 MOTOR_NAMES = JOINT_NAMES[3:]
