@@ -59,6 +59,7 @@ class EstimatorNode(Node):
         self.stance = p["initial_stance_leg"]
         self.states: OrderedDict[tuple[int, int], JointState] = OrderedDict()
         self.step_of_stamp: dict[tuple[int, int], int] = {}
+        self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, ESTIMATE_QOS)
         self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
         self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_state, RELIABLE)
@@ -91,7 +92,7 @@ class EstimatorNode(Node):
         return float(self.model.camera_offset(q7)[0])
 
     def _on_image(self, msg: Image):
-        step_index = self.step_of_stamp.pop(self._key(msg.header.stamp), getattr(self, "last_impact_step", 0))
+        step_index = self.step_of_stamp.pop(self._key(msg.header.stamp), self.last_impact_step)
         offset = self.camera_offset(msg.header.stamp)
         try:
             image = image_to_array(msg)
