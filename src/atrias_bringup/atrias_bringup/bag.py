@@ -27,7 +27,7 @@ def project_typestore():
 
 
 class BagRecorder:
-    def __init__(self, node, output: str | os.PathLike, topics=None, available=None):
+    def __init__(self, node, output: str | os.PathLike, topics=None, available=None, best_effort_topics=()):
         from atrias_bringup.cli import message_class
 
         self._node = node
@@ -36,6 +36,8 @@ class BagRecorder:
         self.writer = Writer(Path(output), version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.message_count = 0
+        # Topics known to be published best-effort (sensor data) even if no publisher exists yet.
+        self._best_effort = set(best_effort_topics)
         self._connections = {}
         self._subscriptions = []
         available = dict((name, types[0]) for name, types in (available or node.get_topic_names_and_types()))
@@ -58,7 +60,8 @@ class BagRecorder:
         connection = self.writer.add_connection(topic, type_name, typestore=self.typestore)
         self._connections[topic] = connection
         infos = self._node.get_publishers_info_by_topic(topic)
-        best_effort = any(info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for info in infos)
+        best_effort = topic in self._best_effort or any(
+            info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for info in infos)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE)
 
         def on_message(data: bytes, connection=connection):

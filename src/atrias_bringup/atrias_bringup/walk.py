@@ -126,7 +126,8 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
                      "/atrias/step_length_estimate": "atrias_msgs/msg/StepLengthEstimate",
                      "/atrias/joint_torque_command": "atrias_msgs/msg/JointTorqueCommand"}
             bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=bag_topics,
-                              available=[(t, [types[t]]) for t in bag_topics])
+                              available=[(t, [types[t]]) for t in bag_topics],
+                              best_effort_topics=("/camera/image_raw", "/camera/camera_info"))
         if args.in_process:
             from atrias_control.controller_node import ControllerNode
             from atrias_perception.estimator_node import EstimatorNode
