@@ -65,16 +65,23 @@ def image_message(array, encoding="rgb8"):
     return msg
 
 
-def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
-    from atrias_control.controller import IOLinearizingController
+def controller_under_test(graph, **params):
+    """A ControllerNode in the graph, a recorder of its commands and a joint-state publisher."""
     from atrias_control.controller_node import ControllerNode
-    from atrias_control.gaits.library import GaitLibrary
 
     executor, add, helper = graph
-    add(ControllerNode(mode="truth"))
+    controller = add(ControllerNode(**params))
     commands = []
     helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
     pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    return executor, helper, controller, commands, pub_state
+
+
+def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
+    from atrias_control.controller import IOLinearizingController
+    from atrias_control.gaits.library import GaitLibrary
+
+    executor, helper, _, commands, pub_state = controller_under_test(graph, mode="truth")
     pub_truth = helper.create_publisher(GroundTruthStep, "/atrias/ground_truth", RELIABLE)
     assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_truth.get_subscription_count() > 0)
     pub_truth.publish(GroundTruthStep(step_index=0, step_length_m=0.6))
@@ -91,13 +98,8 @@ def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
 
 
 def test_controller_falls_back_when_the_estimate_is_invalid(graph):
-    from atrias_control.controller_node import ControllerNode
-
-    executor, add, helper = graph
-    controller = add(ControllerNode(mode="perception", estimate_timeout_s=5.0))
-    commands = []
-    helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
-    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    executor, helper, controller, commands, pub_state = controller_under_test(
+        graph, mode="perception", estimate_timeout_s=5.0)
     pub_est = helper.create_publisher(StepLengthEstimate, "/atrias/step_length_estimate", RELIABLE)
     assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_est.get_subscription_count() > 0)
     msg, _, _ = start_state_joint_message()
@@ -111,13 +113,8 @@ def test_controller_falls_back_when_the_estimate_is_invalid(graph):
 
 
 def test_controller_falls_back_when_no_estimate_comes(graph):
-    from atrias_control.controller_node import ControllerNode
-
-    executor, add, helper = graph
-    controller = add(ControllerNode(mode="perception", estimate_timeout_s=0.3))
-    commands = []
-    helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
-    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    executor, _, controller, commands, pub_state = controller_under_test(
+        graph, mode="perception", estimate_timeout_s=0.3)
     assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0)
     pub_state.publish(start_state_joint_message()[0])
     assert spin_until(executor, lambda: commands, timeout_s=5)
