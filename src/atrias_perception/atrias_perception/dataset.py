@@ -8,7 +8,8 @@ wide, 0.15 m high); the camera at an offset from the stance foot drawn from
 +-2 deg torso pitch jitter); a light on a 6 m dome facing the stance stone; a random
 (background, stone) texture pair. Label: next stone centre minus camera, along +x [m].
 
-Scenes whose next stone centre falls outside the cropped image are redrawn (and counted).
+Scenes whose next stone is not wholly inside the cropped image (near and far edge of its top
+face) are redrawn (and counted).
 Samples are seeded one by one (seed, index), so any worker renders any sample identically.
 
 Storage: `shard_XXXX.npy` (uint8, N x 223 x 149 x 3) + `shard_XXXX.json` (labels and scene
@@ -36,10 +37,11 @@ from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_st
 from atrias_sim.textures import TextureSet, apply_pair
 from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model
 
-DATASET_VERSION = "sod-1"
+DATASET_VERSION = "sod-2"  # sod-2: whole next stone in view (sod-1: its centre only)
 SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
 MAX_STONES = 7  # stance stone, one behind, up to five ahead
 SHARD_SIZE = 1000
+IN_VIEW_MARGIN_PX = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,21 +117,28 @@ class SceneRenderer:
         }
 
     def _in_view(self, scene) -> bool:
-        # Project the next stone's top centre with the pinhole model of the cropped image.
+        # The whole top face of the next stone (near and far edge) must lie inside the cropped
+        # image: with an edge cut off, its centre (the label) is ambiguous by up to half the
+        # stone length (5-10 cm). While walking the next stone is >= 0.3 m ahead of the camera
+        # and always whole in view, so this removes no case the robot meets.
         cam_id = self.model.camera(DATASET_CAMERA).id
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         rot = self.data.cam_xmat[cam_id].reshape(3, 3)
         nxt = scene["stones"][2]
-        # The stone is wide: test where it crosses the camera's vertical plane.
-        point = np.array([nxt["x"], self.data.cam_xpos[cam_id][1], nxt["height"]])
-        local = rot.T @ (point - self.data.cam_xpos[cam_id])
-        if local[2] >= 0:  # behind the camera (MuJoCo cameras look along -z)
-            return False
         k = self.camera.intrinsics
-        u = k.cx + k.fx * local[0] / -local[2]
-        v = k.cy - k.fy * local[1] / -local[2]
-        return 0 <= u < k.width and 0 <= v < k.height
+        for x in (nxt["x"] - nxt["length"] / 2, nxt["x"] + nxt["length"] / 2):
+            # The stone is wide: test where its edges cross the camera's vertical plane.
+            point = np.array([x, self.data.cam_xpos[cam_id][1], nxt["height"]])
+            local = rot.T @ (point - self.data.cam_xpos[cam_id])
+            if local[2] >= 0:  # behind the camera (MuJoCo cameras look along -z)
+                return False
+            u = k.cx + k.fx * local[0] / -local[2]
+            v = k.cy - k.fy * local[1] / -local[2]
+            if not (IN_VIEW_MARGIN_PX <= u < k.width - IN_VIEW_MARGIN_PX
+                    and IN_VIEW_MARGIN_PX <= v < k.height - IN_VIEW_MARGIN_PX):
+                return False
+        return True
 
     def apply(self, scene):
         m = self.model
