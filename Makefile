@@ -42,9 +42,11 @@ TUNE := GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719
 dataset: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod --workers 2
 
+# ARCH=coord (the shipped estimator) or ARCH=paper (the paper's network, the baseline)
+ARCH ?= coord
 train: setup
-	@$(ENV) $(TUNE) python -m atrias_perception.train --data data/sod --out data/train/paper_cnn --resume \
-	  --weights-out src/atrias_perception/atrias_perception/weights/step_length_cnn.pt
+	@$(ENV) $(TUNE) python -m atrias_perception.train --architecture $(ARCH) --data data/sod --out data/train/$(ARCH) --resume \
+	  --weights-out src/atrias_perception/atrias_perception/weights/$(ARCH)_cnn_112x75.pt
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

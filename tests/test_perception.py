@@ -7,13 +7,43 @@ import pytest
 import torch
 
 from atrias_perception.estimator import ImageError, WeightsError, check_image, load_weights, save_weights
-from atrias_perception.network import NetworkConfig, StepLengthCNN, count_parameters
+from atrias_perception.network import (
+    CoordNetConfig,
+    CoordStepLengthCNN,
+    NetworkConfig,
+    StepLengthCNN,
+    build_network,
+    count_parameters,
+)
 
 
 def test_the_paper_network_has_its_parameter_count():
     assert count_parameters(StepLengthCNN()) == 2_493_569
     out = StepLengthCNN().eval()(torch.zeros(2, 3, 223, 149))
     assert out.shape == (2, 1)
+
+
+def test_the_coordinate_network_predicts_distance_and_log_variance():
+    model = CoordStepLengthCNN(CoordNetConfig(), 112, 75).eval()
+    assert model(torch.rand(2, 3, 112, 75)).shape == (2, 2)
+    assert count_parameters(model) == count_parameters(build_network("coord", {}, 112, 75))
+    with pytest.raises(ValueError, match="unknown architecture"):
+        build_network("resnet", {}, 112, 75)
+    with pytest.raises(ValueError, match="too small"):
+        CoordStepLengthCNN(CoordNetConfig(), 8, 8)
+
+
+def test_mse_plus_nll_leaves_the_mean_gradient_to_the_mse():
+    from atrias_perception.train import loss_terms
+
+    out = torch.tensor([[50.0, 2.0], [30.0, -1.0]], requires_grad=True)
+    target = torch.tensor([52.0, 29.0])
+    loss_terms(out, target, "mse+nll").backward()
+    mse_grad = 2 * (out.detach()[:, 0] - target) / 2
+    assert torch.allclose(out.grad[:, 0], mse_grad)
+    assert torch.all(out.grad[:, 1] != 0)  # the variance head does learn
+    with pytest.raises(ValueError, match="unknown loss"):
+        loss_terms(out, target, "huber")
 
 
 @pytest.mark.parametrize("image, message", [
@@ -28,15 +58,22 @@ def test_wrong_images_are_refused(image, message):
         check_image(image)
 
 
-def test_weights_round_trip_and_corrupt_or_mismatched_files_fail(tmp_path):
-    model = StepLengthCNN(NetworkConfig(blocks=3))
+@pytest.mark.parametrize("model", [StepLengthCNN(NetworkConfig(blocks=3)), CoordStepLengthCNN(CoordNetConfig(), 112, 75)],
+                         ids=["paper", "coord"])
+def test_weights_round_trip(model, tmp_path):
     path = tmp_path / "w.pt"
     save_weights(model, path, {"note": "test"})
     loaded, meta = load_weights(path)
-    assert meta["note"] == "test"
-    x = torch.rand(1, 3, 223, 149)
+    assert meta["note"] == "test" and type(loaded) is type(model)
+    x = torch.rand(2, *model.input_shape)
     assert torch.allclose(loaded(x), model.eval()(x))
     assert json.loads(path.with_suffix(".json").read_text())["format"]
+
+
+def test_corrupt_or_mismatched_weights_files_fail(tmp_path):
+    model = StepLengthCNN(NetworkConfig(blocks=3))
+    path = tmp_path / "w.pt"
+    save_weights(model, path, {"note": "test"})
 
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(path.read_bytes()[:1000])
@@ -50,6 +87,10 @@ def test_weights_round_trip_and_corrupt_or_mismatched_files_fail(tmp_path):
         load_weights(tmp_path / "mismatch.pt")
     with pytest.raises(WeightsError, match="not found"):
         load_weights(tmp_path / "absent.pt")
+    payload["network"]["filters"], payload["architecture"] = 32, "transformer"
+    torch.save(payload, tmp_path / "unknown.pt")
+    with pytest.raises(WeightsError, match="cannot build"):
+        load_weights(tmp_path / "unknown.pt")
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +119,21 @@ def test_dataset_labels_and_images(small_dataset):
     assert np.array_equal(image, data.images[3])
 
 
+def test_a_next_stone_cut_by_the_image_edge_is_redrawn():
+    from atrias_perception.dataset import SceneRenderer
+
+    renderer = SceneRenderer()
+    scene = renderer.draw(np.random.default_rng(1))
+    camera_x = scene["camera"][0]
+    nxt = scene["stones"][2]
+    nxt["x"], nxt["length"] = camera_x + 0.5, 0.15  # well ahead: whole in view
+    renderer.apply(scene)
+    assert renderer._in_view(scene)
+    nxt["x"] = camera_x + 0.02  # centre nearly under the camera: its near edge is out of view
+    renderer.apply(scene)
+    assert not renderer._in_view(scene)
+
+
 def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
     import shutil
 
@@ -91,15 +147,22 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
         SODataset(copy)
 
 
-def test_shipped_weights_load_and_beat_a_constant_guess_on_freshly_rendered_images():
-    """The committed model on 32 scenes rendered now (seed not used for training)."""
-    from atrias_perception.dataset import SceneRenderer
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+# Mean |error| bound on 32 freshly rendered scenes, per shipped model (the full test-set numbers
+# come from `make eval-cnn`); each bound is ~1.5x what the model measured, so a regression or a
+# wrong file fails, and a constant guess (~20 cm) is far outside.
+SHIPPED = {"coord_cnn_112x75": 0.03, "paper_cnn_112x75": 0.12}
 
-    estimator = StepLengthEstimator(DEFAULT_WEIGHTS)
-    assert estimator.metadata["dataset_version"] == "sod-1"
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
+    """The committed models on 32 scenes rendered now (seed not used for training)."""
+    from atrias_perception.dataset import SceneRenderer
+    from atrias_perception.estimator import WEIGHTS_DIR, StepLengthEstimator
+
+    estimator = StepLengthEstimator(WEIGHTS_DIR / f"{name}.pt")
+    assert estimator.metadata["dataset_version"].startswith("sod-")
     renderer = SceneRenderer()
-    truth, predicted = [], []
+    truth, predicted, sigma = [], [], []
     for index in range(32):
         image, scene = renderer.sample(seed=4242, index=index)
         estimate = estimator.estimate(image, camera_offset_m=scene["camera_offset"][0])
@@ -107,9 +170,8 @@ def test_shipped_weights_load_and_beat_a_constant_guess_on_freshly_rendered_imag
         assert estimate.step_length_m == pytest.approx(estimate.camera_to_stone_m + scene["camera_offset"][0])
         truth.append(scene["label"])
         predicted.append(estimate.camera_to_stone_m)
+        sigma.append(estimate.uncertainty_m)
     truth, predicted = np.array(truth), np.array(predicted)
     model_error = np.mean(np.abs(predicted - truth))
-    constant_error = np.mean(np.abs(truth - truth.mean()))
-    # Trained weights, not a random or constant network. The paper-level target (mean 1.6 cm)
-    # is reported by `make eval-cnn`, not asserted here.
-    assert model_error < 0.8 * constant_error, (model_error, constant_error)
+    assert model_error < SHIPPED[name], (model_error, np.mean(np.abs(truth - truth.mean())))
+    assert np.all(np.isfinite(sigma)) and np.all(np.array(sigma) > 0)

@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, NetworkConfig, StepLengthCNN
+from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, architecture_of, build_network
 from atrias_perception.train import CM, bf16_is_fast, downsample_images, to_tensor
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
-# The shipped model: the paper network trained on 112 x 75 (half-resolution) images; see README.
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
+# The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN); the paper's
+# network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
+BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
@@ -34,21 +36,21 @@ class ImageError(ValueError):
     pass
 
 
-def save_weights(model: StepLengthCNN, path: Path, metadata: dict):
+def save_weights(model: torch.nn.Module, path: Path, metadata: dict):
     """Weights + the network config + metadata in one file, and the metadata as JSON beside it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     torch.save(model.state_dict(), buffer)
     blob = buffer.getvalue()
-    payload = {"format": WEIGHTS_FORMAT, "network": dataclasses.asdict(model.config),
+    payload = {"format": WEIGHTS_FORMAT, "architecture": architecture_of(model), "network": dataclasses.asdict(model.config),
                "input_shape": list(model.input_shape), "state_dict_sha256": hashlib.sha256(blob).hexdigest(),
                "metadata": metadata}
     torch.save({**payload, "state_dict": model.state_dict()}, path)
     path.with_suffix(".json").write_text(json.dumps(payload, indent=1, default=str))
 
 
-def load_weights(path: Path = DEFAULT_WEIGHTS) -> tuple[StepLengthCNN, dict]:
+def load_weights(path: Path = DEFAULT_WEIGHTS) -> tuple[torch.nn.Module, dict]:
     path = Path(path)
     if not path.exists():
         raise WeightsError(f"weights file {path} not found")
@@ -58,14 +60,15 @@ def load_weights(path: Path = DEFAULT_WEIGHTS) -> tuple[StepLengthCNN, dict]:
         raise WeightsError(f"weights file {path} is corrupt or not a torch file: {error}") from error
     if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
         raise WeightsError(f"{path} is not an {WEIGHTS_FORMAT} weights file")
-    network = NetworkConfig(**{**payload["network"], "kernel": tuple(payload["network"]["kernel"])})
-    model = StepLengthCNN(network, *payload["input_shape"][1:])
+    try:
+        # Files written before the coordinate network existed carry no architecture: the paper's.
+        model = build_network(payload.get("architecture", "paper"), payload["network"], *payload["input_shape"][1:])
+    except (TypeError, ValueError, KeyError) as error:
+        raise WeightsError(f"{path} declares a network this code cannot build: {error}") from error
     try:
         model.load_state_dict(payload["state_dict"])
     except RuntimeError as error:
         raise WeightsError(f"weights in {path} do not match the network they declare: {error}") from error
-    buffer = io.BytesIO()
-    torch.save(model.state_dict(), buffer)
     model.eval()
     return model, payload["metadata"]
 

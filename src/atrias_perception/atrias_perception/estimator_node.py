@@ -9,13 +9,14 @@ invalid, never a number.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
+from collections import deque
 
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, JointState
 
 from atrias_control.robot.model import default_model
@@ -57,22 +58,19 @@ class EstimatorNode(Node):
         self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]))
         self.model = default_model()
         self.stance = p["initial_stance_leg"]
-        self.states: OrderedDict[tuple[int, int], JointState] = OrderedDict()
+        # Raw (serialized) joint states: 1 kHz of Python-side deserialization was the largest
+        # cost of perception-mode runs; only the one at the image's time stamp is ever needed.
+        self.raw_states: deque[bytes] = deque(maxlen=50)
         self.step_of_stamp: dict[tuple[int, int], int] = {}
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, ESTIMATE_QOS)
         self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
-        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_state, RELIABLE)
+        self.create_subscription(JointState, TOPIC_JOINT_STATES, self.raw_states.append, RELIABLE, raw=True)
         self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)
 
     @staticmethod
     def _key(stamp):
         return (stamp.sec, stamp.nanosec)
-
-    def _on_joint_state(self, msg: JointState):
-        self.states[self._key(msg.header.stamp)] = msg
-        if len(self.states) > 50:  # only the latest few ticks are ever needed
-            self.states.popitem(last=False)
 
     def _on_impact(self, msg: ImpactEvent):
         self.stance = "left" if msg.stance_leg == ImpactEvent.LEFT else "right"
@@ -80,11 +78,16 @@ class EstimatorNode(Node):
         self.last_impact_step = msg.step_index + 1
 
     def camera_offset(self, stamp) -> float:
-        state = self.states.get(self._key(stamp))
-        if state is None and self.states:
-            state = next(reversed(self.states.values()))  # the impact tick's state may still be in flight
-        if state is None:
+        if not self.raw_states:
             return math.nan
+        state = None
+        for raw in reversed(self.raw_states):
+            candidate = deserialize_message(raw, JointState)
+            if self._key(candidate.header.stamp) == self._key(stamp):
+                state = candidate
+                break
+        if state is None:  # the impact tick's state may still be in flight: take the newest
+            state = deserialize_message(self.raw_states[-1], JointState)
         q = np.asarray(state.position)
         legs = {"left": [BASE, BASE + 1], "right": [BASE + 2, BASE + 3]}
         swing = "right" if self.stance == "left" else "left"

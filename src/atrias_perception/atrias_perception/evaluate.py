@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.estimator import DEFAULT_WEIGHTS, load_weights
+from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, load_weights
 from atrias_perception.train import downsample_images, error_table, predict
 
 
@@ -80,32 +80,55 @@ def figures(out_dir: Path, pred, true, images, scenes, mount):
         cv2.imwrite(str(out_dir / f"{name}.png"), np.hstack(tiles))
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--data", type=Path, default=Path("data/sod"))
-    parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS)
-    parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
-    args = parser.parse_args(argv)
-    model, meta = load_weights(args.weights)
-    data = SODataset(args.data)
-    images, labels = data.split("test")
-    pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))))
-    table = error_table(pred, labels)
-    table["weights"] = str(args.weights)
-    table["paper"] = {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}
+def calibration(pred, sigma, true) -> dict:
+    """How honest the predicted uncertainty is: RMS of error/sigma (1 if calibrated) and the
+    share of errors inside 1 and 2 sigma (68 / 95 % for a Gaussian)."""
+    z = np.abs(pred - true) / sigma
+    return {"sigma_median_cm": float(np.median(sigma) * 100), "z_rms": float(np.sqrt(np.mean(z ** 2))),
+            "pct_within_1_sigma": float(100 * np.mean(z <= 1)), "pct_within_2_sigma": float(100 * np.mean(z <= 2))}
+
+
+def test_scenes(data: SODataset, directory: Path) -> list[dict]:
     scenes = []
     start = data.split_slices["test"].start
     for shard in data.index["shards"]:
         if shard["start"] + shard["count"] <= start:
             continue
-        meta_shard = json.loads((args.data / shard["file"]).with_suffix(".json").read_text())
+        meta_shard = json.loads((directory / shard["file"]).with_suffix(".json").read_text())
         scenes += meta_shard["scenes"][max(0, start - shard["start"]):]
+    return scenes
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
+    parser.add_argument("--baseline", type=Path, nargs="*", default=[BASELINE_WEIGHTS],
+                        help="further weights files evaluated on the same images (table rows)")
+    parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
+    args = parser.parse_args(argv)
     from atrias_control.robot.params import load_robot_params
 
-    figures(args.figures, pred, labels, images, scenes, load_robot_params().camera)
-    print(f"test set ({table['n']} images): mean |error| {table['mean_cm']:.3f} cm, std {table['std_cm']:.3f} cm, "
-          f"{table['pct_above_5cm']:.3f} % above 5 cm, max {table['max_cm']:.2f} cm "
-          f"(paper: 1.618, 1.32, 2.116 %, 10.38); figures in {args.figures}")
+    data = SODataset(args.data)
+    images, labels = data.split("test")
+    scenes = test_scenes(data, args.data)
+    rows = {}
+    for weights in [args.weights, *[b for b in args.baseline if Path(b) != Path(args.weights)]]:
+        model, meta = load_weights(weights)
+        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))))
+        row = {**error_table(pred, labels), "weights": str(weights), "trained_on": meta.get("dataset_version")}
+        if sigma is not None:
+            row["uncertainty"] = calibration(pred, sigma, labels)
+        name = Path(weights).stem
+        figures(args.figures / name, pred, labels, images, scenes, load_robot_params().camera)
+        rows[name] = row
+        print(f"{name:22s} test set ({row['n']} images): mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
+              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm; figures in {args.figures / name}")
+    print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
+    top = rows[Path(args.weights).stem]
+    table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n", "weights")},
+             "dataset_version": data.index["version"], "models": rows,
+             "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}}
     print(json.dumps(table))
     return 0
 

@@ -71,3 +71,78 @@ class StepLengthCNN(nn.Module):
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+# ---- the estimator we ship beside the baseline -----------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class CoordNetConfig:
+    """A cheaper, position-aware network: the step length is mostly *where* the next stone's
+    edges sit in the image, so two coordinate channels (CoordConv) are appended to the RGB input;
+    3x3 convolutions with BatchNorm after each; a second output predicts the log-variance."""
+
+    widths: tuple[int, ...] = (32, 32, 64, 64, 128, 128)  # pairs per stage; a max-pool after each pair
+    stem_stride: int = 2
+    dense: int = 256
+    dropout: float = 0.0
+    predict_uncertainty: bool = True
+
+
+def _conv_bn(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+
+
+class CoordStepLengthCNN(nn.Module):
+    def __init__(self, config: CoordNetConfig | None = None, in_height: int = IMAGE_HEIGHT, in_width: int = IMAGE_WIDTH):
+        super().__init__()
+        self.config = config = config or CoordNetConfig()
+        ys = torch.linspace(-1.0, 1.0, in_height).view(1, 1, in_height, 1).expand(1, 1, in_height, in_width)
+        xs = torch.linspace(-1.0, 1.0, in_width).view(1, 1, 1, in_width).expand(1, 1, in_height, in_width)
+        self.register_buffer("coords", torch.cat([ys, xs], 1).contiguous(), persistent=False)
+        layers: list[nn.Module] = []
+        channels = 5
+        for i, width in enumerate(config.widths):
+            layers += _conv_bn(channels, width, config.stem_stride if i == 0 else 1)
+            channels = width
+            if i % 2 == 1:
+                layers.append(nn.MaxPool2d(2))
+        self.features = nn.Sequential(*layers)
+        with torch.no_grad():
+            try:
+                flat = self.features.eval()(torch.zeros(1, 5, in_height, in_width)).numel()
+                self.features.train()
+            except RuntimeError as error:
+                raise ValueError(f"a {in_height} x {in_width} input is too small for {config}: {error}") from error
+        head: list[nn.Module] = [nn.Flatten(), nn.Linear(flat, config.dense), nn.BatchNorm1d(config.dense), nn.ReLU(inplace=True)]
+        if config.dropout > 0:
+            head.append(nn.Dropout(config.dropout))
+        head += [nn.Linear(config.dense, config.dense), nn.BatchNorm1d(config.dense), nn.ReLU(inplace=True)]
+        self.head = nn.Sequential(*head)
+        self.output = nn.Linear(config.dense, 2 if config.predict_uncertainty else 1)
+        self.input_shape = (3, in_height, in_width)
+
+    def dense_weights(self):
+        return [m.weight for m in [*self.head, self.output] if isinstance(m, nn.Linear)]
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """images: float (N, 3, H, W) in [0, 1]. Returns (N, 2): distance [cm], log-variance [cm^2]."""
+        coords = self.coords.expand(images.shape[0], -1, -1, -1).to(images.dtype)
+        return self.output(self.head(self.features(torch.cat([images, coords], 1))))
+
+
+ARCHITECTURES = {"paper": (NetworkConfig, StepLengthCNN), "coord": (CoordNetConfig, CoordStepLengthCNN)}
+
+
+def architecture_of(model: nn.Module) -> str:
+    for name, (_, cls) in ARCHITECTURES.items():
+        if type(model) is cls:
+            return name
+    raise ValueError(f"unknown network class {type(model).__name__}")
+
+
+def build_network(architecture: str, config: dict | None, in_height: int, in_width: int) -> nn.Module:
+    """A network from its architecture name and config fields (as stored in a weights file)."""
+    if architecture not in ARCHITECTURES:
+        raise ValueError(f"unknown architecture {architecture!r}; known: {sorted(ARCHITECTURES)}")
+    config_cls, model_cls = ARCHITECTURES[architecture]
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in (config or {}).items()}
+    return model_cls(config_cls(**fields), in_height, in_width)

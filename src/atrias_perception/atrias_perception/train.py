@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.network import NetworkConfig, StepLengthCNN, count_parameters
+from atrias_perception.network import ARCHITECTURES, build_network, count_parameters
 
 CM = 100.0
 
@@ -46,8 +46,15 @@ class TrainConfig:
     seed: int = 0
     bf16: bool = dataclasses.field(default_factory=bf16_is_fast)
     threads: int = 2
-    loss: str = "mse"  # or "gaussian_nll" for the uncertainty-predicting variant
+    # "mse" (paper); "gaussian_nll" (mean and variance from the NLL); "mse+nll" (mean from the MSE
+    # alone, the log-variance head fitted to the detached squared error: uncertainty without
+    # letting it down-weight hard images in the mean's loss)
+    loss: str = "mse"
     downsample: int = 1  # 2: train on 112 x 75 images (the same scenes, 4x fewer pixels)
+    architecture: str = "paper"
+    schedule: str = "exponential"  # or "cosine" (per batch, to zero at the last epoch)
+    flip: bool = False  # mirror half the images left-right (the scenes are symmetric in y)
+    select_on: str = "max_cm"  # validation figure that picks the exported epoch
 
 
 def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
@@ -68,7 +75,7 @@ def to_tensor(images_uint8: np.ndarray) -> torch.Tensor:
     return tensor.contiguous(memory_format=torch.channels_last)
 
 
-def predict(model: StepLengthCNN, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None):
+def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None):
     """Predictions in metres (and sigma in metres when the model predicts uncertainty)."""
     model.eval()
     bf16 = bf16_is_fast() if bf16 is None else bf16
@@ -90,7 +97,19 @@ def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
             "max_cm": float(err.max()), "n": int(len(err))}
 
 
-def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: NetworkConfig, resume: bool,
+def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    if kind == "mse":
+        return torch.mean((out[:, 0] - target) ** 2)
+    log_var = out[:, 1].clamp(-8, 10)
+    if kind == "gaussian_nll":
+        return 0.5 * (torch.exp(-log_var) * (out[:, 0] - target) ** 2 + log_var).mean()
+    if kind == "mse+nll":
+        squared = (out[:, 0] - target) ** 2
+        return squared.mean() + 0.5 * (torch.exp(-log_var) * squared.detach() + log_var).mean()
+    raise ValueError(f"unknown loss {kind!r}")
+
+
+def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, resume: bool,
           weights_out: Path | None = None, limit: int | None = None) -> dict:
     from tqdm import tqdm
 
@@ -104,17 +123,22 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: Networ
         train_x, train_y = train_x[:limit], train_y[:limit]
     train_x = downsample_images(train_x, config.downsample)
     val_x = downsample_images(val_x, config.downsample)
-    model = StepLengthCNN(network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
+    model = build_network(config.architecture, network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
     with torch.no_grad():
         # Start the output at the mean label: Adam moves each weight by ~lr per step, so at
         # lr 1e-4 a zero-initialised bias would need ~5e5 steps to reach ~50 cm.
         model.output.bias[0] = float(train_y.mean() * CM)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
+    batches_per_epoch = len(train_x) // config.batch_size
+    if config.schedule == "cosine":
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer, lambda i: 0.5 * (1 + math.cos(math.pi * min(i / (config.epochs * batches_per_epoch), 1.0))))
+    else:
+        scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "train_log.jsonl"
     start_epoch = 0
-    best = {"val_max_cm": math.inf}
+    best = {f"val_{config.select_on}": math.inf}
     checkpoints = sorted(out_dir.glob("checkpoint_epoch_*.pt"))
     if resume and checkpoints:
         state = torch.load(checkpoints[-1], map_location="cpu", weights_only=False)
@@ -137,24 +161,27 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: Networ
                    unit="batch", file=sys.stdout, mininterval=5)
         for start in bar:
             idx = np.sort(order[start:start + config.batch_size])
-            images = to_tensor(train_x[idx])
+            batch = train_x[idx]
+            if config.flip:
+                mirror = rng.random(len(idx)) < 0.5
+                batch[mirror] = batch[mirror, :, ::-1]
+            images = to_tensor(batch)
             target = torch.from_numpy(train_y[idx] * CM)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
                 out = model(images).float()
-            if config.loss == "gaussian_nll":
-                log_var = out[:, 1].clamp(-6, 8)
-                loss = 0.5 * (torch.exp(-log_var) * (out[:, 0] - target) ** 2 + log_var).mean()
-            else:
-                loss = torch.mean((out[:, 0] - target) ** 2)
+            loss = loss_terms(out, target, config.loss)
             reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
             optimizer.zero_grad(set_to_none=True)
             (loss + reg).backward()
             optimizer.step()
+            if config.schedule == "cosine":
+                scheduler.step()
             losses.append(float(loss))
             if len(losses) % 20 == 0:
                 bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        scheduler.step()
-        pred, _ = predict(model, val_x, bf16=config.bf16)
+        if config.schedule != "cosine":
+            scheduler.step()
+        pred, sigma = predict(model, val_x, bf16=config.bf16)
         val = error_table(pred, val_y)
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": optimizer.param_groups[0]["lr"],
                   "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"],
@@ -163,7 +190,11 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: Networ
         print(json.dumps(record), flush=True)
         with open(log_path, "a", encoding="utf-8") as log:
             log.write(json.dumps(record) + "\n")
-        if val["max_cm"] < best["val_max_cm"]:  # the paper tunes for the worst-case error
+        if sigma is not None:
+            record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - val_y) / sigma) ** 2)))
+        # The paper tunes for the worst-case error (select_on="max_cm"); the max is noisy, so
+        # the coordinate network is picked on the mean.
+        if val[config.select_on] < best[f"val_{config.select_on}"]:
             best = {"val_max_cm": val["max_cm"], "val_mean_cm": val["mean_cm"], "epoch": epoch + 1,
                     "val_residual_std_m": float(np.std(pred - val_y))}
             torch.save(model.state_dict(), out_dir / "best_model.pt")
@@ -181,11 +212,11 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: Networ
     return best
 
 
-def export(state_path: Path, weights_out: Path, network: NetworkConfig, config: TrainConfig, index: dict, best: dict,
+def export(state_path: Path, weights_out: Path, network: dict, config: TrainConfig, index: dict, best: dict,
            dataset_dir: Path, input_hw=(223, 149)):
     from atrias_perception.estimator import save_weights
 
-    model = StepLengthCNN(network, *input_hw)
+    model = build_network(config.architecture, network, *input_hw)
     model.load_state_dict(torch.load(state_path, map_location="cpu", weights_only=True))
     save_weights(model, weights_out, {
         "dataset_version": index["version"], "dataset_seed": index["seed"], "dataset_total": index["total"],
@@ -195,25 +226,41 @@ def export(state_path: Path, weights_out: Path, network: NetworkConfig, config: 
     print(f"wrote {weights_out}")
 
 
+# Settings per architecture: the paper's (its optimizer settings, except the lr: at 1e-4 it
+# learns too slowly for the epochs a CPU affords, see README) and the coordinate network's.
+PRESETS = {
+    "paper": {"lr": 1e-3, "lr_decay": 0.75, "batch_size": 50, "l2_dense": 0.01, "loss": "mse", "downsample": 2},
+    "coord": {"lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4, "loss": "mse+nll", "downsample": 2,
+              "flip": True, "select_on": "mean_cm", "epochs": 12},
+}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--architecture", choices=sorted(ARCHITECTURES), default="paper")
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
-    parser.add_argument("--out", type=Path, default=Path("data/train/paper_cnn"))
+    parser.add_argument("--out", type=Path, default=None, help="checkpoints and log (default data/train/<architecture>)")
     parser.add_argument("--weights-out", type=Path, default=None)
-    parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--lr", type=float, default=TrainConfig.lr)
-    parser.add_argument("--lr-decay", type=float, default=TrainConfig.lr_decay)
+    parser.add_argument("--lr", type=float, default=None)
+    parser.add_argument("--lr-decay", type=float, default=None)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--uncertainty", action="store_true", help="also predict a log-variance (Gaussian NLL)")
+    parser.add_argument("--uncertainty", action="store_true", help="paper network: also predict a log-variance (NLL)")
     parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
-    parser.add_argument("--downsample", type=int, default=1, help="2: train at 112 x 75")
+    parser.add_argument("--downsample", type=int, default=None, help="2: train at 112 x 75; 1: full 223 x 149")
     args = parser.parse_args(argv)
-    config = TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads, lr=args.lr, lr_decay=args.lr_decay,
-                         loss="gaussian_nll" if args.uncertainty else "mse", downsample=args.downsample)
-    network = NetworkConfig(predict_uncertainty=args.uncertainty)
-    best = train(args.data, args.out, config, network, args.resume, args.weights_out, args.limit)
+    preset = dict(PRESETS[args.architecture])
+    for key in ("epochs", "lr", "lr_decay", "downsample"):
+        if getattr(args, key) is not None:
+            preset[key] = getattr(args, key)
+    network = {}
+    if args.architecture == "paper" and args.uncertainty:
+        network, preset["loss"] = {"predict_uncertainty": True}, "gaussian_nll"
+    config = TrainConfig(seed=args.seed, threads=args.threads, architecture=args.architecture, **preset)
+    out = args.out or Path("data/train") / args.architecture
+    best = train(args.data, out, config, network, args.resume, args.weights_out, args.limit)
     print(json.dumps(best))
     return 0
 
