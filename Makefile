@@ -42,11 +42,15 @@ TUNE := GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719
 dataset: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod --workers 2
 
-# ARCH=coord (the shipped estimator) or ARCH=paper (the paper's network, the baseline)
-ARCH ?= coord
+# PRESET=coord (the shipped estimator), paper_112x75 (the shipped baseline) or paper (full size,
+# the paper's settings: a GPU job); resumes from data/train/<PRESET>
+PRESET ?= coord
+WEIGHTS_coord := coord_cnn_112x75
+WEIGHTS_paper_112x75 := paper_cnn_112x75
+WEIGHTS_paper := paper_cnn_223x149
 train: setup
-	@$(ENV) $(TUNE) python -m atrias_perception.train --architecture $(ARCH) --data data/sod --out data/train/$(ARCH) --resume \
-	  --weights-out src/atrias_perception/atrias_perception/weights/$(ARCH)_cnn_112x75.pt
+	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \
+	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

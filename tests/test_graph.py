@@ -188,6 +188,33 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
 
 
+def test_ten_steps_with_vision_in_the_loop_through_the_graph(graph):
+    """Simulator, estimator (the shipped CNN weights) and controller in perception mode."""
+    from atrias_control.controller_node import ControllerNode
+    from atrias_msgs.msg import ImpactEvent
+    from atrias_perception.estimator_node import EstimatorNode
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    impacts, estimates, truths = [], [], []
+    helper.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
+    helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
+    helper.create_subscription(GroundTruthStep, "/atrias/ground_truth", truths.append, RELIABLE)
+    sim = add(SimulatorNode(steps=10, seed=5))
+    add(EstimatorNode())
+    controller = add(ControllerNode(mode="perception"))
+    result = sim.run(executor)
+    sim.camera.close()
+    spin_until(executor, lambda: len(impacts) >= 10 and len(estimates) >= 10, timeout_s=5)
+    assert result["state"] == "finished", result
+    assert len(impacts) == 10 and all(i.on_stone for i in impacts)
+    truth = {t.step_index: t.step_length_m for t in truths}
+    errors = [abs(e.step_length_m - truth[e.step_index]) for e in estimates if e.step_index in truth]
+    assert len(errors) >= 10 and all(e.valid for e in estimates)
+    assert max(errors) < 0.05, errors  # the stones are 10-20 cm long
+    assert controller.counters["invalid_estimates"] == 0 and controller.counters["late_estimates"] == 0
+
+
 def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
     """Separate processes: the estimator dies after the first impact; the controller falls back
     (counted) and the simulator still finishes the walk."""

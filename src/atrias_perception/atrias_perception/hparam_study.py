@@ -17,26 +17,28 @@ import numpy as np
 import torch
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.network import NetworkConfig, StepLengthCNN, count_parameters
-from atrias_perception.train import CM, TrainConfig, downsample_images, error_table, predict, to_tensor
+from atrias_perception.network import build_network, count_parameters
+from atrias_perception.train import CM, TrainConfig, downsample_images, error_table, loss_terms, predict, to_tensor
 
+# name: (architecture, network config fields, training overrides)
 VARIANTS = {
-    "baseline (4x4, BN, L2 dense)": (NetworkConfig(), {}),
-    "dropout 0.2": (NetworkConfig(dropout=0.2), {}),
-    "no BatchNorm": (NetworkConfig(batchnorm=False), {}),
-    "no L2": (NetworkConfig(), {"l2_dense": 0.0}),
-    "kernel 2x2": (NetworkConfig(kernel=(2, 2)), {}),
-    "kernel 3x3": (NetworkConfig(kernel=(3, 3)), {}),
-    "kernel 6x6": (NetworkConfig(kernel=(6, 6)), {}),
-    "kernel 2x4": (NetworkConfig(kernel=(2, 4)), {}),
-    "extra conv block": (NetworkConfig(blocks=4), {}),
+    "baseline (4x4, BN, L2 dense)": ("paper", {}, {}),
+    "dropout 0.2": ("paper", {"dropout": 0.2}, {}),
+    "no BatchNorm": ("paper", {"batchnorm": False}, {}),
+    "no L2": ("paper", {}, {"l2_dense": 0.0}),
+    "kernel 2x2": ("paper", {"kernel": (2, 2)}, {}),
+    "kernel 3x3": ("paper", {"kernel": (3, 3)}, {}),
+    "kernel 6x6": ("paper", {"kernel": (6, 6)}, {}),
+    "kernel 2x4": ("paper", {"kernel": (2, 4)}, {}),
+    "extra conv block": ("paper", {"blocks": 4}, {}),
+    "coordinate network (ours, same budget)": ("coord", {}, {"l2_dense": 1e-4, "loss": "mse+nll"}),
 }
 
 
-def train_variant(network: NetworkConfig, config: TrainConfig, train_x, train_y, epochs: int):
+def train_variant(architecture: str, network: dict, config: TrainConfig, train_x, train_y, epochs: int):
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    model = StepLengthCNN(network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
+    model = build_network(architecture, network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
     with torch.no_grad():
         model.output.bias[0] = float(train_y.mean() * CM)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -47,7 +49,7 @@ def train_variant(network: NetworkConfig, config: TrainConfig, train_x, train_y,
         for start in range(0, len(order) - config.batch_size + 1, config.batch_size):
             idx = np.sort(order[start:start + config.batch_size])
             out = model(to_tensor(train_x[idx])).float()
-            loss = torch.mean((out[:, 0] - torch.from_numpy(train_y[idx] * CM)) ** 2)
+            loss = loss_terms(out, torch.from_numpy(train_y[idx] * CM), config.loss)
             reg = config.l2_dense * sum((w ** 2).sum() for w in model.dense_weights())
             optimizer.zero_grad(set_to_none=True)
             (loss + reg).backward()
@@ -75,13 +77,13 @@ def main(argv=None) -> int:
     test_x = downsample_images(test_x[:args.test_images], args.downsample)
     test_y = test_y[:args.test_images]
     rows = []
-    for name, (network, overrides) in VARIANTS.items():
+    for name, (architecture, network, overrides) in VARIANTS.items():
         if args.only and name not in args.only:
             continue
         config = dataclasses.replace(TrainConfig(lr=args.lr, bf16=False), **overrides)
         started = time.perf_counter()
         try:
-            model = train_variant(network, config, train_x, train_y, args.epochs)
+            model = train_variant(architecture, network, config, train_x, train_y, args.epochs)
         except ValueError as error:
             rows.append({"variant": name, "skipped": str(error)})
             print(f"{name:32s} skipped: {error}", flush=True)

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.network import ARCHITECTURES, build_network, count_parameters
+from atrias_perception.network import build_network, count_parameters
 
 CM = 100.0
 
@@ -221,25 +221,30 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
     save_weights(model, weights_out, {
         "dataset_version": index["version"], "dataset_seed": index["seed"], "dataset_total": index["total"],
         "dataset_dir": str(dataset_dir), "train_config": dataclasses.asdict(config), "best": best,
-        "command": " ".join(sys.argv), "downsample": config.downsample,
+        "command": "python -m atrias_perception.train " + " ".join(sys.argv[1:]), "downsample": config.downsample,
     })
     print(f"wrote {weights_out}")
 
 
-# Settings per architecture: the paper's (its optimizer settings, except the lr: at 1e-4 it
-# learns too slowly for the epochs a CPU affords, see README) and the coordinate network's.
+# Named settings. "paper": the paper's network and optimizer at full size (the GPU job).
+# "paper_112x75": the shipped baseline, the same network on 2x-downsampled images at 10x the lr
+# (at 1e-4 it learns too slowly for the epochs a CPU affords, see README). "coord": the shipped
+# estimator (network.CoordStepLengthCNN).
 PRESETS = {
-    "paper": {"lr": 1e-3, "lr_decay": 0.75, "batch_size": 50, "l2_dense": 0.01, "loss": "mse", "downsample": 2},
-    "coord": {"lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4, "loss": "mse+nll", "downsample": 2,
-              "flip": True, "select_on": "mean_cm", "epochs": 12},
+    "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
+              "downsample": 1, "epochs": 20},
+    "paper_112x75": {"architecture": "paper", "lr": 1e-3, "lr_decay": 0.75, "batch_size": 50, "l2_dense": 0.01,
+                     "loss": "mse", "downsample": 2, "epochs": 8},
+    "coord": {"architecture": "coord", "lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+              "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12},
 }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--architecture", choices=sorted(ARCHITECTURES), default="paper")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="coord")
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
-    parser.add_argument("--out", type=Path, default=None, help="checkpoints and log (default data/train/<architecture>)")
+    parser.add_argument("--out", type=Path, default=None, help="checkpoints and log (default data/train/<preset>)")
     parser.add_argument("--weights-out", type=Path, default=None)
     parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
@@ -251,15 +256,15 @@ def main(argv=None) -> int:
     parser.add_argument("--limit", type=int, default=None, help="use only the first N training images")
     parser.add_argument("--downsample", type=int, default=None, help="2: train at 112 x 75; 1: full 223 x 149")
     args = parser.parse_args(argv)
-    preset = dict(PRESETS[args.architecture])
+    preset = dict(PRESETS[args.preset])
     for key in ("epochs", "lr", "lr_decay", "downsample"):
         if getattr(args, key) is not None:
             preset[key] = getattr(args, key)
     network = {}
-    if args.architecture == "paper" and args.uncertainty:
+    if preset["architecture"] == "paper" and args.uncertainty:
         network, preset["loss"] = {"predict_uncertainty": True}, "gaussian_nll"
-    config = TrainConfig(seed=args.seed, threads=args.threads, architecture=args.architecture, **preset)
-    out = args.out or Path("data/train") / args.architecture
+    config = TrainConfig(seed=args.seed, threads=args.threads, **preset)
+    out = args.out or Path("data/train") / args.preset
     best = train(args.data, out, config, network, args.resume, args.weights_out, args.limit)
     print(json.dumps(best))
     return 0
