@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn hparam-study
+.PHONY: setup test walk eval-walk bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -16,6 +16,9 @@ lint: setup
 
 walk: setup
 	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seed $${SEED:-0}
+
+eval-walk: setup
+	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seeds $(SEEDS)
 
 bench-graph: setup
 	@$(ENV) python bench/bench_graph.py

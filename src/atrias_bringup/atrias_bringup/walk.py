@@ -86,6 +86,7 @@ class Monitor(Node):
                 "true_step_length_m": true_length,
                 "predicted_step_length_m": predicted,
                 "prediction_error_m": predicted - true_length,
+                "predicted_sigma_m": estimate.uncertainty_m if estimate and estimate.valid else math.nan,
                 "estimate_valid": bool(estimate.valid) if estimate else False,
                 "inference_latency_s": estimate.inference_latency_s if estimate else math.nan,
                 "actual_step_length_m": impact.step_length_actual_m,
@@ -262,6 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="walk each seed in turn (run folder per seed) and end with the pooled figures")
     parser.add_argument("--low", type=float, default=0.45)
     parser.add_argument("--high", type=float, default=0.85)
     parser.add_argument("--mode", choices=["perception", "truth", "both"], default="both",
@@ -273,20 +276,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=1800.0, help="abort a walk after this many wall seconds")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
-    out_dir = args.out or Path("runs") / f"walk_seed{args.seed}"
     modes = ["perception", "truth"] if args.mode == "both" else [args.mode]
-    runs = {mode: run_graph(args, mode, out_dir) for mode in modes}
-    summary = write_outputs(out_dir, runs, args)
+    seeds = args.seeds or [args.seed]
+    summaries, all_rows = {}, {mode: [] for mode in modes}
+    for seed in seeds:
+        args.seed = seed
+        out_dir = (args.out or Path("runs")) / f"walk_seed{seed}" if (args.seeds or not args.out) else args.out
+        runs = {mode: run_graph(args, mode, out_dir) for mode in modes}
+        summaries[seed] = summary = write_outputs(out_dir, runs, args)
+        for mode in modes:
+            all_rows[mode] += runs[mode]["rows"]
+            s = summary[mode]
+            print(f"seed {seed} {mode}: {s['steps']} steps, {'FELL: ' + s['reason'] if s['fell'] else 'no fall'}; "
+                  f"|prediction error| mean {100 * s['prediction_error_m']['mean']:.2f} cm "
+                  f"max {100 * s['prediction_error_m']['max']:.2f} cm; "
+                  f"|foot placement error| mean {100 * s['foot_placement_error_m']['mean']:.2f} cm "
+                  f"max {100 * s['foot_placement_error_m']['max']:.2f} cm")
+        print(f"run folder: {out_dir}")
+    fell = any(summaries[seed][m]["fell"] for seed in seeds for m in modes)
+    if args.seeds is None:
+        print(json.dumps(summaries[seeds[0]]))
+        return 1 if fell else 0
+    pooled = {"seeds": seeds, "steps_requested": args.steps, "range_m": [args.low, args.high]}
     for mode in modes:
-        s = summary[mode]
-        print(f"{mode}: {s['steps']} steps, {'FELL: ' + s['reason'] if s['fell'] else 'no fall'}; "
-              f"|prediction error| mean {100 * s['prediction_error_m']['mean']:.2f} cm "
-              f"max {100 * s['prediction_error_m']['max']:.2f} cm; "
-              f"|foot placement error| mean {100 * s['foot_placement_error_m']['mean']:.2f} cm "
-              f"max {100 * s['foot_placement_error_m']['max']:.2f} cm")
-    print(f"run folder: {out_dir}")
-    print(json.dumps(summary))
-    return 0 if not any(summary[m]["fell"] for m in modes) else 1
+        rows = all_rows[mode]
+        pooled[mode] = {
+            "falls": sum(summaries[seed][mode]["fell"] for seed in seeds),
+            "steps": [summaries[seed][mode]["steps"] for seed in seeds],
+            "prediction_error_m": _stats([r["prediction_error_m"] for r in rows]),
+            "foot_placement_error_m": _stats([r["foot_placement_error_m"] for r in rows]),
+            "fallbacks": sum(summaries[seed][mode]["controller"].get("fallbacks", 0) for seed in seeds),
+            "real_time_factor": [summaries[seed][mode]["real_time_factor"] for seed in seeds],
+        }
+    print(json.dumps(pooled))
+    return 1 if fell else 0
 
 
 if __name__ == "__main__":
