@@ -37,7 +37,7 @@ from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_st
 from atrias_sim.textures import TextureSet, apply_pair
 from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model
 
-DATASET_VERSION = "sod-2"  # sod-2: whole next stone in view (sod-1: its centre only)
+DATASET_VERSION = "sod-3"  # sod-3: camera pitched 50 deg down (sod-2: 60); whole next stone in view (sod-1: its centre only)
 SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
 MAX_STONES = 7  # stance stone, one behind, up to five ahead
 SHARD_SIZE = 1000

@@ -50,7 +50,7 @@ hip_half_width: 0.16
 camera:
   forward: 0.35          # ahead of the hip along the torso x axis [m]
   up: 0.20               # above the hip along the torso axis [m]
-  pitch_down_deg: 60.0   # optical axis below the horizontal
+  pitch_down_deg: 50.0   # optical axis below the horizontal (README "Choices": why 50)
   fovy_deg: 60.0         # vertical field of view of the 223 x 223 render
   render_size: 223       # square render [px], then cropped left/right
   crop_fraction: 0.1659  # each side: 223 - 2 * 37 = 149 px wide (the paper's "15 %")

@@ -41,7 +41,7 @@
       <geom name="camera_boom" type="capsule" fromto="0 0 0.2 0.35 0 0.2" size="0.01"/>
       <site name="hip" pos="0 0 0"/>
       <camera name="torso_camera" pos="0.35 0 0.2" fovy="60"
-              xyaxes="0 -1 0 0.866025404 0 0.5"/>
+              xyaxes="0 -1 0 0.766044443 0 0.64278761"/>
     <body name="left_link1" pos="0 0.16 0">
       <joint name="left_motor_a" class="motor"/>
       <inertial pos="0.0253 0 0.1435" mass="0.7671" diaginertia="0.06565377 0.06565377 0.06565377"/>
