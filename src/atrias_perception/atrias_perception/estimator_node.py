@@ -65,7 +65,7 @@ class EstimatorNode(Node):
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, ESTIMATE_QOS)
         self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
-        self.create_subscription(JointState, TOPIC_JOINT_STATES, self.raw_states.append, RELIABLE, raw=True)
+        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_state, RELIABLE, raw=True)
         self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)
 
     @staticmethod
@@ -76,6 +76,9 @@ class EstimatorNode(Node):
         self.stance = "left" if msg.stance_leg == ImpactEvent.LEFT else "right"
         self.step_of_stamp[self._key(msg.header.stamp)] = msg.step_index + 1
         self.last_impact_step = msg.step_index + 1
+
+    def _on_joint_state(self, raw: bytes):
+        self.raw_states.append(raw)
 
     def camera_offset(self, stamp) -> float:
         if not self.raw_states:
