@@ -27,6 +27,17 @@ class NetworkConfig:
     predict_uncertainty: bool = False  # second output: log-variance (Gaussian NLL training)
 
 
+def flat_size(features: nn.Module, channels: int, in_height: int, in_width: int, config) -> int:
+    """Length of the flattened feature map (a clear error for inputs too small for the layers)."""
+    with torch.no_grad():
+        try:
+            return features.eval()(torch.zeros(1, channels, in_height, in_width)).numel()
+        except RuntimeError as error:
+            raise ValueError(f"a {in_height} x {in_width} input is too small for {config}: {error}") from error
+        finally:
+            features.train()
+
+
 class StepLengthCNN(nn.Module):
     def __init__(self, config: NetworkConfig | None = None, in_height: int = IMAGE_HEIGHT, in_width: int = IMAGE_WIDTH):
         super().__init__()
@@ -43,11 +54,7 @@ class StepLengthCNN(nn.Module):
             if config.dropout > 0:
                 layers.append(nn.Dropout2d(config.dropout))
         self.features = nn.Sequential(*layers)
-        with torch.no_grad():
-            try:
-                flat = self.features(torch.zeros(1, 3, in_height, in_width)).numel()
-            except RuntimeError as error:
-                raise ValueError(f"a {in_height} x {in_width} input is too small for {config}: {error}") from error
+        flat = flat_size(self.features, 3, in_height, in_width, config)
         head: list[nn.Module] = [nn.Flatten(), nn.Linear(flat, config.dense), nn.ReLU(inplace=True)]
         if config.dropout > 0:
             head.append(nn.Dropout(config.dropout))
@@ -106,12 +113,7 @@ class CoordStepLengthCNN(nn.Module):
             if i % 2 == 1:
                 layers.append(nn.MaxPool2d(2))
         self.features = nn.Sequential(*layers)
-        with torch.no_grad():
-            try:
-                flat = self.features.eval()(torch.zeros(1, 5, in_height, in_width)).numel()
-                self.features.train()
-            except RuntimeError as error:
-                raise ValueError(f"a {in_height} x {in_width} input is too small for {config}: {error}") from error
+        flat = flat_size(self.features, 5, in_height, in_width, config)
         head: list[nn.Module] = [nn.Flatten(), nn.Linear(flat, config.dense), nn.BatchNorm1d(config.dense), nn.ReLU(inplace=True)]
         if config.dropout > 0:
             head.append(nn.Dropout(config.dropout))
@@ -120,8 +122,7 @@ class CoordStepLengthCNN(nn.Module):
         self.output = nn.Linear(config.dense, 2 if config.predict_uncertainty else 1)
         self.input_shape = (3, in_height, in_width)
 
-    def dense_weights(self):
-        return [m.weight for m in [*self.head, self.output] if isinstance(m, nn.Linear)]
+    dense_weights = StepLengthCNN.dense_weights
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images: float (N, 3, H, W) in [0, 1]. Returns (N, 2): distance [cm], log-variance [cm^2]."""
