@@ -187,11 +187,11 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
                   "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"],
                   "epoch_time_s": time.perf_counter() - started,
                   "images_per_s": len(order) / (time.perf_counter() - started)}
+        if sigma is not None:
+            record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - val_y) / sigma) ** 2)))
         print(json.dumps(record), flush=True)
         with open(log_path, "a", encoding="utf-8") as log:
             log.write(json.dumps(record) + "\n")
-        if sigma is not None:
-            record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - val_y) / sigma) ** 2)))
         # The paper tunes for the worst-case error (select_on="max_cm"); the max is noisy, so
         # the coordinate network is picked on the mean.
         if val[config.select_on] < best[f"val_{config.select_on}"]:
