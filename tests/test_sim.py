@@ -61,6 +61,28 @@ def test_torso_camera_renders_the_cropped_image():
     assert image.std() > 5  # a textured scene, not a blank frame
 
 
+def test_scenery_dresses_the_walk_like_the_dataset():
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.textures import Scenery, TextureSet
+
+    textures = TextureSet()
+    terrain = generate(5, 0)
+    sim = AtriasSimulator(terrain, textures=textures)
+    scenery = Scenery(sim.model, textures, seed=0, background="sand", stone="granite")
+    m = sim.model
+    assert m.geom_matid[m.geom("ground").id] == m.material("bg_sand").id
+    assert all(m.geom_matid[m.geom(f"stone_{i}").id] == m.material("stone_granite").id for i in range(len(terrain.stones)))
+    stance = terrain.stones[1]
+    light = scenery.light_on(stance)
+    target = np.array([stance.x, stance.y, stance.height])
+    assert np.linalg.norm(light - target) == pytest.approx(6.0)  # on the 6 m dome, facing the stance stone
+    assert np.allclose(m.light_dir[scenery.light], (target - light) / 6.0)
+    drawn = Scenery(AtriasSimulator(terrain, textures=textures).model, textures, seed=3)
+    assert drawn.background in [e["name"] for e in textures.background]  # drawn from the seed
+    with pytest.raises(ValueError, match="unknown stone texture"):
+        Scenery(sim.model, textures, seed=0, stone="lava")
+
+
 def test_blind_walk_on_stones_places_every_foot():
     from atrias_control.gaits.library import GaitLibrary
     from atrias_sim.blind_walk import walk

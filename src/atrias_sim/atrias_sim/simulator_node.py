@@ -25,7 +25,7 @@ from atrias_msgs.msg import GroundTruthStep, ImpactEvent, JointTorqueCommand
 from atrias_sim.camera import TorsoCamera
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
-from atrias_sim.textures import TextureSet
+from atrias_sim.textures import Scenery, TextureSet
 
 # ---- interface: topics, QoS, parameters ------------------------------------------------------
 TOPIC_CLOCK = "/clock"
@@ -50,6 +50,9 @@ PARAMETERS = {
     "wait_for_estimator": True,  # start only once an estimator subscribes to the image
     "wait_for_impact_subscribers": 1,  # e.g. controller + estimator + a recorder/monitor
     "startup_timeout_s": 120.0,
+    # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
+    "background_texture": "",
+    "stone_texture": "",
 }
 JOINT_NAMES = ["base_x", "base_z", "base_pitch", "left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
 MOTOR_NAMES = JOINT_NAMES[3:]
@@ -70,7 +73,10 @@ class SimulatorNode(Node):
         terrain = generate(int(p["steps"]) + 2, int(p["seed"]),
                            TerrainConfig(step_length_range=(p["step_length_min"], p["step_length_max"]),
                                          first_side=p["initial_stance_leg"]))
-        self.sim = AtriasSimulator(terrain, control_period=float(p["control_period"]), textures=TextureSet())
+        textures = TextureSet()
+        self.sim = AtriasSimulator(terrain, control_period=float(p["control_period"]), textures=textures)
+        self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"])
+        self.get_logger().info(f"scenery: {self.scenery.background} ground, {self.scenery.stone} stones")
         library = GaitLibrary.load()
         first = terrain.stones[1].x - terrain.stones[0].x
         self.sim.reset(*library.start_state(first, first), stance=p["initial_stance_leg"])
@@ -176,6 +182,7 @@ class SimulatorNode(Node):
                                 camera_offset_m=float(camera[0] - toe[0]), next_stone_index=next_index)
         truth.header.stamp = now
         self.pub_truth.publish(truth)
+        self.scenery.light_on(self.sim.terrain.stones[next_index - 1])  # the stance stone, as in the dataset
         image = self.camera.render(self.sim.data)
         img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
                     step=image.shape[1] * 3, data=image.tobytes())

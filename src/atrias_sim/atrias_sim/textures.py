@@ -12,6 +12,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from atrias_sim.camera import dome_light
 from atrias_sim.mjcf import ASSETS
 
 TEXTURE_DIR = ASSETS / "textures"
@@ -65,3 +66,36 @@ def apply_pair(model: mujoco.MjModel, ground_geom: int, stone_geoms, background_
     """Switch the ground and every stone to one (background, stone) texture pair (~microseconds)."""
     model.geom_matid[ground_geom] = background_material
     model.geom_matid[list(stone_geoms)] = stone_material
+
+
+class Scenery:
+    """Dresses the walking world like the dataset's scenes, so that the torso camera sees what
+    the CNN was trained on: one (background, stone) photo-texture pair for the whole walk (drawn
+    from the seed unless named) and, before each picture, the light on the dome facing the
+    stance stone (paper Sec. IV-A). Rendering only: no physics parameter changes."""
+
+    def __init__(self, model: mujoco.MjModel, textures: TextureSet, seed: int, background: str = "", stone: str = "",
+                 light_radius: float = 6.0):
+        self.model = model
+        self.rng = np.random.default_rng([seed, 0x5CE7E])  # its own stream: the terrain's draws stay as they were
+        background_ids, stone_ids = textures.material_ids(model)
+        self.background = self._pick("background", [e["name"] for e in textures.background], background)
+        self.stone = self._pick("stone", [e["name"] for e in textures.stone], stone)
+        stone_geoms = [g for g in range(model.ngeom) if (model.geom(g).name or "").startswith("stone_")]
+        apply_pair(model, model.geom("ground").id, stone_geoms,
+                   background_ids[[e["name"] for e in textures.background].index(self.background)],
+                   stone_ids[[e["name"] for e in textures.stone].index(self.stone)])
+        self.light = model.light("dome").id
+        self.light_radius = light_radius
+
+    def _pick(self, role: str, names: list[str], wanted: str) -> str:
+        if not wanted:
+            return names[int(self.rng.integers(len(names)))]
+        if wanted not in names:
+            raise ValueError(f"unknown {role} texture {wanted!r}; known: {', '.join(names)}")
+        return wanted
+
+    def light_on(self, stance_stone) -> np.ndarray:
+        """Move the light for the next picture; returns its position."""
+        target = np.array([stance_stone.x, stance_stone.y, stance_stone.height])
+        return dome_light(self.model, self.light, target, self.rng, radius=self.light_radius)
