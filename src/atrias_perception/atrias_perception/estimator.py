@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, architecture_of, build_network
-from atrias_perception.train import CM, bf16_is_fast, downsample_images, to_tensor
+from atrias_perception.train import bf16_is_fast, downsample_images, predict
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
 # The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN); the paper's
@@ -96,7 +96,8 @@ class Estimate:
 
 
 class StepLengthEstimator:
-    def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None):
+    def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None,
+                 mirror_average: bool = True):
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
@@ -104,6 +105,7 @@ class StepLengthEstimator:
         # The baseline predicts no uncertainty: report its validation residual spread instead.
         self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
         self.downsample = int(self.metadata.get("downsample", 1))
+        self.mirror_average = mirror_average  # see train.predict
         self.warm_up()
 
     def warm_up(self, n: int = 5):
@@ -112,8 +114,7 @@ class StepLengthEstimator:
             self._forward(blank)
 
     def _forward(self, batch: np.ndarray):
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            return self.model(to_tensor(batch)).float().numpy()
+        return predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average)
 
     def estimate(self, image: np.ndarray, camera_offset_m: float) -> Estimate:
         start = time.perf_counter()
@@ -123,9 +124,9 @@ class StepLengthEstimator:
             check_image(image)
         except ImageError as error:
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
-        out = self._forward(downsample_images(image[None], self.downsample))[0]
-        distance = float(out[0]) / CM
-        sigma = float(np.exp(0.5 * out[1])) / CM if out.shape[0] > 1 else self.default_sigma
+        mean, sigma = self._forward(downsample_images(image[None], self.downsample))
+        distance = float(mean[0])
+        sigma = float(sigma[0]) if sigma is not None else self.default_sigma
         latency = time.perf_counter() - start
         if not math.isfinite(distance):
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite")

@@ -34,6 +34,7 @@ ESTIMATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, dura
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
     "threads": 1,
+    "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     "initial_stance_leg": "left",
 }
 BASE = 3
@@ -55,7 +56,7 @@ class EstimatorNode(Node):
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]))
+        self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]))
         self.model = default_model()
         self.stance = p["initial_stance_leg"]
         # Raw (serialized) joint states: 1 kHz of Python-side deserialization was the largest

@@ -113,21 +113,26 @@ def main(argv=None) -> int:
     images, labels = data.split("test")
     scenes = test_scenes(data, args.data)
     rows = {}
-    for weights in [args.weights, *[b for b in args.baseline if Path(b) != Path(args.weights)]]:
+    # The estimator as the graph runs it (mirror averaging on), then each model's single pass.
+    others = [b for b in args.baseline if Path(b) != Path(args.weights)]
+    runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
+    for weights, mirror in runs:
         model, meta = load_weights(weights)
-        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))))
-        row = {**error_table(pred, labels), "weights": str(weights), "trained_on": meta.get("dataset_version")}
+        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror)
+        row = {**error_table(pred, labels), "weights": str(weights), "mirror_average": mirror,
+               "trained_on": meta.get("dataset_version")}
         if sigma is not None:
             row["uncertainty"] = calibration(pred, sigma, labels)
-        name = Path(weights).stem
-        figures(args.figures / name, pred, labels, images, scenes, load_robot_params().camera)
+        name = Path(weights).stem + (" + mirror average" if mirror else "")
+        figures(args.figures / name.replace(" + ", "_").replace(" ", "_"), pred, labels, images, scenes,
+                load_robot_params().camera)
         rows[name] = row
-        print(f"{name:22s} test set ({row['n']} images): mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
-              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm; figures in {args.figures / name}")
+        print(f"{name:38s} mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
+              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm ({row['n']} test images)", flush=True)
     print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
-    top = rows[Path(args.weights).stem]
+    top = rows[Path(args.weights).stem + " + mirror average"]
     table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n", "weights")},
-             "dataset_version": data.index["version"], "models": rows,
+             "mirror_average": True, "dataset_version": data.index["version"], "models": rows,
              "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}}
     print(json.dumps(table))
     return 0

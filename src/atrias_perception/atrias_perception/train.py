@@ -75,8 +75,20 @@ def to_tensor(images_uint8: np.ndarray) -> torch.Tensor:
     return tensor.contiguous(memory_format=torch.channels_last)
 
 
-def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None):
-    """Predictions in metres (and sigma in metres when the model predicts uncertainty)."""
+def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None,
+            mirror_average: bool = False):
+    """Predictions in metres (and sigma in metres when the model predicts uncertainty).
+
+    mirror_average: also predict on the left-right mirrored image and average the two. The
+    scenes are symmetric about the walking line and the label does not change under the mirror,
+    so this is a second, nearly independent look at the same distance (sigma: the RMS of the
+    two, since their errors are correlated).
+    """
+    if mirror_average:
+        mean, sigma = predict(model, images, batch_size, bf16)
+        mirrored, sigma_mirrored = predict(model, np.ascontiguousarray(images[:, :, ::-1]), batch_size, bf16)
+        combined = None if sigma is None else np.sqrt((sigma ** 2 + sigma_mirrored ** 2) / 2)
+        return (mean + mirrored) / 2, combined
     model.eval()
     bf16 = bf16_is_fast() if bf16 is None else bf16
     means, sigmas = [], []
