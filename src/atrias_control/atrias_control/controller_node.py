@@ -14,10 +14,7 @@ import math
 import time
 
 import numpy as np
-import rclpy
-import rclpy.executors
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -25,6 +22,7 @@ from std_msgs.msg import String
 
 from atrias_control.controller import IOLinearizingController, NonFiniteInput
 from atrias_control.gaits.library import GaitLibrary
+from atrias_control.node_main import spin_node
 from atrias_msgs.msg import GroundTruthStep, ImpactEvent, JointTorqueCommand, StepLengthEstimate
 
 # ---- interface: topics, QoS, parameters ------------------------------------------------------
@@ -194,15 +192,7 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = ControllerNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C, or the walk entrypoint terminating its child processes
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -12,13 +12,12 @@ import math
 from collections import deque
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, JointState
 
+from atrias_control.node_main import spin_node
 from atrias_control.robot.model import default_model
 from atrias_msgs.msg import ImpactEvent, StepLengthEstimate
 from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
@@ -127,15 +126,7 @@ class EstimatorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = EstimatorNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C, or the walk entrypoint terminating its child processes
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(EstimatorNode, args)
 
 
 if __name__ == "__main__":

@@ -257,6 +257,9 @@ def main(args=None):
         node.get_logger().info(json.dumps(result))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass  # Ctrl-C, or the walk entrypoint terminating its child processes
+    except RuntimeError:  # RCLError: the signal shut the context down between waits
+        if rclpy.ok():
+            raise
     finally:
         node.camera.close()
         node.destroy_node()
