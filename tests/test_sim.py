@@ -73,10 +73,11 @@ def test_scenery_dresses_the_walk_like_the_dataset():
     assert m.geom_matid[m.geom("ground").id] == m.material("bg_sand").id
     assert all(m.geom_matid[m.geom(f"stone_{i}").id] == m.material("stone_granite").id for i in range(len(terrain.stones)))
     stance = terrain.stones[1]
-    light = scenery.light_on(stance)
+    light = scenery.light_on(stance, sim.data)
     target = np.array([stance.x, stance.y, stance.height])
     assert np.linalg.norm(light - target) == pytest.approx(6.0)  # on the 6 m dome, facing the stance stone
     assert np.allclose(m.light_dir[scenery.light], (target - light) / 6.0)
+    assert np.allclose(sim.data.light_xpos[scenery.light], light)  # what the renderer uses
     drawn = Scenery(AtriasSimulator(terrain, textures=textures).model, textures, seed=3)
     assert drawn.background in [e["name"] for e in textures.background]  # drawn from the seed
     with pytest.raises(ValueError, match="unknown stone texture"):

@@ -182,7 +182,7 @@ class SimulatorNode(Node):
                                 camera_offset_m=float(camera[0] - toe[0]), next_stone_index=next_index)
         truth.header.stamp = now
         self.pub_truth.publish(truth)
-        self.scenery.light_on(self.sim.terrain.stones[next_index - 1])  # the stance stone, as in the dataset
+        self.scenery.light_on(self.sim.terrain.stones[next_index - 1], self.sim.data)  # the stance stone, as in the dataset
         image = self.camera.render(self.sim.data)
         img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
                     step=image.shape[1] * 3, data=image.tobytes())

@@ -95,7 +95,9 @@ class Scenery:
             raise ValueError(f"unknown {role} texture {wanted!r}; known: {', '.join(names)}")
         return wanted
 
-    def light_on(self, stance_stone) -> np.ndarray:
+    def light_on(self, stance_stone, data: mujoco.MjData) -> np.ndarray:
         """Move the light for the next picture; returns its position."""
         target = np.array([stance_stone.x, stance_stone.y, stance_stone.height])
-        return dome_light(self.model, self.light, target, self.rng, radius=self.light_radius)
+        position = dome_light(self.model, self.light, target, self.rng, radius=self.light_radius)
+        mujoco.mj_camlight(self.model, data)  # the renderer reads the light from data, not the model
+        return position
