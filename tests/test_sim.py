@@ -73,6 +73,9 @@ def test_scenery_dresses_the_walk_like_the_dataset():
     assert m.geom_matid[m.geom("ground").id] == m.material("bg_sand").id
     assert all(m.geom_matid[m.geom(f"stone_{i}").id] == m.material("stone_granite").id for i in range(len(terrain.stones)))
     stance = terrain.stones[1]
+    import mujoco
+
+    mujoco.mj_kinematics(m, sim.data)  # as after any simulation step
     light = scenery.light_on(stance, sim.data)
     target = np.array([stance.x, stance.y, stance.height])
     assert np.linalg.norm(light - target) == pytest.approx(6.0)  # on the 6 m dome, facing the stance stone
