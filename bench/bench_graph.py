@@ -1,5 +1,8 @@
-"""Real-time factor through the node graph, separate processes vs one process, in one run, and
-the image -> estimate message latency. Last line: JSON."""
+"""Real-time factor through the node graph, separate processes vs one process, in one run, for
+perception and truth mode, and the image -> estimate message latency. Last line: JSON.
+
+In one process the monitor's image callback may run after the estimator's, so its
+image -> estimate figure there is not a transport latency; read the separate-process one."""
 
 import argparse
 import json
@@ -12,24 +15,25 @@ from atrias_bringup.walk import run_graph
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=10)
-    parser.add_argument("--mode", default="perception")
+    parser.add_argument("--modes", nargs="+", default=["perception", "truth"])
     cli = parser.parse_args(argv)
     results = {}
-    for in_process in (False, True):
-        args = argparse.Namespace(seed=0, steps=cli.steps, low=0.45, high=0.85, estimate_timeout=2.0, record=False,
-                                  in_process=in_process, timeout=900.0, progress=False)
-        run = run_graph(args, cli.mode, Path("runs/bench_graph"))
-        sim_time = run["result"].get("sim_time_s", float("nan"))
-        lat = sorted(run["image_to_estimate_latency_s"])
-        key = "one_process" if in_process else "separate_processes"
-        results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
-                        "sim_time_s": round(sim_time, 2),
-                        "steps": len(run["rows"]), "state": run["result"].get("state"),
-                        "image_to_estimate_ms_median": round(1e3 * lat[len(lat) // 2], 2) if lat else None,
-                        "image_to_estimate_ms_max": round(1e3 * lat[-1], 2) if lat else None}
-        print(f"{key}: RTF {results[key]['real_time_factor']} over {sim_time:.2f} sim s "
-              f"({results[key]['steps']} steps, {results[key]['state']}), image->estimate "
-              f"{results[key]['image_to_estimate_ms_median']} ms median", flush=True)
+    for mode in cli.modes:
+        for in_process in (False, True):
+            args = argparse.Namespace(seed=0, steps=cli.steps, low=0.45, high=0.85, estimate_timeout=2.0, record=False,
+                                      in_process=in_process, timeout=900.0, progress=False)
+            run = run_graph(args, mode, Path("runs/bench_graph"))
+            sim_time = run["result"].get("sim_time_s", float("nan"))
+            lat = sorted(run["image_to_estimate_latency_s"])
+            key = f"{mode}_{'one_process' if in_process else 'separate_processes'}"
+            results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
+                            "sim_time_s": round(sim_time, 2),
+                            "steps": len(run["rows"]), "state": run["result"].get("state"),
+                            "image_to_estimate_ms_median": round(1e3 * lat[len(lat) // 2], 2) if lat else None,
+                            "image_to_estimate_ms_max": round(1e3 * lat[-1], 2) if lat else None}
+            print(f"{key}: RTF {results[key]['real_time_factor']} over {sim_time:.2f} sim s "
+                  f"({results[key]['steps']} steps, {results[key]['state']}), image->estimate "
+                  f"{results[key]['image_to_estimate_ms_median']} ms median", flush=True)
     print(json.dumps(results))
     return 0
 
