@@ -85,10 +85,11 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, b
     two, since their errors are correlated).
     """
     if mirror_average:
-        mean, sigma = predict(model, images, batch_size, bf16)
-        mirrored, sigma_mirrored = predict(model, np.ascontiguousarray(images[:, :, ::-1]), batch_size, bf16)
-        combined = None if sigma is None else np.sqrt((sigma ** 2 + sigma_mirrored ** 2) / 2)
-        return (mean + mirrored) / 2, combined
+        # One forward pass over image and mirror together (batch-1 calls in the graph pay once).
+        n = len(images)
+        both, sigma = predict(model, np.concatenate([images, images[:, :, ::-1]]), batch_size, bf16)
+        combined = None if sigma is None else np.sqrt((sigma[:n] ** 2 + sigma[n:] ** 2) / 2)
+        return (both[:n] + both[n:]) / 2, combined
     model.eval()
     bf16 = bf16_is_fast() if bf16 is None else bf16
     means, sigmas = [], []

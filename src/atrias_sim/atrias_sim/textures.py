@@ -79,12 +79,13 @@ class Scenery:
         self.model = model
         self.rng = np.random.default_rng([seed, 0x5CE7E])  # its own stream: the terrain's draws stay as they were
         background_ids, stone_ids = textures.material_ids(model)
-        self.background = self._pick("background", [e["name"] for e in textures.background], background)
-        self.stone = self._pick("stone", [e["name"] for e in textures.stone], stone)
+        background_names = [e["name"] for e in textures.background]
+        stone_names = [e["name"] for e in textures.stone]
+        self.background = self._pick("background", background_names, background)
+        self.stone = self._pick("stone", stone_names, stone)
         stone_geoms = [g for g in range(model.ngeom) if (model.geom(g).name or "").startswith("stone_")]
-        apply_pair(model, model.geom("ground").id, stone_geoms,
-                   background_ids[[e["name"] for e in textures.background].index(self.background)],
-                   stone_ids[[e["name"] for e in textures.stone].index(self.stone)])
+        apply_pair(model, model.geom("ground").id, stone_geoms, background_ids[background_names.index(self.background)],
+                   stone_ids[stone_names.index(self.stone)])
         self.light = model.light("dome").id
         self.light_radius = light_radius
 
