@@ -129,15 +129,17 @@ def test_estimator_answers_a_published_image(graph):
     estimates = []
     helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
     pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
-    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    pub_state = helper.create_publisher(JointState, "/camera/joint_states", RELIABLE)
     assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0 and pub_state.get_subscription_count() > 0)
     state, _, _ = start_state_joint_message()
-    pub_state.publish(state)
-    spin_until(executor, lambda: False, timeout_s=0.3)
     image, _ = rendered_image()
     msg = image_message(image)
     msg.header.stamp = state.header.stamp
+    # the image first: the estimator must wait for the joint state with the same stamp
     pub_image.publish(msg)
+    spin_until(executor, lambda: False, timeout_s=0.3)
+    assert not estimates
+    pub_state.publish(state)
     assert spin_until(executor, lambda: estimates)
     est = estimates[0]
     assert est.valid and est.status == "ok" and est.step_index == 0
@@ -147,6 +149,27 @@ def test_estimator_answers_a_published_image(graph):
     expected_offset = default_model().camera_offset(np.asarray(state.position))[0]
     assert est.camera_offset_m == pytest.approx(expected_offset)
     assert est.inference_latency_s > 0
+
+
+def test_estimator_refuses_an_image_without_its_joint_state(graph):
+    from atrias_perception.estimator_node import EstimatorNode
+
+    executor, add, helper = graph
+    add(EstimatorNode(snapshot_timeout_s=0.3))
+    estimates = []
+    helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
+    pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    pub_state = helper.create_publisher(JointState, "/camera/joint_states", RELIABLE)
+    assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0 and pub_state.get_subscription_count() > 0)
+    state, _, _ = start_state_joint_message()
+    pub_state.publish(state)  # a joint state of another instant: not the image's
+    image, _ = rendered_image()
+    msg = image_message(image)
+    msg.header.stamp.sec = state.header.stamp.sec + 1
+    pub_image.publish(msg)
+    assert spin_until(executor, lambda: estimates, timeout_s=3)
+    assert not estimates[0].valid and math.isnan(estimates[0].step_length_m)
+    assert "no joint state" in estimates[0].status
 
 
 @pytest.mark.parametrize("make_bad", [

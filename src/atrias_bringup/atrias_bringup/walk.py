@@ -5,7 +5,8 @@ on a seeded random terrain, optionally records every topic to an MCAP bag, and w
 folder: steps.csv, the paper's two plots (prediction error per step; foot placement error with
 perception vs without), summary.json. Exit code 0 only if the robot did not fall.
 
-  atrias_sim/simulator_node  --/clock /joint_states /camera/image_raw /atrias/impact /atrias/ground_truth-->
+  atrias_sim/simulator_node  --/clock /joint_states /camera/image_raw /camera/joint_states /atrias/impact
+                                /atrias/ground_truth-->
   atrias_perception/step_length_estimator  --/atrias/step_length_estimate-->
   atrias_control/controller_node  --/atrias/joint_torque_command--> simulator
 """
@@ -119,13 +120,13 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
         if args.record:
             from atrias_bringup.bag import BagRecorder
 
-            bag_topics = ["/clock", "/joint_states", "/camera/image_raw", "/camera/camera_info", "/atrias/impact",
-                          "/atrias/ground_truth", "/atrias/step_length_estimate", "/atrias/joint_torque_command"]
             types = {"/clock": "rosgraph_msgs/msg/Clock", "/joint_states": "sensor_msgs/msg/JointState",
+                     "/camera/joint_states": "sensor_msgs/msg/JointState",
                      "/camera/image_raw": "sensor_msgs/msg/Image", "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
                      "/atrias/impact": "atrias_msgs/msg/ImpactEvent", "/atrias/ground_truth": "atrias_msgs/msg/GroundTruthStep",
                      "/atrias/step_length_estimate": "atrias_msgs/msg/StepLengthEstimate",
                      "/atrias/joint_torque_command": "atrias_msgs/msg/JointTorqueCommand"}
+            bag_topics = list(types)
             bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=bag_topics,
                               available=[(t, [types[t]]) for t in bag_topics],
                               best_effort_topics=("/camera/image_raw", "/camera/camera_info"))

@@ -1,20 +1,22 @@
 """Step-length estimator node: torso-camera image in, step-length estimate out.
 
 The CNN predicts the camera-to-next-stone distance; the camera offset from the stance toe comes
-from the joint encoders (forward kinematics of the joint state at the image's time stamp). A
-bad image (size, encoding, empty) or a non-finite network output gives an estimate flagged
-invalid, never a number.
+from the joint encoders (forward kinematics of the joint state published with the image, same
+time stamp; an image waits up to `snapshot_timeout_s` for it). A bad image (size, encoding,
+empty), a missing joint state or a non-finite network output gives an estimate flagged invalid,
+never a number.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+import time
+from collections import OrderedDict
 
 import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, JointState
 
 from atrias_control.node_main import spin_node
@@ -24,7 +26,7 @@ from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
 
 # ---- interface: topics, QoS, parameters ------------------------------------------------------
 TOPIC_IMAGE = "/camera/image_raw"
-TOPIC_JOINT_STATES = "/joint_states"
+TOPIC_CAMERA_JOINT_STATES = "/camera/joint_states"  # the encoders at the exposure
 TOPIC_IMPACT = "/atrias/impact"
 TOPIC_ESTIMATE = "/atrias/step_length_estimate"
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -35,8 +37,10 @@ PARAMETERS = {
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     "initial_stance_leg": "left",
+    "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
 }
 BASE = 3
+KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
 
 
 def image_to_array(msg: Image) -> np.ndarray:
@@ -58,15 +62,18 @@ class EstimatorNode(Node):
         self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]))
         self.model = default_model()
         self.stance = p["initial_stance_leg"]
-        # Raw (serialized) joint states: 1 kHz of Python-side deserialization was the largest
-        # cost of perception-mode runs; only the one at the image's time stamp is ever needed.
-        self.raw_states: deque[bytes] = deque(maxlen=50)
+        self.snapshot_timeout_s = float(p["snapshot_timeout_s"])
+        # image and joint state come on two topics in either order: pair them by time stamp
+        self.snapshots: OrderedDict[tuple[int, int], JointState] = OrderedDict()
+        self.waiting: OrderedDict[tuple[int, int], tuple[Image, np.ndarray, float]] = OrderedDict()
         self.step_of_stamp: dict[tuple[int, int], int] = {}
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, ESTIMATE_QOS)
         self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
-        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_state, RELIABLE, raw=True)
+        self.create_subscription(JointState, TOPIC_CAMERA_JOINT_STATES, self._on_snapshot, RELIABLE)
         self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)
+        # wall clock: under use_sim_time a lockstep simulator may be waiting on us, sim time stands still
+        self.create_timer(0.1, self._refuse_stale_images, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @staticmethod
     def _key(stamp):
@@ -77,37 +84,60 @@ class EstimatorNode(Node):
         self.step_of_stamp[self._key(msg.header.stamp)] = msg.step_index + 1
         self.last_impact_step = msg.step_index + 1
 
-    def _on_joint_state(self, raw: bytes):
-        self.raw_states.append(raw)
-
-    def camera_offset(self, stamp) -> float:
-        if not self.raw_states:
+    def camera_offset(self, state: JointState) -> float:
+        """Camera minus stance toe along +x (m) from the encoder readings."""
+        q = np.asarray(state.position, dtype=float)
+        if q.shape != (BASE + 4,) or not np.all(np.isfinite(q)):
             return math.nan
-        state = None
-        for raw in reversed(self.raw_states):
-            candidate = deserialize_message(raw, JointState)
-            if self._key(candidate.header.stamp) == self._key(stamp):
-                state = candidate
-                break
-        if state is None:  # the impact tick's state may still be in flight: take the newest
-            state = deserialize_message(self.raw_states[-1], JointState)
-        q = np.asarray(state.position)
         legs = {"left": [BASE, BASE + 1], "right": [BASE + 2, BASE + 3]}
         swing = "right" if self.stance == "left" else "left"
         q7 = q[[0, 1, 2, *legs[self.stance], *legs[swing]]]
         return float(self.model.camera_offset(q7)[0])
 
+    def _on_snapshot(self, msg: JointState):
+        key = self._key(msg.header.stamp)
+        if key in self.waiting:
+            image_msg, image, _ = self.waiting.pop(key)
+            self._estimate(image_msg, image, msg)
+            return
+        self.snapshots[key] = msg
+        while len(self.snapshots) > KEEP:
+            self.snapshots.popitem(last=False)
+
     def _on_image(self, msg: Image):
-        step_index = self.step_of_stamp.pop(self._key(msg.header.stamp), self.last_impact_step)
-        offset = self.camera_offset(msg.header.stamp)
         try:
             image = image_to_array(msg)
         except ValueError as error:
-            result = None
-            status = str(error)
-        else:
-            result = self.estimator.estimate(image, offset)
-            status = result.status
+            self._publish(msg, math.nan, None, str(error))
+            return
+        key = self._key(msg.header.stamp)
+        if key in self.snapshots:
+            self._estimate(msg, image, self.snapshots.pop(key))
+            return
+        self.waiting[key] = (msg, image, time.monotonic())
+        while len(self.waiting) > KEEP:
+            self._refuse(*self.waiting.popitem(last=False))
+
+    def _refuse_stale_images(self):
+        now = time.monotonic()
+        while self.waiting and now - next(iter(self.waiting.values()))[2] > self.snapshot_timeout_s:
+            self._refuse(*self.waiting.popitem(last=False))
+
+    def _refuse(self, key, waiting):
+        self._publish(waiting[0], math.nan, None,
+                      f"no joint state on {TOPIC_CAMERA_JOINT_STATES} stamped {key[0]}.{key[1]:09d} "
+                      f"within {self.snapshot_timeout_s} s")
+
+    def _estimate(self, msg: Image, image: np.ndarray, state: JointState):
+        offset = self.camera_offset(state)
+        if not math.isfinite(offset):
+            self._publish(msg, offset, None, f"joint state unusable for the camera offset: {list(state.position)}")
+            return
+        result = self.estimator.estimate(image, offset)
+        self._publish(msg, offset, result, result.status)
+
+    def _publish(self, msg: Image, offset: float, result, status: str):
+        step_index = self.step_of_stamp.pop(self._key(msg.header.stamp), self.last_impact_step)
         out = StepLengthEstimate(step_index=step_index, camera_offset_m=offset, status=status)
         out.header = msg.header
         if result is not None and result.valid:

@@ -55,6 +55,9 @@ class TrainConfig:
     schedule: str = "exponential"  # or "cosine" (per batch, to zero at the last epoch)
     flip: bool = False  # mirror half the images left-right (the scenes are symmetric in y)
     select_on: str = "max_cm"  # validation figure that picks the exported epoch
+    # state dict (best_model.pt of an earlier run) to start from instead of a fresh initialisation:
+    # a second cosine cycle (warm restart) continues a run whose schedule has ended
+    init_from: str | None = None
 
 
 def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
@@ -141,6 +144,9 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
         # Start the output at the mean label: Adam moves each weight by ~lr per step, so at
         # lr 1e-4 a zero-initialised bias would need ~5e5 steps to reach ~50 cm.
         model.output.bias[0] = float(train_y.mean() * CM)
+    if config.init_from:
+        model.load_state_dict(torch.load(config.init_from, map_location="cpu", weights_only=True))
+        print(f"initialised from {config.init_from}")
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     batches_per_epoch = len(train_x) // config.batch_size
     if config.schedule == "cosine":
@@ -242,14 +248,19 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
 # Named settings. "paper": the paper's network and optimizer at full size (the GPU job).
 # "paper_112x75": the shipped baseline, the same network on 2x-downsampled images at 10x the lr
 # (at 1e-4 it learns too slowly for the epochs a CPU affords, see README). "coord": the shipped
-# estimator (network.CoordStepLengthCNN).
+# estimator (network.CoordStepLengthCNN), trained in two cosine cycles: "coord_stage1" (12 epochs
+# from scratch), then 20 more epochs from its best epoch at half the peak lr. A preset's
+# "after" names the run it starts from; main() runs (or resumes) that one first.
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
     "paper_112x75": {"architecture": "paper", "lr": 1e-3, "lr_decay": 0.75, "batch_size": 50, "l2_dense": 0.01,
                      "loss": "mse", "downsample": 2, "epochs": 8},
-    "coord": {"architecture": "coord", "lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-              "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12},
+    "coord_stage1": {"architecture": "coord", "lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+                     "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12},
+    "coord": {"architecture": "coord", "lr": 1e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+              "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 20,
+              "after": "coord_stage1"},
 }
 
 
@@ -273,6 +284,18 @@ def main(argv=None) -> int:
     for key in ("epochs", "lr", "lr_decay", "downsample"):
         if getattr(args, key) is not None:
             preset[key] = getattr(args, key)
+    after = preset.pop("after", None)
+    if after is not None:
+        # the earlier stage always lives in data/train/<its preset>, so --resume finds it done
+        first = Path("data/train") / after
+        if not (first / "best_model.pt").exists() or not (
+                first / f"checkpoint_epoch_{PRESETS[after]['epochs']:03d}.pt").exists():
+            print(f"stage {after} first ({first})")
+            stage_args = ["--preset", after, "--data", str(args.data), "--out", str(first), "--seed", str(args.seed),
+                          "--threads", str(args.threads), "--resume"]
+            if main(stage_args + (["--limit", str(args.limit)] if args.limit else [])) != 0:
+                return 1
+        preset["init_from"] = str(first / "best_model.pt")
     network = {}
     if preset["architecture"] == "paper" and args.uncertainty:
         network, preset["loss"] = {"predict_uncertainty": True}, "gaussian_nll"

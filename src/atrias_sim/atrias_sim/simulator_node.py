@@ -1,6 +1,6 @@
 """Simulator node: owns MuJoCo, publishes /clock, joint states every control tick and, at each
-impact, the torso-camera image, its CameraInfo, the impact event and (on its own topic) the
-ground truth. In lockstep (default) a tick advances only once that tick's torque command came.
+impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the impact
+event and (on its own topic) the ground truth. In lockstep (default) a tick advances only once that tick's torque command came.
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ from atrias_sim.textures import Scenery, TextureSet
 TOPIC_CLOCK = "/clock"
 TOPIC_JOINT_STATES = "/joint_states"
 TOPIC_IMAGE = "/camera/image_raw"
+# The encoders read at the exposure, stamped like the image: the estimator's camera offset needs
+# only this one state per step, not the 1 kHz /joint_states stream.
+TOPIC_CAMERA_JOINT_STATES = "/camera/joint_states"
 TOPIC_CAMERA_INFO = "/camera/camera_info"
 TOPIC_IMPACT = "/atrias/impact"
 TOPIC_GROUND_TRUTH = "/atrias/ground_truth"
@@ -84,6 +87,7 @@ class SimulatorNode(Node):
         self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, RELIABLE)
         self.pub_joints = self.create_publisher(JointState, TOPIC_JOINT_STATES, RELIABLE)
         self.pub_image = self.create_publisher(Image, TOPIC_IMAGE, qos_profile_sensor_data)
+        self.pub_camera_joints = self.create_publisher(JointState, TOPIC_CAMERA_JOINT_STATES, RELIABLE)
         self.pub_info = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, qos_profile_sensor_data)
         self.pub_impact = self.create_publisher(ImpactEvent, TOPIC_IMPACT, RELIABLE)
         self.pub_truth = self.create_publisher(GroundTruthStep, TOPIC_GROUND_TRUTH, RELIABLE)
@@ -100,6 +104,9 @@ class SimulatorNode(Node):
     def _publish_state(self):
         now = stamp_of(self.sim.time)
         self.pub_clock.publish(Clock(clock=now))
+        self.pub_joints.publish(self._joint_state(now))
+
+    def _joint_state(self, stamp) -> JointState:
         data, joints = self.sim.data, self.sim.joints
         qpos, qvel = [], []
         for adr, dof in joints.base:
@@ -112,9 +119,9 @@ class SimulatorNode(Node):
                 qvel.append(float(data.qvel[dof]))
         msg = JointState(name=JOINT_NAMES, position=qpos, velocity=qvel,
                          effort=[0.0, 0.0, 0.0] + [float(u) for u in data.ctrl])
-        msg.header.stamp = now
+        msg.header.stamp = stamp
         msg.header.frame_id = "odom"
-        self.pub_joints.publish(msg)
+        return msg
 
     def _publish_impact(self, impact: Impact):
         now = stamp_of(impact.time)
@@ -159,7 +166,8 @@ class SimulatorNode(Node):
             ready = (self.pub_joints.get_subscription_count() > 0 and self.pub_truth.get_subscription_count() > 0
                      and self.pub_impact.get_subscription_count() >= int(self.p["wait_for_impact_subscribers"]))
             if self.p["wait_for_estimator"]:
-                ready = ready and self.pub_image.get_subscription_count() > 0
+                ready = (ready and self.pub_image.get_subscription_count() > 0
+                         and self.pub_camera_joints.get_subscription_count() > 0)
             if ready:
                 # Matched on our side does not mean matched on theirs yet: a best-effort first
                 # image sent now could be lost. Give discovery a moment to settle.
@@ -195,6 +203,7 @@ class SimulatorNode(Node):
                           p=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
         info.header = img.header
         self.pub_info.publish(info)
+        self.pub_camera_joints.publish(self._joint_state(now))  # the MjData the picture was rendered from
         self.pub_image.publish(img)
 
     def run(self, executor) -> dict:
@@ -203,7 +212,7 @@ class SimulatorNode(Node):
             self._finish("aborted", "controller/estimator did not subscribe in time")
             return self.result
         self._loop_started = time.monotonic()  # the real-time factor excludes start-up
-        self._publish_state()  # tick 0's state first, so the estimator has it for the image
+        self._publish_state()
         self._publish_first_view()
         lockstep = bool(self.p["lockstep"])
         steps = int(self.p["steps"])
