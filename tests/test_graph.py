@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
@@ -121,20 +122,25 @@ def test_controller_falls_back_when_no_estimate_comes(graph):
     assert controller.counters["late_estimates"] == 1 and controller.counters["fallbacks"] == 1
 
 
-def test_estimator_answers_a_published_image(graph):
+def estimator_under_test(graph, **params):
+    """The estimator node, a recorder of its estimates, and publishers of its two inputs."""
     from atrias_perception.estimator_node import EstimatorNode
 
     executor, add, helper = graph
-    add(EstimatorNode())
+    add(EstimatorNode(**params))
     estimates = []
     helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
     pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
     pub_state = helper.create_publisher(JointState, "/camera/joint_states", RELIABLE)
     assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0 and pub_state.get_subscription_count() > 0)
     state, _, _ = start_state_joint_message()
-    image, _ = rendered_image()
-    msg = image_message(image)
-    msg.header.stamp = state.header.stamp
+    image_msg = image_message(rendered_image()[0])
+    image_msg.header.stamp = state.header.stamp
+    return executor, estimates, pub_image, pub_state, image_msg, state
+
+
+def test_estimator_answers_a_published_image(graph):
+    executor, estimates, pub_image, pub_state, msg, state = estimator_under_test(graph)
     # the image first: the estimator must wait for the joint state with the same stamp
     pub_image.publish(msg)
     spin_until(executor, lambda: False, timeout_s=0.3)
@@ -152,20 +158,9 @@ def test_estimator_answers_a_published_image(graph):
 
 
 def test_estimator_refuses_an_image_without_its_joint_state(graph):
-    from atrias_perception.estimator_node import EstimatorNode
-
-    executor, add, helper = graph
-    add(EstimatorNode(snapshot_timeout_s=0.3))
-    estimates = []
-    helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
-    pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
-    pub_state = helper.create_publisher(JointState, "/camera/joint_states", RELIABLE)
-    assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0 and pub_state.get_subscription_count() > 0)
-    state, _, _ = start_state_joint_message()
+    executor, estimates, pub_image, pub_state, msg, state = estimator_under_test(graph, snapshot_timeout_s=0.3)
     pub_state.publish(state)  # a joint state of another instant: not the image's
-    image, _ = rendered_image()
-    msg = image_message(image)
-    msg.header.stamp.sec = state.header.stamp.sec + 1
+    msg.header.stamp = Time(sec=state.header.stamp.sec + 1, nanosec=state.header.stamp.nanosec)
     pub_image.publish(msg)
     assert spin_until(executor, lambda: estimates, timeout_s=3)
     assert not estimates[0].valid and math.isnan(estimates[0].step_length_m)
