@@ -45,8 +45,9 @@ TUNE := GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719
 dataset: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod --workers 2
 
-# PRESET=coord (the shipped estimator), paper_112x75 (the shipped baseline) or paper (full size,
-# the paper's settings: a GPU job); resumes from data/train/<PRESET>
+# PRESET=coord (the shipped estimator; first runs, or resumes, its stage coord_stage1),
+# paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);
+# resumes from data/train/<PRESET>
 PRESET ?= coord
 WEIGHTS_coord := coord_cnn_112x75
 WEIGHTS_paper_112x75 := paper_cnn_112x75

@@ -175,3 +175,30 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     model_error = np.mean(np.abs(predicted - truth))
     assert model_error < SHIPPED[name], (model_error, np.mean(np.abs(truth - truth.mean())))
     assert np.all(np.isfinite(sigma)) and np.all(np.array(sigma) > 0)
+
+
+def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_dataset, tmp_path):
+    import json
+
+    import torch
+
+    from atrias_perception.train import TrainConfig, train
+
+    def config(**changes):
+        return TrainConfig(**{**dict(architecture="coord", epochs=1, batch_size=8, lr=1e-3, loss="mse+nll",
+                                     downsample=2, flip=True, schedule="cosine", select_on="mean_cm", threads=1),
+                              **changes})
+
+    first = tmp_path / "stage1"
+    train(small_dataset, first, config(), {}, resume=False)
+    train(small_dataset, first, config(epochs=2), {}, resume=True)
+    log = [json.loads(line) for line in (first / "train_log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log] == [1, 2]  # resumed at epoch 2, not restarted
+    assert (first / "checkpoint_epoch_002.pt").exists()
+    # a second stage at lr 0 must keep the first stage's weights exactly (BatchNorm statistics aside)
+    second = tmp_path / "stage2"
+    train(small_dataset, second, config(lr=0.0, init_from=str(first / "best_model.pt")), {}, resume=False)
+    before = torch.load(first / "best_model.pt", weights_only=True)
+    after = torch.load(second / "best_model.pt", weights_only=True)
+    weights = [k for k in before if k.endswith("weight")]
+    assert weights and all(torch.equal(before[k], after[k]) for k in weights)

@@ -284,10 +284,10 @@ def main(argv=None) -> int:
     for key in ("epochs", "lr", "lr_decay", "downsample"):
         if getattr(args, key) is not None:
             preset[key] = getattr(args, key)
+    out = args.out or Path("data/train") / args.preset
     after = preset.pop("after", None)
     if after is not None:
-        # the earlier stage always lives in data/train/<its preset>, so --resume finds it done
-        first = Path("data/train") / after
+        first = out.parent / after  # the earlier stage's run sits beside this one
         if not (first / "best_model.pt").exists() or not (
                 first / f"checkpoint_epoch_{PRESETS[after]['epochs']:03d}.pt").exists():
             print(f"stage {after} first ({first})")
@@ -300,7 +300,6 @@ def main(argv=None) -> int:
     if preset["architecture"] == "paper" and args.uncertainty:
         network, preset["loss"] = {"predict_uncertainty": True}, "gaussian_nll"
     config = TrainConfig(seed=args.seed, threads=args.threads, **preset)
-    out = args.out or Path("data/train") / args.preset
     best = train(args.data, out, config, network, args.resume, args.weights_out, args.limit)
     print(json.dumps(best))
     return 0
