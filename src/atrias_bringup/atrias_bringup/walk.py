@@ -154,7 +154,7 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
                                                *ros_args({**ctl_params, "use_sim_time": True})], env=env))
             if mode == "perception":
                 processes.append(subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
-                                                   *ros_args({"use_sim_time": True})], env=env))
+                                                   *ros_args({"use_sim_time": False})], env=env))
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
             processes.append(sim_process)
             deadline = started + args.timeout
