@@ -196,9 +196,10 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
 
 
 def _stats(values):
+    """mean / std / max of |values|; None (JSON null) where there is nothing to measure."""
     values = [v for v in values if math.isfinite(v)]
     if not values:
-        return {"mean": math.nan, "std": math.nan, "max": math.nan}
+        return {"mean": None, "std": None, "max": None}
     import numpy as np
 
     a = np.abs(np.array(values))
@@ -288,11 +289,15 @@ def main(argv: list[str] | None = None) -> int:
         for mode in modes:
             all_rows[mode] += runs[mode]["rows"]
             s = summary[mode]
+
+            def cm(value):
+                return "n/a" if value is None else f"{100 * value:.2f} cm"
+
             print(f"seed {seed} {mode}: {s['steps']} steps, {'FELL: ' + s['reason'] if s['fell'] else 'no fall'}; "
-                  f"|prediction error| mean {100 * s['prediction_error_m']['mean']:.2f} cm "
-                  f"max {100 * s['prediction_error_m']['max']:.2f} cm; "
-                  f"|foot placement error| mean {100 * s['foot_placement_error_m']['mean']:.2f} cm "
-                  f"max {100 * s['foot_placement_error_m']['max']:.2f} cm")
+                  f"|prediction error| mean {cm(s['prediction_error_m']['mean'])} "
+                  f"max {cm(s['prediction_error_m']['max'])}; "
+                  f"|foot placement error| mean {cm(s['foot_placement_error_m']['mean'])} "
+                  f"max {cm(s['foot_placement_error_m']['max'])}")
         print(f"run folder: {out_dir}")
     fell = any(summaries[seed][m]["fell"] for seed in seeds for m in modes)
     if args.seeds is None:
