@@ -248,9 +248,10 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
 # Named settings. "paper": the paper's network and optimizer at full size (the GPU job).
 # "paper_112x75": the shipped baseline, the same network on 2x-downsampled images at 10x the lr
 # (at 1e-4 it learns too slowly for the epochs a CPU affords, see README). "coord": the shipped
-# estimator (network.CoordStepLengthCNN), trained in two cosine cycles: "coord_stage1" (12 epochs
-# from scratch), then 20 more epochs from its best epoch at half the peak lr. A preset's
-# "after" names the run it starts from; main() runs (or resumes) that one first.
+# estimator (network.CoordStepLengthCNN), trained in three cosine cycles (warm restarts):
+# "coord_stage1" (12 epochs from scratch), "coord_stage2" (20 epochs from its best epoch at half
+# the peak lr), "coord" (12 more at a quarter). A preset's "after" names the run it starts from;
+# main() runs (or resumes) that one first, recursively.
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
@@ -258,9 +259,12 @@ PRESETS = {
                      "loss": "mse", "downsample": 2, "epochs": 8},
     "coord_stage1": {"architecture": "coord", "lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
                      "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12},
-    "coord": {"architecture": "coord", "lr": 1e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-              "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 20,
-              "after": "coord_stage1"},
+    "coord_stage2": {"architecture": "coord", "lr": 1e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+                     "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 20,
+                     "after": "coord_stage1"},
+    "coord": {"architecture": "coord", "lr": 5e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+              "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12,
+              "after": "coord_stage2"},
 }
 
 
