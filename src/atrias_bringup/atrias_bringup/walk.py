@@ -45,9 +45,10 @@ class Monitor(Node):
         self.estimates: dict[int, StepLengthEstimate] = {}
         self.status = None
         self.report = {}
-        self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), RELIABLE)
+        events = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), events)
         self.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: self.truths.__setitem__(m.step_index, m),
-                                 RELIABLE)
+                                 events)
         self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", self._on_estimate,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))

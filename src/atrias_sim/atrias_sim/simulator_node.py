@@ -15,7 +15,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
@@ -40,6 +40,9 @@ TOPIC_GROUND_TRUTH = "/atrias/ground_truth"
 TOPIC_TORQUE = "/atrias/joint_torque_command"
 TOPIC_STATUS = "/atrias/sim_status"
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Per-step events are kept for late joiners: a recorder matched a moment after the walk began
+# (DDS discovery is not symmetric) still gets the first impacts. Volatile subscribers still match.
+EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 PARAMETERS = {
     "seed": 0,
     "steps": 100,
@@ -89,8 +92,8 @@ class SimulatorNode(Node):
         self.pub_image = self.create_publisher(Image, TOPIC_IMAGE, qos_profile_sensor_data)
         self.pub_camera_joints = self.create_publisher(JointState, TOPIC_CAMERA_JOINT_STATES, RELIABLE)
         self.pub_info = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, qos_profile_sensor_data)
-        self.pub_impact = self.create_publisher(ImpactEvent, TOPIC_IMPACT, RELIABLE)
-        self.pub_truth = self.create_publisher(GroundTruthStep, TOPIC_GROUND_TRUTH, RELIABLE)
+        self.pub_impact = self.create_publisher(ImpactEvent, TOPIC_IMPACT, EVENTS)
+        self.pub_truth = self.create_publisher(GroundTruthStep, TOPIC_GROUND_TRUTH, EVENTS)
         self.pub_status = self.create_publisher(String, TOPIC_STATUS, QoSProfile(depth=10))
         self.create_subscription(JointTorqueCommand, TOPIC_TORQUE, self._on_command, RELIABLE)
         self.tick = 0
