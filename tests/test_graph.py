@@ -206,6 +206,26 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
 
 
+def test_simulator_start_up_names_the_missing_readers_and_needs_only_the_image(graph):
+    """An estimator that reads only the image is enough; a walk nobody listens to aborts, saying
+    which topics had no reader."""
+    from atrias_msgs.msg import ImpactEvent
+    from atrias_sim.simulator_node import EVENTS, SimulatorNode
+
+    executor, add, helper = graph
+    sim = add(SimulatorNode(steps=2, seed=3, startup_timeout_s=0.5))
+    result = sim.run(executor)
+    assert result["state"] == "aborted"
+    assert "/joint_states (0/1)" in result["reason"] and "/camera/image_raw (0/1)" in result["reason"], result
+    helper.create_subscription(JointState, "/joint_states", lambda m: None, RELIABLE)
+    helper.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: None, EVENTS)
+    helper.create_subscription(ImpactEvent, "/atrias/impact", lambda m: None, EVENTS)
+    assert spin_until(executor, lambda: sim._missing_subscribers() == ["/camera/image_raw (0/1)"])
+    helper.create_subscription(Image, "/camera/image_raw", lambda m: None, qos_profile_sensor_data)
+    assert spin_until(executor, lambda: not sim._missing_subscribers())  # no /camera/joint_states reader
+    sim.camera.close()
+
+
 def test_ten_steps_with_vision_in_the_loop_through_the_graph(graph):
     """Simulator, estimator (the shipped CNN weights) and controller in perception mode."""
     from atrias_control.controller_node import ControllerNode

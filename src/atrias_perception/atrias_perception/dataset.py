@@ -274,6 +274,8 @@ class SODataset:
         self.split_slices = {name: slice(int(edges[i]), int(edges[i + 1])) for i, name in enumerate(("train", "val", "test"))}
 
     def split(self, name: str):
+        if name not in self.split_slices:
+            raise ValueError(f"unknown split {name!r}; this dataset has {sorted(self.split_slices)}")
         s = self.split_slices[name]
         return self.images[s], self.labels[s]
 

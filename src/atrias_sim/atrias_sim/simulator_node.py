@@ -163,15 +163,19 @@ class SimulatorNode(Node):
             executor.spin_once(timeout_sec=0.05)
         return False
 
+    def _missing_subscribers(self) -> list[str]:
+        """Topics the walk cannot start without a reader of (empty once the graph is wired)."""
+        needed = [(self.pub_joints, 1), (self.pub_truth, 1), (self.pub_impact, int(self.p["wait_for_impact_subscribers"]))]
+        if self.p["wait_for_estimator"]:
+            # Only the image: an estimator that ignores /camera/joint_states is still an estimator.
+            needed.append((self.pub_image, 1))
+        return [f"{pub.topic_name} ({pub.get_subscription_count()}/{count})" for pub, count in needed
+                if pub.get_subscription_count() < count]
+
     def _wait_for_graph(self, executor) -> bool:
         deadline = time.monotonic() + float(self.p["startup_timeout_s"])
         while time.monotonic() < deadline and rclpy.ok():
-            ready = (self.pub_joints.get_subscription_count() > 0 and self.pub_truth.get_subscription_count() > 0
-                     and self.pub_impact.get_subscription_count() >= int(self.p["wait_for_impact_subscribers"]))
-            if self.p["wait_for_estimator"]:
-                ready = (ready and self.pub_image.get_subscription_count() > 0
-                         and self.pub_camera_joints.get_subscription_count() > 0)
-            if ready:
+            if not self._missing_subscribers():
                 # Matched on our side does not mean matched on theirs yet: a best-effort first
                 # image sent now could be lost. Give discovery a moment to settle.
                 settle = time.monotonic() + 1.0
@@ -212,7 +216,7 @@ class SimulatorNode(Node):
     def run(self, executor) -> dict:
         """Step until the walk ends (all steps, a fall, or the controller went silent)."""
         if not self._wait_for_graph(executor):
-            self._finish("aborted", "controller/estimator did not subscribe in time")
+            self._finish("aborted", "no subscriber in time (subscribed/needed): " + ", ".join(self._missing_subscribers()))
             return self.result
         self._loop_started = time.monotonic()  # the real-time factor excludes start-up
         self._publish_state()
