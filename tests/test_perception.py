@@ -177,6 +177,26 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     assert np.all(np.isfinite(sigma)) and np.all(np.array(sigma) > 0)
 
 
+def test_photometric_jitter_changes_lighting_not_geometry():
+    import torch
+
+    from atrias_perception.dataset import SceneRenderer
+    from atrias_perception.train import photometric_jitter, to_tensor
+
+    image, _ = SceneRenderer().sample(seed=4242, index=0)
+    batch = to_tensor(np.stack([image, image]))
+    assert torch.equal(photometric_jitter(batch.clone(), 0.0, np.random.default_rng(0)), batch)
+    jittered = photometric_jitter(batch.clone(), 0.2, np.random.default_rng(0))
+    again = photometric_jitter(batch.clone(), 0.2, np.random.default_rng(0))
+    assert torch.equal(jittered, again) and jittered.shape == batch.shape
+    assert jittered.min() >= 0 and jittered.max() <= 1
+    assert not torch.equal(jittered[0], jittered[1])  # drawn per image
+    # lighting only: the image's edges stay where they were (pixelwise correlation with the original)
+    for k in range(2):
+        a, b = batch[k].mean(0).flatten(), jittered[k].mean(0).flatten()
+        assert torch.corrcoef(torch.stack([a, b]))[0, 1] > 0.95
+
+
 def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_dataset, tmp_path):
     import json
 

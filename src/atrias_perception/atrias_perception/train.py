@@ -54,6 +54,9 @@ class TrainConfig:
     architecture: str = "paper"
     schedule: str = "exponential"  # or "cosine" (per batch, to zero at the last epoch)
     flip: bool = False  # mirror half the images left-right (the scenes are symmetric in y)
+    # photometric jitter of strength p: per image a gain and a contrast in [1-p, 1+p] and a colour
+    # balance in [1-p/2, 1+p/2] per channel; leaves the geometry (so the label) untouched
+    photometric: float = 0.0
     select_on: str = "max_cm"  # validation figure that picks the exported epoch
     # state dict (best_model.pt of an earlier run) to start from instead of a fresh initialisation:
     # a second cosine cycle (warm restart) continues a run whose schedule has ended
@@ -125,6 +128,20 @@ def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tens
     raise ValueError(f"unknown loss {kind!r}")
 
 
+def photometric_jitter(images: torch.Tensor, strength: float, rng: np.random.Generator) -> torch.Tensor:
+    """Random lighting and camera-response changes for float (N, 3, H, W) images in [0, 1]: the
+    dataset has 12 x 14 texture pairs and one light model, so the network should not learn the
+    distance from the exact brightness of a pair."""
+    if strength <= 0:
+        return images
+    n = images.shape[0]
+    gain = torch.from_numpy(rng.uniform(1 - strength, 1 + strength, (n, 1, 1, 1)).astype(np.float32))
+    balance = torch.from_numpy(rng.uniform(1 - strength / 2, 1 + strength / 2, (n, 3, 1, 1)).astype(np.float32))
+    contrast = torch.from_numpy(rng.uniform(1 - strength, 1 + strength, (n, 1, 1, 1)).astype(np.float32))
+    mean = images.mean(dim=(1, 2, 3), keepdim=True)
+    return ((images - mean) * contrast + mean).mul_(gain * balance).clamp_(0.0, 1.0)
+
+
 def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, resume: bool,
           weights_out: Path | None = None, limit: int | None = None) -> dict:
     from tqdm import tqdm
@@ -184,7 +201,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
             if config.flip:
                 mirror = rng.random(len(idx)) < 0.5
                 batch[mirror] = batch[mirror, :, ::-1]
-            images = to_tensor(batch)
+            images = photometric_jitter(to_tensor(batch), config.photometric, rng)
             target = torch.from_numpy(train_y[idx] * CM)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
                 out = model(images).float()
@@ -195,7 +212,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
             optimizer.step()
             if config.schedule == "cosine":
                 scheduler.step()
-            losses.append(float(loss))
+            losses.append(loss.item())
             if len(losses) % 20 == 0:
                 bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
         if config.schedule != "cosine":
@@ -248,10 +265,11 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
 # Named settings. "paper": the paper's network and optimizer at full size (the GPU job).
 # "paper_112x75": the shipped baseline, the same network on 2x-downsampled images at 10x the lr
 # (at 1e-4 it learns too slowly for the epochs a CPU affords, see README). "coord": the shipped
-# estimator (network.CoordStepLengthCNN), trained in three cosine cycles (warm restarts):
+# estimator (network.CoordStepLengthCNN), trained in four cosine cycles (warm restarts):
 # "coord_stage1" (12 epochs from scratch), "coord_stage2" (20 epochs from its best epoch at half
-# the peak lr), "coord" (12 more at a quarter). A preset's "after" names the run it starts from;
-# main() runs (or resumes) that one first, recursively.
+# the peak lr), "coord_stage3" (12 more at a quarter), "coord" (10 at 3e-4 with photometric
+# jitter). A preset's "after" names the run it starts from; main() runs (or resumes) that one
+# first, recursively.
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
@@ -262,9 +280,12 @@ PRESETS = {
     "coord_stage2": {"architecture": "coord", "lr": 1e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
                      "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 20,
                      "after": "coord_stage1"},
-    "coord": {"architecture": "coord", "lr": 5e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-              "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12,
-              "after": "coord_stage2"},
+    "coord_stage3": {"architecture": "coord", "lr": 5e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+                     "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12,
+                     "after": "coord_stage2"},
+    "coord": {"architecture": "coord", "lr": 3e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
+              "loss": "mse+nll", "downsample": 2, "flip": True, "photometric": 0.2, "select_on": "mean_cm",
+              "epochs": 10, "after": "coord_stage3"},
 }
 
 
