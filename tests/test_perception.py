@@ -197,6 +197,30 @@ def test_photometric_jitter_changes_lighting_not_geometry():
         assert torch.corrcoef(torch.stack([a, b]))[0, 1] > 0.95
 
 
+def test_batchnorm_recalibration_uses_the_whole_set_and_forgets_the_old_statistics():
+    import torch
+
+    from atrias_perception.network import CoordStepLengthCNN
+    from atrias_perception.train import recalibrate_batchnorm, to_tensor
+
+    torch.manual_seed(0)
+    model = CoordStepLengthCNN(in_height=112, in_width=75)
+    images = np.random.default_rng(0).integers(0, 256, (64, 112, 75, 3), dtype=np.uint8)
+    first_norm = model.features[1]
+    with torch.no_grad():
+        first_norm.running_mean.fill_(5.0)
+        x = to_tensor(images)
+        conv_out = model.features[0](torch.cat([x, model.coords.expand(len(x), -1, -1, -1)], 1))
+    recalibrate_batchnorm(model, images, flip=False, seed=0, batch_size=32)
+    assert torch.allclose(first_norm.running_mean, conv_out.mean(dim=(0, 2, 3)), atol=1e-5)
+    assert first_norm.momentum == 0.1 and not model.training
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    with torch.no_grad():
+        first_norm.running_var.fill_(3.0)
+    recalibrate_batchnorm(model, images, flip=False, seed=0, batch_size=32)
+    assert all(torch.equal(state[k], v) for k, v in model.state_dict().items())
+
+
 def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_dataset, tmp_path):
     import json
 
@@ -215,6 +239,13 @@ def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_datas
     log = [json.loads(line) for line in (first / "train_log.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in log] == [1, 2]  # resumed at epoch 2, not restarted
     assert (first / "checkpoint_epoch_002.pt").exists()
+    # a finished run resumed with BatchNorm recalibration trains nothing more and exports that
+    from atrias_perception.estimator import load_weights
+
+    train(small_dataset, first, config(epochs=2, bn_recalibrate=True), {}, resume=True, weights_out=tmp_path / "w.pt")
+    assert len((first / "train_log.jsonl").read_text().splitlines()) == 2
+    _, metadata = load_weights(tmp_path / "w.pt")
+    assert metadata["best"]["bn_recalibrated"] and "val_mean_cm_before_bn_recalibration" in metadata["best"]
     # a second stage at lr 0 must keep the first stage's weights exactly (BatchNorm statistics aside)
     second = tmp_path / "stage2"
     train(small_dataset, second, config(lr=0.0, init_from=str(first / "best_model.pt")), {}, resume=False)

@@ -61,6 +61,9 @@ class TrainConfig:
     # state dict (best_model.pt of an earlier run) to start from instead of a fresh initialisation:
     # a second cosine cycle (warm restart) continues a run whose schedule has ended
     init_from: str | None = None
+    # after the last epoch, re-estimate the kept epoch's BatchNorm statistics over the whole
+    # training set (the running averages only remember the last few dozen batches)
+    bn_recalibrate: bool = False
 
 
 def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
@@ -140,6 +143,28 @@ def photometric_jitter(images: torch.Tensor, strength: float, rng: np.random.Gen
     contrast = torch.from_numpy(rng.uniform(1 - strength, 1 + strength, (n, 1, 1, 1)).astype(np.float32))
     mean = images.mean(dim=(1, 2, 3), keepdim=True)
     return ((images - mean) * contrast + mean).mul_(gain * balance).clamp_(0.0, 1.0)
+
+
+def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, flip: bool, seed: int, batch_size: int = 256):
+    """Replace every BatchNorm's running mean and variance by their average over `images` (uint8
+    N, H, W, 3), mirrored like in training. No weight changes; deterministic for a seed."""
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    momenta = [m.momentum for m in norms]
+    for norm in norms:
+        norm.reset_running_stats()
+        norm.momentum = None  # cumulative average over all batches
+    rng = np.random.default_rng(seed)
+    model.train()
+    with torch.no_grad():
+        for start in range(0, len(images), batch_size):
+            batch = images[start:start + batch_size].copy()
+            if flip:
+                mirror = rng.random(len(batch)) < 0.5
+                batch[mirror] = batch[mirror, :, ::-1]
+            model(to_tensor(batch))
+    for norm, momentum in zip(norms, momenta):
+        norm.momentum = momentum
+    model.eval()
 
 
 def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, resume: bool,
@@ -242,9 +267,22 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
                    out_dir / f"checkpoint_epoch_{epoch + 1:03d}.pt")
         for old in sorted(out_dir.glob("checkpoint_epoch_*.pt"))[:-2]:
             old.unlink()
+    kept = out_dir / "best_model.pt"
+    if config.bn_recalibrate:
+        model.load_state_dict(torch.load(kept, map_location="cpu", weights_only=True))
+        recalibrate_batchnorm(model, train_x, config.flip, config.seed)
+        pred, _ = predict(model, val_x, bf16=config.bf16)
+        val = error_table(pred, val_y)
+        best = {**best, "val_mean_cm_before_bn_recalibration": best["val_mean_cm"],
+                "val_max_cm_before_bn_recalibration": best["val_max_cm"],
+                "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"],
+                "val_residual_std_m": float(np.std(pred - val_y)), "bn_recalibrated": True}
+        kept = out_dir / "best_model_bn_recalibrated.pt"
+        torch.save(model.state_dict(), kept)
+        print(f"BatchNorm statistics re-estimated on {len(train_x)} training images: validation mean "
+              f"{best['val_mean_cm_before_bn_recalibration']:.3f} -> {val['mean_cm']:.3f} cm")
     if weights_out is not None:
-        export(out_dir / "best_model.pt", weights_out, network, config, data.index, best, dataset_dir,
-               train_x.shape[1:3])
+        export(kept, weights_out, network, config, data.index, best, dataset_dir, train_x.shape[1:3])
     return best
 
 
@@ -285,7 +323,7 @@ PRESETS = {
                      "after": "coord_stage2"},
     "coord": {"architecture": "coord", "lr": 3e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
               "loss": "mse+nll", "downsample": 2, "flip": True, "photometric": 0.2, "select_on": "mean_cm",
-              "epochs": 10, "after": "coord_stage3"},
+              "epochs": 10, "bn_recalibrate": True, "after": "coord_stage3"},
 }
 
 
