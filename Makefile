@@ -45,7 +45,7 @@ TUNE := GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719
 dataset: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod --workers 2
 
-# PRESET=coord (the shipped estimator; first runs, or resumes, its stage coord_stage1),
+# PRESET=coord (the shipped estimator; first runs, or resumes, its earlier cycles coord_stage1-3),
 # paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);
 # resumes from data/train/<PRESET>
 PRESET ?= coord
