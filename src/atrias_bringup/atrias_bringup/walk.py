@@ -45,10 +45,11 @@ class Monitor(Node):
         self.estimates: dict[int, StepLengthEstimate] = {}
         self.status = None
         self.report = {}
-        events = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), events)
+        from atrias_sim.simulator_node import EVENTS  # the publisher's QoS: matched, and late joiners get history
+
+        self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), EVENTS)
         self.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: self.truths.__setitem__(m.step_index, m),
-                                 events)
+                                 EVENTS)
         self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", self._on_estimate,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))

@@ -131,6 +131,13 @@ def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tens
     raise ValueError(f"unknown loss {kind!r}")
 
 
+def mirror_half(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Mirror a random half of uint8 (N, H, W, 3) images left-right, in place (label unchanged)."""
+    mirror = rng.random(len(batch)) < 0.5
+    batch[mirror] = batch[mirror, :, ::-1]
+    return batch
+
+
 def photometric_jitter(images: torch.Tensor, strength: float, rng: np.random.Generator) -> torch.Tensor:
     """Random lighting and camera-response changes for float (N, 3, H, W) images in [0, 1]: the
     dataset has 12 x 14 texture pairs and one light model, so the network should not learn the
@@ -158,10 +165,7 @@ def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, flip: bool
     with torch.no_grad():
         for start in range(0, len(images), batch_size):
             batch = images[start:start + batch_size].copy()
-            if flip:
-                mirror = rng.random(len(batch)) < 0.5
-                batch[mirror] = batch[mirror, :, ::-1]
-            model(to_tensor(batch))
+            model(to_tensor(mirror_half(batch, rng) if flip else batch))
     for norm, momentum in zip(norms, momenta):
         norm.momentum = momentum
     model.eval()
@@ -224,8 +228,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
             idx = np.sort(order[start:start + config.batch_size])
             batch = train_x[idx]
             if config.flip:
-                mirror = rng.random(len(idx)) < 0.5
-                batch[mirror] = batch[mirror, :, ::-1]
+                mirror_half(batch, rng)
             images = photometric_jitter(to_tensor(batch), config.photometric, rng)
             target = torch.from_numpy(train_y[idx] * CM)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
@@ -308,22 +311,18 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
 # the peak lr), "coord_stage3" (12 more at a quarter), "coord" (10 at 3e-4 with photometric
 # jitter). A preset's "after" names the run it starts from; main() runs (or resumes) that one
 # first, recursively.
+# What every cycle of the coordinate network shares.
+_COORD = {"architecture": "coord", "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4, "loss": "mse+nll",
+          "downsample": 2, "flip": True, "select_on": "mean_cm"}
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
     "paper_112x75": {"architecture": "paper", "lr": 1e-3, "lr_decay": 0.75, "batch_size": 50, "l2_dense": 0.01,
                      "loss": "mse", "downsample": 2, "epochs": 8},
-    "coord_stage1": {"architecture": "coord", "lr": 2e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-                     "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12},
-    "coord_stage2": {"architecture": "coord", "lr": 1e-3, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-                     "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 20,
-                     "after": "coord_stage1"},
-    "coord_stage3": {"architecture": "coord", "lr": 5e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-                     "loss": "mse+nll", "downsample": 2, "flip": True, "select_on": "mean_cm", "epochs": 12,
-                     "after": "coord_stage2"},
-    "coord": {"architecture": "coord", "lr": 3e-4, "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4,
-              "loss": "mse+nll", "downsample": 2, "flip": True, "photometric": 0.2, "select_on": "mean_cm",
-              "epochs": 10, "bn_recalibrate": True, "after": "coord_stage3"},
+    "coord_stage1": {**_COORD, "lr": 2e-3, "epochs": 12},
+    "coord_stage2": {**_COORD, "lr": 1e-3, "epochs": 20, "after": "coord_stage1"},
+    "coord_stage3": {**_COORD, "lr": 5e-4, "epochs": 12, "after": "coord_stage2"},
+    "coord": {**_COORD, "lr": 3e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True, "after": "coord_stage3"},
 }
 
 
