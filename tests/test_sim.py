@@ -113,3 +113,40 @@ def test_a_foot_that_misses_the_stone_ends_the_walk():
                step_length_for=lambda sim, impact: sim.next_stone.x - impact.toe_position[0] - 0.12)
     assert log.fall is not None
     assert "missed stone 2" in log.fall.reason
+
+
+def test_the_view_and_the_walk_do_not_depend_on_the_walks_length():
+    """Same seed, 10, 38 and 1,000 steps: the same model, the same steps, the same pictures.
+
+    The world holds a window of stone slots that follows the robot, and fixed clip planes; the
+    24 steps walked here recycle every slot at least once."""
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_sim.blind_walk import walk
+    from atrias_sim.camera import TorsoCamera
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.textures import Scenery, TextureSet
+
+    library, textures = GaitLibrary.load(), TextureSet()
+    runs = {}
+    for stones in (12, 40, 1002):
+        terrain = generate(stones, seed=11)
+        sim = AtriasSimulator(terrain, textures=textures)
+        scenery = Scenery(sim.model, textures, seed=11)
+        camera = TorsoCamera(sim.model, sim.robot.params.camera)
+        pictures = {}
+
+        def on_tick(sim):
+            if sim.step_index in (1, 10, 24) and sim.step_index not in pictures:  # the impact tick
+                scenery.light_on(terrain.stones[sim.target_stone - 1], sim.data)
+                pictures[sim.step_index] = camera.render(sim.data)
+
+        log = walk(terrain, library, steps=min(24, stones - 2), on_tick=on_tick, sim=sim)
+        camera.close()
+        assert log.fall is None, log.fall
+        assert all(i.stone_index == i.target_stone_index for i in log.impacts)
+        runs[stones] = (sim.model.ngeom, [i.foot_placement_error for i in log.impacts], pictures)
+    assert runs[12][0] == runs[40][0] == runs[1002][0]
+    assert runs[12][1] == runs[1002][1][:10] and runs[40][1] == runs[1002][1]
+    assert np.array_equal(runs[12][2][1], runs[1002][2][1])  # first impact: 10 vs 1,000 steps
+    assert all(np.array_equal(runs[40][2][k], runs[1002][2][k]) for k in (1, 10, 24))
+    assert runs[12][2][1].std() > 5

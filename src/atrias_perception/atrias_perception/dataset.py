@@ -35,7 +35,7 @@ from atrias_control.robot.params import load_robot_params
 from atrias_sim.camera import TorsoCamera, dome_light
 from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_stones
 from atrias_sim.textures import TextureSet, apply_pair
-from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model
+from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model, place_stone
 
 DATASET_VERSION = "sod-3"  # sod-3: camera pitched 50 deg down (sod-2: 60); whole next stone in view (sod-1: its centre only)
 SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
@@ -143,11 +143,7 @@ class SceneRenderer:
     def apply(self, scene):
         m = self.model
         for geom, stone in zip(self.stone_geoms, scene["stones"] + [None] * MAX_STONES):
-            if stone is None:
-                m.geom_pos[geom] = (0.0, 0.0, -50.0)  # parked out of sight
-                continue
-            m.geom_pos[geom] = (stone["x"], stone["y"], stone["height"] / 2)
-            m.geom_size[geom] = (stone["length"] / 2, stone["width"] / 2, stone["height"] / 2)
+            place_stone(m, geom, None if stone is None else Stone(**stone))
         apply_pair(m, self.ground, self.stone_geoms, self.background_ids[scene["background"]],
                    self.stone_ids[scene["stone_texture"]])
         self.data.mocap_pos[self.rig_mocap] = scene["camera"]

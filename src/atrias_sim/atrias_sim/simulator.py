@@ -17,7 +17,7 @@ from atrias_control.robot.model import default_model
 from atrias_sim.mjcf import FOOT_RADIUS
 from atrias_sim.robot_state import JointMap
 from atrias_sim.terrain import Terrain
-from atrias_sim.world import build_model
+from atrias_sim.world import StoneWindow, build_model, slot_count
 
 SIDES = ("left", "right")
 
@@ -54,7 +54,8 @@ class Fall:
 class AtriasSimulator:
     def __init__(self, terrain: Terrain, control_period: float = 1e-3, textures=None):
         self.terrain = terrain
-        self.model = build_model(terrain, textures)
+        self.model = build_model(terrain, textures, slots=slot_count(terrain))
+        self.window = StoneWindow(self.model, terrain)
         self.data = mujoco.MjData(self.model)
         self.control_period = control_period
         self.substeps = max(1, int(round(control_period / self.model.opt.timestep)))
@@ -64,7 +65,6 @@ class AtriasSimulator:
         self.joints = JointMap(self.model)
         self.robot = default_model()
         self._foot_geom = {side: self.model.geom(f"{side}_foot").id for side in SIDES}
-        self._stone_geom = {self.model.geom(f"stone_{i}").id: i for i in range(len(terrain.stones))}
         self._ground_geom = self.model.geom("ground").id
         self._torso_geom = self.model.geom("torso").id
         self._toe_site = {side: self.model.site(f"{side}_toe").id for side in SIDES}
@@ -84,6 +84,7 @@ class AtriasSimulator:
         q7[0] += stone.x
         q7[1] += stone.height + FOOT_RADIUS
         mujoco.mj_resetData(self.model, self.data)
+        self.window.show(0)
         self.joints.set_floating(self.data, q7, dq7, stance)
         mujoco.mj_forward(self.model, self.data)
         self.stance = stance
@@ -179,7 +180,7 @@ class AtriasSimulator:
         swing = other(self.stance)
         toe = self.toe(swing).copy()
         old_toe = self.toe(self.stance).copy()
-        stone_index = self._stone_geom.get(geom, -1)
+        stone_index = self.window.stone_index(geom)
         target = self.terrain.stones[self.target_stone]
         # On the stone = touching a stone's top face (not its side, not the ground).
         on_stone = (stone_index >= 0 and self.terrain.stones[stone_index].contains_x(float(toe[0]))
@@ -204,6 +205,7 @@ class AtriasSimulator:
         self.stance = swing
         self.step_index += 1
         self.target_stone += 1
+        self.window.show(self.target_stone - 1, self.data)
         self._step_start_time = self.time
         self._stance_toe_start = toe
         self._slip = 0.0

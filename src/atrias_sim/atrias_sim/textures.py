@@ -14,6 +14,7 @@ import numpy as np
 
 from atrias_sim.camera import dome_light
 from atrias_sim.mjcf import ASSETS
+from atrias_sim.world import stone_geoms
 
 TEXTURE_DIR = ASSETS / "textures"
 MANIFEST = TEXTURE_DIR / "manifest.json"
@@ -62,10 +63,10 @@ class TextureSet:
         return np.array(background), np.array(stone)
 
 
-def apply_pair(model: mujoco.MjModel, ground_geom: int, stone_geoms, background_material: int, stone_material: int):
+def apply_pair(model: mujoco.MjModel, ground_geom: int, stone_geom_ids, background_material: int, stone_material: int):
     """Switch the ground and every stone to one (background, stone) texture pair (~microseconds)."""
     model.geom_matid[ground_geom] = background_material
-    model.geom_matid[list(stone_geoms)] = stone_material
+    model.geom_matid[list(stone_geom_ids)] = stone_material
 
 
 class Scenery:
@@ -83,8 +84,7 @@ class Scenery:
         stone_names = [e["name"] for e in textures.stone]
         self.background = self._pick("background", background_names, background)
         self.stone = self._pick("stone", stone_names, stone)
-        stone_geoms = [g for g in range(model.ngeom) if (model.geom(g).name or "").startswith("stone_")]
-        apply_pair(model, model.geom("ground").id, stone_geoms, background_ids[background_names.index(self.background)],
+        apply_pair(model, model.geom("ground").id, stone_geoms(model), background_ids[background_names.index(self.background)],
                    stone_ids[stone_names.index(self.stone)])
         self.light = model.light("dome").id
         self.light_radius = light_radius

@@ -10,7 +10,15 @@
     <flag energy="enable"/>
   </option>
 
+  <!-- A fixed scene size. MuJoCo's clip planes (znear, zfar times the extent) and the size of the
+       rendered ground plane scale with the extent, which it would otherwise compute from the
+       terrain: a longer walk clipped more of the camera's view. This is the extent the dataset
+       sod-3 was rendered with (its 7-stone scene), so walks and dataset render alike: clip planes
+       at 0.127 m and 637 m (the torso camera sees 0.9-4 m). -->
+  <statistic extent="12.7314369" center="6 0 0.39"/>
+
   <visual>
+    <map znear="0.01" zfar="50"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4"/>
     <global offwidth="640" offheight="480"/>
     <quality shadowsize="1024"/>
