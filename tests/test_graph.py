@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
-from atrias_msgs.msg import GroundTruthStep, JointTorqueCommand, StepLengthEstimate
+from atrias_interfaces import graph as interface
+from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, StepLengthEstimate
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -74,7 +75,7 @@ def controller_under_test(graph, **params):
     controller = add(ControllerNode(**params))
     commands = []
     helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
-    pub_state = helper.create_publisher(JointState, "/joint_states", RELIABLE)
+    pub_state = helper.create_publisher(JointState, "/joint_states", interface.STREAM)
     return executor, helper, controller, commands, pub_state
 
 
@@ -83,7 +84,7 @@ def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
     from atrias_control.gaits.library import GaitLibrary
 
     executor, helper, _, commands, pub_state = controller_under_test(graph, mode="truth")
-    pub_truth = helper.create_publisher(GroundTruthStep, "/atrias/ground_truth", RELIABLE)
+    pub_truth = helper.create_publisher(GroundTruthStep, "/atrias/ground_truth", interface.EVENTS)
     assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_truth.get_subscription_count() > 0)
     pub_truth.publish(GroundTruthStep(step_index=0, step_length_m=0.6))
     spin_until(executor, lambda: False, timeout_s=0.3)
@@ -98,28 +99,76 @@ def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
     assert np.allclose(commands[0].motor_torque, expected, atol=1e-9)
 
 
-def test_controller_falls_back_when_the_estimate_is_invalid(graph):
+def test_controller_never_steps_on_an_invalid_estimate_it_retakes_then_halts(graph):
+    """An invalid estimate: the picture again (twice), then the walk ends before the step; no torque."""
+    import json
+
+    from std_msgs.msg import String
+
     executor, helper, controller, commands, pub_state = controller_under_test(
-        graph, mode="perception", estimate_timeout_s=5.0)
-    pub_est = helper.create_publisher(StepLengthEstimate, "/atrias/step_length_estimate", RELIABLE)
+        graph, mode="perception", estimate_timeout_s=5.0, max_retakes=2)
+    requests, reports = [], []
+    helper.create_subscription(ControllerRequest, "/atrias/controller_request", requests.append, RELIABLE)
+    helper.create_subscription(String, "/atrias/controller_report", lambda m: reports.append(json.loads(m.data)),
+                               interface.LATEST)
+    pub_est = helper.create_publisher(StepLengthEstimate, "/atrias/step_length_estimate", interface.ESTIMATES)
     assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_est.get_subscription_count() > 0)
     msg, _, _ = start_state_joint_message()
     pub_state.publish(msg)
     spin_until(executor, lambda: False, timeout_s=0.5)
     assert not commands, "the controller must hold the first command until the step length is known"
-    pub_est.publish(StepLengthEstimate(step_index=0, valid=False, step_length_m=math.nan, status="test: bad image"))
-    assert spin_until(executor, lambda: commands)
-    assert controller.counters["fallbacks"] == 1 and controller.counters["invalid_estimates"] == 1
-    assert all(math.isfinite(u) for u in commands[0].motor_torque)
+    for answer in range(3):
+        pub_est.publish(StepLengthEstimate(step_index=0, valid=False, step_length_m=math.nan, status="test: bad image"))
+        assert spin_until(executor, lambda n=answer: len(requests) > n)
+    assert [r.request for r in requests] == [ControllerRequest.RETAKE, ControllerRequest.RETAKE, ControllerRequest.HALT]
+    assert "no estimate" in requests[-1].reason and "test: bad image" in requests[-1].reason
+    assert spin_until(executor, lambda: reports and reports[-1]["halts"] == 1)
+    assert reports[-1]["invalid_estimates"] == 3 and reports[-1]["retakes"] == 2 and "no estimate" in reports[-1]["note"]
+    pub_est.publish(StepLengthEstimate(step_index=0, valid=True, step_length_m=0.6, status="ok"))  # too late
+    spin_until(executor, lambda: False, timeout_s=0.3)
+    assert not commands
 
 
-def test_controller_falls_back_when_no_estimate_comes(graph):
-    executor, _, controller, commands, pub_state = controller_under_test(
+def test_controller_retakes_a_late_estimate_and_walks_on_the_answer(graph):
+    executor, helper, controller, commands, pub_state = controller_under_test(
         graph, mode="perception", estimate_timeout_s=0.3)
-    assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0)
+    requests = []
+    helper.create_subscription(ControllerRequest, "/atrias/controller_request", requests.append, RELIABLE)
+    pub_est = helper.create_publisher(StepLengthEstimate, "/atrias/step_length_estimate", interface.ESTIMATES)
+    assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_est.get_subscription_count() > 0)
     pub_state.publish(start_state_joint_message()[0])
+    assert spin_until(executor, lambda: requests, timeout_s=5)
+    assert requests[0].request == ControllerRequest.RETAKE and not commands
+    pub_est.publish(StepLengthEstimate(step_index=0, valid=True, step_length_m=0.6, status="ok"))
     assert spin_until(executor, lambda: commands, timeout_s=5)
-    assert controller.counters["late_estimates"] == 1 and controller.counters["fallbacks"] == 1
+    assert commands[0].step_index == 0 and all(math.isfinite(u) for u in commands[0].motor_torque)
+    assert controller.counters["late_estimates"] == 1 and controller.counters["retakes"] == 1
+    assert controller.counters["halts"] == 0 and controller.controller.commanded_step_length == pytest.approx(0.6)
+
+
+def test_controller_answers_a_new_steps_first_state_that_came_before_its_impact(graph):
+    """Topics promise no order: the state stamped at an impact may come first. It is answered for
+    the old step (the simulator refuses that) and, once the impact comes, again for the new one."""
+    executor, helper, controller, commands, pub_state = controller_under_test(graph, mode="truth")
+    pub_truth = helper.create_publisher(GroundTruthStep, "/atrias/ground_truth", interface.EVENTS)
+    pub_impact = helper.create_publisher(ImpactEvent, "/atrias/impact", interface.EVENTS)
+    assert spin_until(executor, lambda: min(p.get_subscription_count() for p in (pub_state, pub_truth, pub_impact)) > 0)
+    pub_truth.publish(GroundTruthStep(step_index=0, step_length_m=0.6))
+    state, _, _ = start_state_joint_message()
+    for tick in range(3):
+        state.header.stamp = Time(sec=0, nanosec=tick * 1_000_000)
+        pub_state.publish(state)
+        assert spin_until(executor, lambda n=tick: len(commands) > n)
+    assert [c.step_index for c in commands] == [0, 0, 0]
+    impact = ImpactEvent(step_index=0, stance_leg=ImpactEvent.RIGHT, on_stone=True, step_length_actual_m=0.6)
+    impact.header.stamp = truth_stamp = Time(sec=0, nanosec=2_000_000)  # the third state's
+    truth = GroundTruthStep(step_index=1, step_length_m=0.55)
+    truth.header.stamp = truth_stamp
+    pub_truth.publish(truth)
+    pub_impact.publish(impact)
+    assert spin_until(executor, lambda: len(commands) > 3)
+    assert commands[3].tick == 2 and commands[3].step_index == 1 and controller.stance == "right"
+    assert controller.counters["steps"] == 2
 
 
 def estimator_under_test(graph, **params):
@@ -130,8 +179,8 @@ def estimator_under_test(graph, **params):
     add(EstimatorNode(**params))
     estimates = []
     helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
-    pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
-    pub_state = helper.create_publisher(JointState, "/camera/joint_states", RELIABLE)
+    pub_image = helper.create_publisher(Image, "/camera/image_raw", interface.PICTURE)
+    pub_state = helper.create_publisher(JointState, "/camera/joint_states", interface.PICTURE)
     assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0 and pub_state.get_subscription_count() > 0)
     state, _, _ = start_state_joint_message()
     image_msg = image_message(rendered_image()[0])
@@ -179,7 +228,7 @@ def test_estimator_flags_bad_images_invalid(graph, make_bad):
     add(EstimatorNode())
     estimates = []
     helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
-    pub_image = helper.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
+    pub_image = helper.create_publisher(Image, "/camera/image_raw", interface.PICTURE)
     assert spin_until(executor, lambda: pub_image.get_subscription_count() > 0)
     image = np.zeros((223, 149, 3), np.uint8)
     pub_image.publish(make_bad(image))
@@ -196,7 +245,7 @@ def test_truth_mode_walk_through_the_graph(graph):
     from atrias_msgs.msg import ImpactEvent
 
     helper.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
-    sim = add(SimulatorNode(steps=4, seed=3, wait_for_estimator=False))
+    sim = add(SimulatorNode(steps=4, seed=3, wait_for_nodes="atrias_controller"))
     add(ControllerNode(mode="truth"))
     result = sim.run(executor)
     sim.camera.close()
@@ -206,23 +255,31 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
 
 
-def test_simulator_start_up_names_the_missing_readers_and_needs_only_the_image(graph):
-    """An estimator that reads only the image is enough; a walk nobody listens to aborts, saying
-    which topics had no reader."""
-    from atrias_msgs.msg import ImpactEvent
-    from atrias_sim.simulator_node import EVENTS, SimulatorNode
+def test_simulator_starts_when_the_named_nodes_are_ready_not_when_anyone_listens(graph, rclpy_context):
+    """Readiness by node: a reader of every topic (a recorder) does not start the walk; the named
+    node saying it is ready, and being seen on the topics it reads, does. An unready graph
+    aborts, naming who was missing."""
+    from atrias_msgs.msg import NodeReady
+    from atrias_sim.simulator_node import SimulatorNode
 
     executor, add, helper = graph
     sim = add(SimulatorNode(steps=2, seed=3, startup_timeout_s=0.5))
     result = sim.run(executor)
     assert result["state"] == "aborted"
-    assert "/joint_states (0/1)" in result["reason"] and "/camera/image_raw (0/1)" in result["reason"], result
-    helper.create_subscription(JointState, "/joint_states", lambda m: None, RELIABLE)
-    helper.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: None, EVENTS)
-    helper.create_subscription(ImpactEvent, "/atrias/impact", lambda m: None, EVENTS)
-    assert spin_until(executor, lambda: sim._missing_subscribers() == ["/camera/image_raw (0/1)"])
-    helper.create_subscription(Image, "/camera/image_raw", lambda m: None, qos_profile_sensor_data)
-    assert spin_until(executor, lambda: not sim._missing_subscribers())  # no /camera/joint_states reader
+    assert "atrias_controller (not ready)" in result["reason"] and "atrias_step_length_estimator (not ready)" in result["reason"]
+    sim.camera.close()
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="/test_graph_helper"))
+    recorder = add(rclpy_context.create_node("test_recorder"))
+    for topic in ("/camera/image_raw", "/joint_states", "/atrias/impact"):
+        recorder.create_subscription(Image if "image" in topic else JointState if "joint" in topic else ImpactEvent,
+                                     topic, lambda m: None, interface.TOPIC_QOS[topic])
+    spin_until(executor, lambda: False, timeout_s=0.5)
+    assert sim._not_ready() == ["test_graph_helper (not ready)"]
+    helper.create_publisher(NodeReady, "/atrias/ready", interface.LATEST).publish(
+        NodeReady(node_name="/test_graph_helper", role="estimator", subscribed_topics=["/camera/image_raw"]))
+    assert spin_until(executor, lambda: sim._not_ready() == ["test_graph_helper (not yet seen on /camera/image_raw)"])
+    helper.create_subscription(Image, "/camera/image_raw", lambda m: None, interface.READER)
+    assert spin_until(executor, lambda: not sim._not_ready())
     sim.camera.close()
 
 
@@ -254,8 +311,8 @@ def test_ten_steps_with_vision_in_the_loop_through_the_graph(graph):
 
 
 def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
-    """Separate processes: the estimator dies after the first impact; the controller falls back
-    (counted) and the simulator still finishes the walk."""
+    """Separate processes: the estimator dies after the first impact; the controller asks for the
+    picture again, then ends the walk before the step it cannot see ("stopped", not a fall)."""
     import json
     import os
     import signal
@@ -270,7 +327,8 @@ def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
     node = rclpy.create_node("test_kill_monitor")
     impacts, reports, status = [], [], []
     node.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
-    node.create_subscription(String, "/atrias/controller_report", lambda m: reports.append(json.loads(m.data)), 10)
+    node.create_subscription(String, "/atrias/controller_report", lambda m: reports.append(json.loads(m.data)),
+                             interface.LATEST)
     node.create_subscription(String, "/atrias/sim_status", lambda m: status.append(json.loads(m.data)), 10)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -278,16 +336,17 @@ def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
     estimator = subprocess.Popen([_find_executable("atrias_perception", "step_length_estimator")], env=env)
     controller = subprocess.Popen([_find_executable("atrias_control", "controller_node"), "--ros-args",
                                    "-p", "estimate_timeout_s:=0.5"], env=env)
-    sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=4",
-                            "-p", "wait_for_impact_subscribers:=3"], env=env)
+    sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=6"], env=env)
     try:
         assert spin_until(executor, lambda: impacts or status, timeout_s=180)
         assert impacts, f"no first impact; simulator status: {status}"
         estimator.send_signal(signal.SIGKILL)
         assert spin_until(executor, lambda: status, timeout_s=120), "the walk hung after the estimator died"
         assert sim.wait(30) == 0
-        assert status[-1]["state"] in ("finished", "fell")
-        assert spin_until(executor, lambda: reports and reports[-1]["late_estimates"] >= 1, timeout_s=5)
+        assert status[-1]["state"] == "stopped" and "no estimate" in status[-1]["reason"], status[-1]
+        assert status[-1]["retakes"] == 2
+        assert spin_until(executor, lambda: reports and reports[-1]["halts"] == 1, timeout_s=5)
+        assert reports[-1]["late_estimates"] == 3 and "no estimate" in reports[-1]["note"]
     finally:
         for process in (sim, controller, estimator):
             if process.poll() is None:

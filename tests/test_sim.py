@@ -135,7 +135,7 @@ def test_the_view_and_the_walk_do_not_depend_on_the_walks_length():
         camera = TorsoCamera(sim.model, sim.robot.params.camera)
         pictures = {}
 
-        def on_tick(sim):
+        def on_tick(sim, pictures=pictures, scenery=scenery, terrain=terrain, camera=camera):
             if sim.step_index in (1, 10, 24) and sim.step_index not in pictures:  # the impact tick
                 scenery.light_on(terrain.stones[sim.target_stone - 1], sim.data)
                 pictures[sim.step_index] = camera.render(sim.data)

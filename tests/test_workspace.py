@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["atrias_msgs", "atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"]
+PACKAGES = ["atrias_msgs", "atrias_interfaces", "atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"]
 
 
 @pytest.mark.parametrize("name", PACKAGES)
@@ -25,7 +25,7 @@ def test_package_xml_is_valid_format_3(name):
     assert build_type == ("ament_cmake" if name == "atrias_msgs" else "ament_python")
 
 
-@pytest.mark.parametrize("name", PACKAGES[1:])
+@pytest.mark.parametrize("name", ["atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"])
 def test_python_packages_install_executables_where_ros2_run_looks(name):
     from ament_index_python.packages import get_package_prefix
 

@@ -12,6 +12,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/JointTorqueCommand.msg"
   "msg/ImpactEvent.msg"
   "msg/GroundTruthStep.msg"
+  "msg/NodeReady.msg"
+  "msg/ControllerRequest.msg"
   DEPENDENCIES std_msgs geometry_msgs builtin_interfaces
 )
 

@@ -8,8 +8,10 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>atrias_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>atrias_msgs</exec_depend>
+  <exec_depend>atrias_control</exec_depend>
   <exec_depend>atrias_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-torch</exec_depend>

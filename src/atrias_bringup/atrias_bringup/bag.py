@@ -27,7 +27,9 @@ def project_typestore():
 
 
 class BagRecorder:
-    def __init__(self, node, output: str | os.PathLike, topics=None, available=None, best_effort_topics=()):
+    def __init__(self, node, output: str | os.PathLike, topics=None, available=None, best_effort_topics=(), qos=None):
+        """qos: {topic: QoSProfile} to subscribe with (e.g. transient local where the publisher
+        keeps history); other topics are matched to their publishers' reliability."""
         from atrias_bringup.cli import message_class
 
         self._node = node
@@ -38,6 +40,7 @@ class BagRecorder:
         self.message_count = 0
         # Topics known to be published best-effort (sensor data) even if no publisher exists yet.
         self._best_effort = set(best_effort_topics)
+        self._qos = dict(qos or {})
         self._connections = {}
         self._subscriptions = []
         available = dict((name, types[0]) for name, types in (available or node.get_topic_names_and_types()))
@@ -63,6 +66,8 @@ class BagRecorder:
         best_effort = topic in self._best_effort or any(
             info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for info in infos)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE)
+        if topic in self._qos:
+            qos = QoSProfile(depth=1000, reliability=self._qos[topic].reliability, durability=self._qos[topic].durability)
 
         def on_message(data: bytes, connection=connection):
             stamp = self._node.get_clock().now().nanoseconds

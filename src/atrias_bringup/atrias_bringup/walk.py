@@ -3,7 +3,7 @@
 Starts the node graph (separate processes by default, `--in-process` for one), walks N steps
 on a seeded random terrain, optionally records every topic to an MCAP bag, and writes a run
 folder: steps.csv, the paper's two plots (prediction error per step; foot placement error with
-perception vs without), summary.json. Exit code 0 only if the robot did not fall.
+perception vs without), summary.json. Exit code 0 only if every walk finished its steps.
 
   atrias_sim/simulator_node  --/clock /joint_states /camera/image_raw /camera/joint_states /atrias/impact
                                 /atrias/ground_truth-->
@@ -26,39 +26,41 @@ from pathlib import Path
 import rclpy
 import rclpy.executors
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from atrias_msgs.msg import GroundTruthStep, ImpactEvent, StepLengthEstimate
-
-RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+from atrias_interfaces import graph
+from atrias_msgs.msg import GroundTruthStep, ImpactEvent, NodeReady, StepLengthEstimate
 
 
 class Monitor(Node):
-    """Collects the walk's per-step record from the graph's topics."""
+    """Collects the walk's per-step record from the graph's topics (and records them, if asked)."""
 
     def __init__(self):
-        super().__init__("atrias_walk_monitor")
+        super().__init__(graph.MONITOR)
         self.impacts: dict[int, ImpactEvent] = {}
         self.truths: dict[int, GroundTruthStep] = {}
         self.estimates: dict[int, StepLengthEstimate] = {}
         self.status = None
         self.report = {}
-        from atrias_sim.simulator_node import EVENTS  # the publisher's QoS: matched, and late joiners get history
-
-        self.create_subscription(ImpactEvent, "/atrias/impact", lambda m: self.impacts.__setitem__(m.step_index, m), EVENTS)
-        self.create_subscription(GroundTruthStep, "/atrias/ground_truth", lambda m: self.truths.__setitem__(m.step_index, m),
-                                 EVENTS)
-        self.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", self._on_estimate,
-                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self.create_subscription(String, "/atrias/sim_status", self._on_status, QoSProfile(depth=10))
+        self.create_subscription(ImpactEvent, graph.IMPACT, lambda m: self.impacts.__setitem__(m.step_index, m),
+                                 graph.EVENTS)
+        self.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, lambda m: self.truths.__setitem__(m.step_index, m),
+                                 graph.EVENTS)
+        self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.ESTIMATES)
+        self.create_subscription(String, graph.SIM_STATUS, self._on_status, graph.LATEST)
         # Wall-clock receipt of each image and of its estimate: the graph's image -> estimate latency.
+        # Best effort: the monitor is a viewer, never a reader the walk waits on for its pictures.
         self.image_seen: dict[tuple[int, int], float] = {}
         self.estimate_seen: dict[tuple[int, int], float] = {}
-        self.create_subscription(Image, "/camera/image_raw", self._on_image, qos_profile_sensor_data)
-        self.create_subscription(String, "/atrias/controller_report", self._on_report, QoSProfile(depth=10))
+        self.create_subscription(Image, graph.IMAGE, self._on_image, qos_profile_sensor_data)
+        self.create_subscription(String, graph.CONTROLLER_REPORT, self._on_report, graph.LATEST)
+
+    def announce(self, subscribed_topics):
+        """Say ready (the simulator waits for it by name): every subscription, the recorder's too, exists."""
+        self.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(
+            NodeReady(node_name=self.get_fully_qualified_name(), role="monitor", subscribed_topics=subscribed_topics))
 
     def _on_image(self, msg):
         self.image_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
@@ -106,10 +108,10 @@ def _executable(package, name):
 
 
 def run_graph(args, mode: str, out_dir: Path) -> dict:
+    # The walk starts when these nodes say they are ready: nobody misses step 0.
+    wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
-                  "wait_for_estimator": mode == "perception",
-                  # controller + this monitor (+ the estimator): nobody misses step 0
-                  "wait_for_impact_subscribers": 3 if mode == "perception" else 2}
+                  "wait_for_nodes": ",".join(wait_for)}
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
     processes = []
     bag = None
@@ -122,16 +124,10 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
         if args.record:
             from atrias_bringup.bag import BagRecorder
 
-            types = {"/clock": "rosgraph_msgs/msg/Clock", "/joint_states": "sensor_msgs/msg/JointState",
-                     "/camera/joint_states": "sensor_msgs/msg/JointState",
-                     "/camera/image_raw": "sensor_msgs/msg/Image", "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
-                     "/atrias/impact": "atrias_msgs/msg/ImpactEvent", "/atrias/ground_truth": "atrias_msgs/msg/GroundTruthStep",
-                     "/atrias/step_length_estimate": "atrias_msgs/msg/StepLengthEstimate",
-                     "/atrias/joint_torque_command": "atrias_msgs/msg/JointTorqueCommand"}
-            bag_topics = list(types)
-            bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=bag_topics,
-                              available=[(t, [types[t]]) for t in bag_topics],
-                              best_effort_topics=("/camera/image_raw", "/camera/camera_info"))
+            topics = [t for t in graph.TOPIC_TYPES if t != graph.READY]
+            bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=topics,
+                              available=[(t, [graph.TOPIC_TYPES[t]]) for t in topics], qos=graph.TOPIC_QOS)
+        monitor.announce(sorted({graph.IMPACT, graph.GROUND_TRUTH, graph.ESTIMATE} | set(bag.topics if bag else ())))
         if args.in_process:
             from atrias_control.controller_node import ControllerNode
             from atrias_perception.estimator_node import EstimatorNode
@@ -217,9 +213,12 @@ def write_outputs(out_dir: Path, runs: dict, args) -> dict:
             writer = csv.DictWriter(stream, fieldnames=list(rows[0]) if rows else ["step"])
             writer.writeheader()
             writer.writerows(rows)
-        fell = run["result"].get("state") != "finished"
+        state = run["result"].get("state")
         summary[mode] = {
-            "steps": len(rows), "fell": fell, "state": run["result"].get("state"), "reason": run["result"].get("reason", ""),
+            # finished: all steps; fell; stopped: ended before a step it had no step length for;
+            # aborted: the graph did not start or went silent
+            "steps": len(rows), "fell": state == "fell", "completed": state == "finished", "state": state,
+            "reason": run["result"].get("reason", ""), "retakes": run["result"].get("retakes", 0),
             "prediction_error_m": _stats([r["prediction_error_m"] for r in rows]),
             "foot_placement_error_m": _stats([r["foot_placement_error_m"] for r in rows]),
             "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"]) if mode == "perception" else 0,
@@ -295,16 +294,17 @@ def main(argv: list[str] | None = None) -> int:
             def cm(value):
                 return "n/a" if value is None else f"{100 * value:.2f} cm"
 
-            print(f"seed {seed} {mode}: {s['steps']} steps, {'FELL: ' + s['reason'] if s['fell'] else 'no fall'}; "
+            outcome = "no fall" if s["completed"] else f"{s['state'].upper()}: {s['reason']}"
+            print(f"seed {seed} {mode}: {s['steps']} steps, {outcome}; "
                   f"|prediction error| mean {cm(s['prediction_error_m']['mean'])} "
                   f"max {cm(s['prediction_error_m']['max'])}; "
                   f"|foot placement error| mean {cm(s['foot_placement_error_m']['mean'])} "
                   f"max {cm(s['foot_placement_error_m']['max'])}")
         print(f"run folder: {out_dir}")
-    fell = any(summaries[seed][m]["fell"] for seed in seeds for m in modes)
+    failed = not all(summaries[seed][m]["completed"] for seed in seeds for m in modes)
     if args.seeds is None:
         print(json.dumps(summaries[seeds[0]]))
-        return 1 if fell else 0
+        return 1 if failed else 0
     pooled = {"seeds": seeds, "steps_requested": args.steps, "range_m": [args.low, args.high]}
     for mode in modes:
         rows = all_rows[mode]
@@ -313,11 +313,12 @@ def main(argv: list[str] | None = None) -> int:
             "steps": [summaries[seed][mode]["steps"] for seed in seeds],
             "prediction_error_m": _stats([r["prediction_error_m"] for r in rows]),
             "foot_placement_error_m": _stats([r["foot_placement_error_m"] for r in rows]),
-            "fallbacks": sum(summaries[seed][mode]["controller"].get("fallbacks", 0) for seed in seeds),
+            "stops": sum(summaries[seed][mode]["state"] == "stopped" for seed in seeds),
+            "retakes": sum(summaries[seed][mode]["retakes"] for seed in seeds),
             "real_time_factor": [summaries[seed][mode]["real_time_factor"] for seed in seeds],
         }
     print(json.dumps(pooled))
-    return 1 if fell else 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -3,5 +3,6 @@
 
 std_msgs/Header header       # stamp: sim time of the state this command answers
 uint64 tick                  # simulator tick this command answers (lockstep)
+uint32 step_index            # the step it was computed for: lockstep refuses a command for another step
 string[] joint_names         # e.g. left_motor_a, left_motor_b, right_motor_a, right_motor_b
 float64[] motor_torque       # [N m], same order as joint_names

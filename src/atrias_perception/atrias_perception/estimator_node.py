@@ -16,30 +16,22 @@ from collections import OrderedDict
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 
 from atrias_control.node_main import spin_node
 from atrias_control.robot.model import default_model
-from atrias_msgs.msg import ImpactEvent, StepLengthEstimate
+from atrias_interfaces import graph
+from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
 
-# ---- interface: topics, QoS, parameters ------------------------------------------------------
-TOPIC_IMAGE = "/camera/image_raw"
-TOPIC_CAMERA_JOINT_STATES = "/camera/joint_states"  # the encoders at the exposure
-TOPIC_IMPACT = "/atrias/impact"
-TOPIC_ESTIMATE = "/atrias/step_length_estimate"
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# Late joiners (a recorder, the walk monitor) still get the first estimates.
-ESTIMATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
-    "initial_stance_leg": "left",
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
 }
-BASE = 3
+SUBSCRIBED = [graph.IMAGE, graph.CAMERA_JOINT_STATES, graph.IMPACT]
 KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
 
 
@@ -55,44 +47,56 @@ def image_to_array(msg: Image) -> np.ndarray:
 
 class EstimatorNode(Node):
     def __init__(self, **overrides):
-        super().__init__("atrias_step_length_estimator")
+        super().__init__(graph.ESTIMATOR)
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]))
         self.model = default_model()
-        self.stance = p["initial_stance_leg"]
         self.snapshot_timeout_s = float(p["snapshot_timeout_s"])
         # image and joint state come on two topics in either order: pair them by time stamp
         self.snapshots: OrderedDict[tuple[int, int], JointState] = OrderedDict()
         self.waiting: OrderedDict[tuple[int, int], tuple[Image, np.ndarray, float]] = OrderedDict()
         self.step_of_stamp: dict[tuple[int, int], int] = {}
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
-        self.pub = self.create_publisher(StepLengthEstimate, TOPIC_ESTIMATE, ESTIMATE_QOS)
-        self.create_subscription(ImpactEvent, TOPIC_IMPACT, self._on_impact, RELIABLE)
-        self.create_subscription(JointState, TOPIC_CAMERA_JOINT_STATES, self._on_snapshot, RELIABLE)
-        self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)
+        self.pub = self.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
+        self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.READER)
+        self.create_subscription(JointState, graph.CAMERA_JOINT_STATES, self._on_snapshot, graph.READER)
+        self.create_subscription(Image, graph.IMAGE, self._on_image, graph.READER)
         # wall clock: under use_sim_time a lockstep simulator may be waiting on us, sim time stands still
         self.create_timer(0.1, self._refuse_stale_images, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # Weights loaded, subscriptions made: the simulator may start.
+        self.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(
+            NodeReady(node_name=self.get_fully_qualified_name(), role="estimator", subscribed_topics=SUBSCRIBED))
 
     @staticmethod
     def _key(stamp):
         return (stamp.sec, stamp.nanosec)
 
     def _on_impact(self, msg: ImpactEvent):
-        self.stance = "left" if msg.stance_leg == ImpactEvent.LEFT else "right"
         self.step_of_stamp[self._key(msg.header.stamp)] = msg.step_index + 1
+        while len(self.step_of_stamp) > KEEP:
+            self.step_of_stamp.pop(next(iter(self.step_of_stamp)))
         self.last_impact_step = msg.step_index + 1
 
+    def _step_index(self, key) -> int:
+        """The step an image is for: from its impact (same stamp); if that has not come yet
+        (another topic, no promised order), the step after the last impact heard."""
+        if key in self.step_of_stamp:
+            return self.step_of_stamp[key]
+        return 0 if key == (0, 0) else self.last_impact_step + 1
+
     def camera_offset(self, state: JointState) -> float:
-        """Camera minus stance toe along +x (m) from the encoder readings."""
-        q = np.asarray(state.position, dtype=float)
-        if q.shape != (BASE + 4,) or not np.all(np.isfinite(q)):
+        """Camera minus stance toe along +x (m), from the encoder readings at the exposure.
+
+        The picture is taken at an impact, when the stance foot is the leading one: the offset
+        is taken to the leading toe, so the estimator needs no word of which leg is stance."""
+        try:
+            offsets = [float(self.model.camera_offset(graph.joint_vectors(state, graph.floating_order(stance))[0])[0])
+                       for stance in ("left", "right")]
+        except ValueError:
             return math.nan
-        legs = {"left": [BASE, BASE + 1], "right": [BASE + 2, BASE + 3]}
-        swing = "right" if self.stance == "left" else "left"
-        q7 = q[[0, 1, 2, *legs[self.stance], *legs[swing]]]
-        return float(self.model.camera_offset(q7)[0])
+        return min(offsets) if all(math.isfinite(o) for o in offsets) else math.nan
 
     def _on_snapshot(self, msg: JointState):
         key = self._key(msg.header.stamp)
@@ -125,7 +129,7 @@ class EstimatorNode(Node):
 
     def _refuse(self, key, waiting):
         self._publish(waiting[0], math.nan, None,
-                      f"no joint state on {TOPIC_CAMERA_JOINT_STATES} stamped {key[0]}.{key[1]:09d} "
+                      f"no joint state on {graph.CAMERA_JOINT_STATES} stamped {key[0]}.{key[1]:09d} "
                       f"within {self.snapshot_timeout_s} s")
 
     def _estimate(self, msg: Image, image: np.ndarray, state: JointState):
@@ -137,7 +141,7 @@ class EstimatorNode(Node):
         self._publish(msg, offset, result, result.status)
 
     def _publish(self, msg: Image, offset: float, result, status: str):
-        step_index = self.step_of_stamp.pop(self._key(msg.header.stamp), self.last_impact_step)
+        step_index = self._step_index(self._key(msg.header.stamp))
         out = StepLengthEstimate(step_index=step_index, camera_offset_m=offset, status=status)
         out.header = msg.header
         if result is not None and result.valid:

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from atrias_control.controller import IOLinearizingController
 from atrias_control.gaits.library import GaitLibrary
+from atrias_control.stepping import StepStarter
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 
@@ -47,19 +47,17 @@ def walk(terrain, library: GaitLibrary, steps: int, footstep_correction: bool = 
          on_tick=None, step_length_for=None, sim: AtriasSimulator | None = None) -> WalkLog:
     """Walk `steps` steps. step_length_for(sim, impact) -> desired step length (default: truth)."""
     sim = sim or AtriasSimulator(terrain)
-    controller = IOLinearizingController(library, footstep_correction=footstep_correction)
+    starter = StepStarter(library, footstep_correction=footstep_correction)
     stones = terrain.stones
-    previous = stones[1].x - stones[0].x
-    desired = stones[1].x - stones[0].x
-    q5, dq5 = library.start_state(previous, desired)
-    sim.reset(q5, dq5, stance=stones[0].side)
-    controller.start_step(previous, desired)
+    first = stones[1].x - stones[0].x
+    sim.reset(*library.start_state(first, first), stance=stones[0].side)
+    starter.first_step(first)
     impacts: list[Impact] = []
     fall = None
     started = time.perf_counter()
     while len(impacts) < steps:
         q5, dq5 = sim.pinned_state()
-        sim.set_torque(controller.compute(q5, dq5).torque)
+        sim.set_torque(starter.controller.compute(q5, dq5).torque)
         event = sim.step()
         if on_tick is not None:
             on_tick(sim)
@@ -73,20 +71,15 @@ def walk(terrain, library: GaitLibrary, steps: int, footstep_correction: bool = 
                             f"step {event.step_index}: foot missed stone {event.target_stone_index} "
                             f"(placement error {100 * event.foot_placement_error:+.1f} cm)")
                 break
-            controller.record_touchdown(event.actual_step_length)
+            starter.touchdown(event.actual_step_length)
             nxt = sim.next_stone
             if nxt is None:
                 break
             truth = nxt.x - float(event.toe_position[0])
             desired = truth if step_length_for is None else step_length_for(sim, event)
-            # Blend the new gait into the state the rigid impact map predicts (the soft MuJoCo
-            # contact has not finished the velocity jump at the detection tick).
-            q_plus, dq_plus, _, _ = sim.robot.impact(event.pre_impact_q5, event.pre_impact_dq5)
-            controller.start_step(event.actual_step_length, desired, q_plus, dq_plus)
+            starter.start(event.actual_step_length, desired, event.pre_impact_q5, event.pre_impact_dq5)
     wall = time.perf_counter() - started
-    clamps = library.clamp_count
-    library.clamp_count = 0
-    return WalkLog(impacts, fall, sim.time, wall, clamps)
+    return WalkLog(impacts, fall, sim.time, wall, starter.counters["clamped"])
 
 
 def main(argv=None) -> int:

@@ -1,6 +1,12 @@
 """Simulator node: owns MuJoCo, publishes /clock, joint states every control tick and, at each
 impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the impact
-event and (on its own topic) the ground truth. In lockstep (default) a tick advances only once that tick's torque command came.
+event and (on its own topic) the ground truth. In lockstep (default) a tick advances only once
+that tick's torque command, computed for the current step, came.
+
+The walk starts once the nodes named in `wait_for_nodes` said they are ready and their
+subscriptions are seen; other readers (a recorder, a topic echo) change nothing. The controller
+may ask for the step's picture again (a retake) or end the walk before a step (state
+"stopped"), when it has no usable step length.
 """
 
 from __future__ import annotations
@@ -15,34 +21,19 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 
 from atrias_control.gaits.library import GaitLibrary
-from atrias_msgs.msg import GroundTruthStep, ImpactEvent, JointTorqueCommand
+from atrias_interfaces import graph
+from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady
 from atrias_sim.camera import TorsoCamera
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 from atrias_sim.textures import Scenery, TextureSet
 
-# ---- interface: topics, QoS, parameters ------------------------------------------------------
-TOPIC_CLOCK = "/clock"
-TOPIC_JOINT_STATES = "/joint_states"
-TOPIC_IMAGE = "/camera/image_raw"
-# The encoders read at the exposure, stamped like the image: the estimator's camera offset needs
-# only this one state per step, not the 1 kHz /joint_states stream.
-TOPIC_CAMERA_JOINT_STATES = "/camera/joint_states"
-TOPIC_CAMERA_INFO = "/camera/camera_info"
-TOPIC_IMPACT = "/atrias/impact"
-TOPIC_GROUND_TRUTH = "/atrias/ground_truth"
-TOPIC_TORQUE = "/atrias/joint_torque_command"
-TOPIC_STATUS = "/atrias/sim_status"
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# Per-step events are kept for late joiners: a recorder matched a moment after the walk began
-# (DDS discovery is not symmetric) still gets the first impacts. Volatile subscribers still match.
-EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
     "seed": 0,
     "steps": 100,
@@ -50,18 +41,19 @@ PARAMETERS = {
     "step_length_max": 0.85,
     "control_period": 0.001,
     "lockstep": True,
-    "command_timeout_s": 5.0,  # wall time to wait for a tick's command before giving up
+    "command_timeout_s": 20.0,  # wall time to wait for a tick's command before giving up
+    "resend_after_s": 0.5,  # lockstep: publish the tick's state again if no command came by then
     "real_time_factor": 1.0,  # free-running mode only
     "initial_stance_leg": "left",
-    "wait_for_estimator": True,  # start only once an estimator subscribes to the image
-    "wait_for_impact_subscribers": 1,  # e.g. controller + estimator + a recorder/monitor
+    # Start once these nodes said they are ready (atrias_msgs/NodeReady) and their subscriptions
+    # are seen; comma-separated, "" = start at once. Readers that are not named (a recorder, a
+    # topic echo) change nothing.
+    "wait_for_nodes": f"{graph.CONTROLLER},{graph.ESTIMATOR}",
     "startup_timeout_s": 120.0,
     # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
     "background_texture": "",
     "stone_texture": "",
 }
-JOINT_NAMES = ["base_x", "base_z", "base_pitch", "left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
-MOTOR_NAMES = JOINT_NAMES[3:]
 
 
 def stamp_of(seconds: float) -> Time:
@@ -71,7 +63,7 @@ def stamp_of(seconds: float) -> Time:
 
 class SimulatorNode(Node):
     def __init__(self, **overrides):
-        super().__init__("atrias_simulator")
+        super().__init__(graph.SIMULATOR)
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
@@ -87,22 +79,42 @@ class SimulatorNode(Node):
         first = terrain.stones[1].x - terrain.stones[0].x
         self.sim.reset(*library.start_state(first, first), stance=p["initial_stance_leg"])
         self.camera = TorsoCamera(self.sim.model, self.sim.robot.params.camera)
-        self.pub_clock = self.create_publisher(Clock, TOPIC_CLOCK, RELIABLE)
-        self.pub_joints = self.create_publisher(JointState, TOPIC_JOINT_STATES, RELIABLE)
-        self.pub_image = self.create_publisher(Image, TOPIC_IMAGE, qos_profile_sensor_data)
-        self.pub_camera_joints = self.create_publisher(JointState, TOPIC_CAMERA_JOINT_STATES, RELIABLE)
-        self.pub_info = self.create_publisher(CameraInfo, TOPIC_CAMERA_INFO, qos_profile_sensor_data)
-        self.pub_impact = self.create_publisher(ImpactEvent, TOPIC_IMPACT, EVENTS)
-        self.pub_truth = self.create_publisher(GroundTruthStep, TOPIC_GROUND_TRUTH, EVENTS)
-        self.pub_status = self.create_publisher(String, TOPIC_STATUS, QoSProfile(depth=10))
-        self.create_subscription(JointTorqueCommand, TOPIC_TORQUE, self._on_command, RELIABLE)
+        self.required_nodes = [name.strip().lstrip("/") for name in str(p["wait_for_nodes"]).split(",") if name.strip()]
+        self.pub_clock = self.create_publisher(Clock, graph.CLOCK, graph.STREAM)
+        self.pub_joints = self.create_publisher(JointState, graph.JOINT_STATES, graph.STREAM)
+        self.pub_image = self.create_publisher(Image, graph.IMAGE, graph.PICTURE)
+        self.pub_camera_joints = self.create_publisher(JointState, graph.CAMERA_JOINT_STATES, graph.PICTURE)
+        self.pub_info = self.create_publisher(CameraInfo, graph.CAMERA_INFO, graph.PICTURE)
+        self.pub_impact = self.create_publisher(ImpactEvent, graph.IMPACT, graph.EVENTS)
+        self.pub_truth = self.create_publisher(GroundTruthStep, graph.GROUND_TRUTH, graph.EVENTS)
+        self.pub_status = self.create_publisher(String, graph.SIM_STATUS, graph.LATEST)
+        self.published_topics = {pub.topic_name for pub in (self.pub_joints, self.pub_image, self.pub_camera_joints,
+                                                            self.pub_info, self.pub_impact, self.pub_truth)}
+        self.create_subscription(JointTorqueCommand, graph.TORQUE, self._on_command, graph.STREAM)
+        self.create_subscription(NodeReady, graph.READY, self._on_ready, graph.LATEST_OF_MANY)
+        self.create_subscription(ControllerRequest, graph.CONTROLLER_REQUEST, self._on_request, graph.REQUESTS)
         self.tick = 0
         self.command: JointTorqueCommand | None = None
+        self.ready: dict[str, NodeReady] = {}
+        self.view: tuple | None = None  # the current step's ground truth and picture messages, for a retake
+        self.halt_reason = ""
+        self.retakes = 0
         self.result = {"state": "running", "steps": 0, "reason": ""}
 
     # ---- messages -------------------------------------------------------------------------
     def _on_command(self, msg: JointTorqueCommand):
         self.command = msg
+
+    def _on_ready(self, msg: NodeReady):
+        self.ready[msg.node_name.lstrip("/")] = msg
+
+    def _on_request(self, msg: ControllerRequest):
+        if msg.request == ControllerRequest.HALT:
+            self.halt_reason = msg.reason or f"the controller ended the walk before step {msg.step_index}"
+        elif msg.request == ControllerRequest.RETAKE and self.view is not None:
+            self.get_logger().warning(f"retake for step {msg.step_index}: {msg.reason}")
+            self.retakes += 1
+            self._publish_picture()
 
     def _publish_state(self):
         now = stamp_of(self.sim.time)
@@ -120,12 +132,11 @@ class SimulatorNode(Node):
                 adr, dof = joints.legs[side][motor]
                 qpos.append(float(data.qpos[adr]))
                 qvel.append(float(data.qvel[dof]))
-        msg = JointState(name=JOINT_NAMES, position=qpos, velocity=qvel,
+        msg = JointState(name=graph.JOINT_NAMES, position=qpos, velocity=qvel,
                          effort=[0.0, 0.0, 0.0] + [float(u) for u in data.ctrl])
         msg.header.stamp = stamp
         msg.header.frame_id = "odom"
         return msg
-
     def _publish_impact(self, impact: Impact):
         now = stamp_of(impact.time)
         event = ImpactEvent(step_index=impact.step_index,
@@ -147,7 +158,8 @@ class SimulatorNode(Node):
 
     def _finish(self, state: str, reason: str = ""):
         loop_wall = time.monotonic() - self._loop_started if hasattr(self, "_loop_started") else float("nan")
-        self.result = {"state": state, "steps": self.sim.step_index, "reason": reason, "sim_time_s": self.sim.time,
+        self.result = {"state": state, "steps": self.sim.step_index, "reason": reason, "retakes": self.retakes,
+                       "sim_time_s": self.sim.time,
                        "loop_wall_time_s": loop_wall,
                        "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan")}
         self.pub_status.publish(String(data=json.dumps(self.result)))
@@ -156,31 +168,40 @@ class SimulatorNode(Node):
 
     # ---- the loop -------------------------------------------------------------------------
     def _wait_for_command(self, executor) -> bool:
-        deadline = time.monotonic() + float(self.p["command_timeout_s"])
-        while time.monotonic() < deadline and rclpy.ok():
-            if self.command is not None and self.command.tick == self.tick:
+        """Lockstep: spin until this tick's command (computed for this step) came, or a halt."""
+        now = time.monotonic()
+        deadline, resend = now + float(self.p["command_timeout_s"]), now + float(self.p["resend_after_s"])
+        while time.monotonic() < deadline and rclpy.ok() and not self.halt_reason:
+            command = self.command
+            if command is not None and command.tick == self.tick and command.step_index == self.sim.step_index:
                 return True
-            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() > resend:
+                # A state lost in a late discovery match, or answered for the old step: send it again.
+                self._publish_state()
+                resend = time.monotonic() + float(self.p["resend_after_s"])
+            executor.spin_once(timeout_sec=0.01)
         return False
 
-    def _missing_subscribers(self) -> list[str]:
-        """Topics the walk cannot start without a reader of (empty once the graph is wired)."""
-        needed = [(self.pub_joints, 1), (self.pub_truth, 1), (self.pub_impact, int(self.p["wait_for_impact_subscribers"]))]
-        if self.p["wait_for_estimator"]:
-            # Only the image: an estimator that ignores /camera/joint_states is still an estimator.
-            needed.append((self.pub_image, 1))
-        return [f"{pub.topic_name} ({pub.get_subscription_count()}/{count})" for pub, count in needed
-                if pub.get_subscription_count() < count]
+    def _not_ready(self) -> list[str]:
+        """What the walk still waits for: named nodes not ready, or whose subscriptions this node
+        does not see yet (empty once the graph is wired)."""
+        missing = []
+        for name in self.required_nodes:
+            ready = self.ready.get(name)
+            if ready is None:
+                missing.append(f"{name} (not ready)")
+                continue
+            for topic in set(ready.subscribed_topics) & self.published_topics:
+                readers = {f"{info.node_namespace.rstrip('/')}/{info.node_name}".lstrip("/")
+                           for info in self.get_subscriptions_info_by_topic(topic)}
+                if name not in readers:
+                    missing.append(f"{name} (not yet seen on {topic})")
+        return missing
 
     def _wait_for_graph(self, executor) -> bool:
         deadline = time.monotonic() + float(self.p["startup_timeout_s"])
         while time.monotonic() < deadline and rclpy.ok():
-            if not self._missing_subscribers():
-                # Matched on our side does not mean matched on theirs yet: a best-effort first
-                # image sent now could be lost. Give discovery a moment to settle.
-                settle = time.monotonic() + 1.0
-                while time.monotonic() < settle:
-                    executor.spin_once(timeout_sec=0.05)
+            if not self._not_ready():
                 return True
             executor.spin_once(timeout_sec=0.05)
         return False
@@ -196,7 +217,6 @@ class SimulatorNode(Node):
                                 camera_to_stone_m=float(next_stone.x - camera[0]),
                                 camera_offset_m=float(camera[0] - toe[0]), next_stone_index=next_index)
         truth.header.stamp = now
-        self.pub_truth.publish(truth)
         self.scenery.light_on(self.sim.terrain.stones[next_index - 1], self.sim.data)  # the stance stone, as in the dataset
         image = self.camera.render(self.sim.data)
         img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
@@ -209,14 +229,19 @@ class SimulatorNode(Node):
                           r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
                           p=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
         info.header = img.header
-        self.pub_info.publish(info)
-        self.pub_camera_joints.publish(self._joint_state(now))  # the MjData the picture was rendered from
-        self.pub_image.publish(img)
+        joints = self._joint_state(now)  # the MjData the picture was rendered from
+        self.view = (truth, info, joints, img)
+        self._publish_picture()
+
+    def _publish_picture(self):
+        for publisher, message in zip((self.pub_truth, self.pub_info, self.pub_camera_joints, self.pub_image), self.view):
+            publisher.publish(message)
 
     def run(self, executor) -> dict:
         """Step until the walk ends (all steps, a fall, or the controller went silent)."""
         if not self._wait_for_graph(executor):
-            self._finish("aborted", "no subscriber in time (subscribed/needed): " + ", ".join(self._missing_subscribers()))
+            self._finish("aborted", f"the graph was not ready within {self.p['startup_timeout_s']} s: "
+                                    + ", ".join(self._not_ready()))
             return self.result
         self._loop_started = time.monotonic()  # the real-time factor excludes start-up
         self._publish_state()
@@ -231,11 +256,17 @@ class SimulatorNode(Node):
             first = False
             if lockstep:
                 if not self._wait_for_command(executor):
-                    self._finish("aborted", f"no torque command for tick {self.tick} within "
-                                            f"{self.p['command_timeout_s']} s")
+                    if self.halt_reason:
+                        self._finish("stopped", self.halt_reason)
+                    else:
+                        self._finish("aborted", f"no torque command for tick {self.tick} (step {self.sim.step_index}) "
+                                                f"within {self.p['command_timeout_s']} s")
                     break
             else:
                 executor.spin_once(timeout_sec=0.0)
+                if self.halt_reason:
+                    self._finish("stopped", self.halt_reason)
+                    break
                 target = wall_start + self.sim.time / float(self.p["real_time_factor"])
                 if time.monotonic() < target:
                     time.sleep(target - time.monotonic())

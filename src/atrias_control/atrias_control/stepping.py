@@ -1,0 +1,81 @@
+"""What happens at a foot impact, written once: the node, the blind loop and the Monte Carlo
+loop all call it.
+
+A step starts from (the step just taken, the step length wanted next, the pre-impact state):
+the rigid impact map gives the post-impact state, the next gait is blended into it, and the
+library's clamping is counted. Without a usable step length the robot never steps on a guess:
+the step's picture is taken again (`RETAKE`, at most `max_retakes` times), then the walk ends
+before the step (`HALT`) with the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from atrias_control.controller import IOLinearizingController
+from atrias_control.gaits.library import GaitLibrary
+
+RETAKE, HALT = "retake", "halt"
+
+
+@dataclasses.dataclass(frozen=True)
+class StepLength:
+    """A step length as perception or the ground truth gave it; usable only if valid and finite."""
+    value: float
+    valid: bool = True
+    reason: str = ""
+
+    @property
+    def usable(self) -> bool:
+        return self.valid and math.isfinite(self.value)
+
+
+class StepStarter:
+    def __init__(self, library: GaitLibrary, footstep_correction: bool = True, max_retakes: int = 2):
+        if max_retakes < 0:
+            raise ValueError(f"max_retakes must be >= 0, got {max_retakes}")
+        self.library = library
+        self.controller = IOLinearizingController(library, footstep_correction=footstep_correction)
+        self.max_retakes = max_retakes
+        self.retakes_this_step = 0
+        self.counters = {"steps": 0, "clamped": 0, "invalid_estimates": 0, "late_estimates": 0, "retakes": 0,
+                         "halts": 0}
+
+    def first_step(self, step_length: float):
+        """Step 0: the robot starts on the orbit of a step equal to the first one."""
+        self._start(lambda: self.controller.start_step(step_length, step_length))
+
+    def touchdown(self, actual_step_length: float):
+        """A step ended (footstep-error feedback for the next command)."""
+        self.controller.record_touchdown(actual_step_length)
+
+    def start(self, actual_step_length: float, step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
+        """Start the step after an impact; q_pre, dq_pre: the pinned state just before it, old stance first."""
+        # The soft MuJoCo contact has not finished the velocity jump at the detection tick:
+        # blend the new gait into the state the rigid impact map predicts.
+        q_plus, dq_plus, _, _ = self.controller.model.impact(q_pre, dq_pre)
+        self._start(lambda: self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus))
+
+    def _start(self, start_step):
+        before = self.library.clamp_count
+        start_step()
+        self.counters["clamped"] += self.library.clamp_count - before
+        self.counters["steps"] += 1
+        self.retakes_this_step = 0
+
+    def without_step_length(self, step_index: int, why: str, late: bool) -> tuple[str, str]:
+        """(RETAKE or HALT, reason) for a step whose step length is missing, late or unusable."""
+        self.counters["late_estimates" if late else "invalid_estimates"] += 1
+        if self.retakes_this_step < self.max_retakes:
+            self.retakes_this_step += 1
+            self.counters["retakes"] += 1
+            return RETAKE, f"step {step_index}: {why}; retake {self.retakes_this_step} of {self.max_retakes}"
+        self.counters["halts"] += 1
+        return HALT, f"no estimate: step {step_index}: {why} (after {self.max_retakes} retakes)"
+
+    def report(self, step_index: int) -> dict:
+        return {"step_index": step_index, "commanded_step_length_m": self.controller.commanded_step_length,
+                **self.counters}

@@ -1,0 +1,102 @@
+"""The walk graph's interface, declared once: node names, topics with their types and QoS, and
+the joint layout of the state messages (read by name). Every node, the walk entrypoint and the
+recorder import it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+# ---- nodes ------------------------------------------------------------------------------------
+SIMULATOR = "atrias_simulator"
+ESTIMATOR = "atrias_step_length_estimator"
+CONTROLLER = "atrias_controller"
+MONITOR = "atrias_walk_monitor"
+
+# ---- topics -----------------------------------------------------------------------------------
+CLOCK = "/clock"
+JOINT_STATES = "/joint_states"  # every control tick
+IMAGE = "/camera/image_raw"  # one picture per step, at the impact
+CAMERA_INFO = "/camera/camera_info"
+# The encoders read at the exposure, stamped like the image: the estimator's camera offset needs
+# only this one state per step, not the 1 kHz stream.
+CAMERA_JOINT_STATES = "/camera/joint_states"
+IMPACT = "/atrias/impact"
+GROUND_TRUTH = "/atrias/ground_truth"  # the estimator never reads it
+ESTIMATE = "/atrias/step_length_estimate"
+TORQUE = "/atrias/joint_torque_command"
+CONTROLLER_REPORT = "/atrias/controller_report"
+CONTROLLER_REQUEST = "/atrias/controller_request"
+SIM_STATUS = "/atrias/sim_status"
+READY = "/atrias/ready"
+
+TOPIC_TYPES = {
+    CLOCK: "rosgraph_msgs/msg/Clock",
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    IMAGE: "sensor_msgs/msg/Image",
+    CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    CAMERA_JOINT_STATES: "sensor_msgs/msg/JointState",
+    IMPACT: "atrias_msgs/msg/ImpactEvent",
+    GROUND_TRUTH: "atrias_msgs/msg/GroundTruthStep",
+    ESTIMATE: "atrias_msgs/msg/StepLengthEstimate",
+    TORQUE: "atrias_msgs/msg/JointTorqueCommand",
+    CONTROLLER_REPORT: "std_msgs/msg/String",
+    CONTROLLER_REQUEST: "atrias_msgs/msg/ControllerRequest",
+    SIM_STATUS: "std_msgs/msg/String",
+    READY: "atrias_msgs/msg/NodeReady",
+}
+
+# ---- QoS --------------------------------------------------------------------------------------
+# The 1 kHz streams: reliable (lockstep needs every command), no history for late joiners.
+STREAM = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Per-step events are kept for late joiners: a recorder matched a moment after the walk began
+# (DDS discovery is not symmetric) still gets the first impacts. Volatile readers still match.
+EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# The step's picture (image, camera info, camera joint state): reliable (lockstep loses none),
+# the latest kept for a recorder or viewer that joins later. Best-effort readers match too.
+PICTURE = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# What the graph's own nodes read with where a third-party publisher may sit (a camera driver,
+# another estimator): reliable and volatile, which matches any reliable publisher. The
+# simulator starts only once it sees these readers, and a lost picture is taken again.
+READER = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# The latest word of each node (its readiness, report, status), for whoever joins later.
+LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Reading the latest word of several nodes on one topic: a reader's depth is shared by all
+# writers, so one of depth 1 would drop all but one node's word.
+LATEST_OF_MANY = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ESTIMATES = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+REQUESTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+TOPIC_QOS = {
+    CLOCK: STREAM, JOINT_STATES: STREAM, TORQUE: STREAM,
+    IMAGE: PICTURE, CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE,
+    IMPACT: EVENTS, GROUND_TRUTH: EVENTS, ESTIMATE: ESTIMATES,
+    CONTROLLER_REPORT: LATEST, SIM_STATUS: LATEST, READY: LATEST, CONTROLLER_REQUEST: REQUESTS,
+}
+
+# ---- joint layout -----------------------------------------------------------------------------
+BASE_JOINTS = ["base_x", "base_z", "base_pitch"]
+MOTOR_JOINTS = ["left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
+JOINT_NAMES = BASE_JOINTS + MOTOR_JOINTS
+LEG_MOTORS = {"left": MOTOR_JOINTS[:2], "right": MOTOR_JOINTS[2:]}
+
+
+def floating_order(stance: str) -> list[str]:
+    """Joint names in the controller's floating-base order: base, stance leg (a, b), swing leg."""
+    swing = "right" if stance == "left" else "left"
+    return BASE_JOINTS + LEG_MOTORS[stance] + LEG_MOTORS[swing]
+
+
+def joint_vectors(msg, names: list[str]):
+    """(positions, velocities) of `names`, read by name from a sensor_msgs/JointState.
+
+    Raises ValueError if a name is missing or the arrays do not match the names."""
+    if len(msg.position) != len(msg.name) or len(msg.velocity) != len(msg.name):
+        raise ValueError(f"joint state has {len(msg.name)} names, {len(msg.position)} positions and "
+                         f"{len(msg.velocity)} velocities")
+    index = {name: i for i, name in enumerate(msg.name)}
+    missing = [name for name in names if name not in index]
+    if missing:
+        raise ValueError(f"joint state lacks {', '.join(missing)}")
+    order = [index[name] for name in names]
+    return np.asarray(msg.position, dtype=float)[order], np.asarray(msg.velocity, dtype=float)[order]

@@ -1,0 +1,8 @@
+# A node of the walk graph says it is ready: its weights and gait library are loaded and every
+# subscription it needs exists. The simulator starts the walk only once each node it was told
+# to wait for has said so (by node name, not by counting subscribers).
+
+std_msgs/Header header
+string node_name             # fully qualified, e.g. /atrias_step_length_estimator
+string role                  # "estimator" or "controller"
+string[] subscribed_topics   # the simulator checks that its publishers see these readers
