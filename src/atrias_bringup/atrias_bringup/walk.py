@@ -279,12 +279,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=1800.0, help="abort a walk after this many wall seconds")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps must be at least 1, got {args.steps}")
+    from atrias_control.gaits.library import GaitLibrary
+
+    try:
+        GaitLibrary.load().check_range(args.low, args.high, names=("--low", "--high"))
+    except ValueError as error:
+        parser.error(str(error))
     modes = ["perception", "truth"] if args.mode == "both" else [args.mode]
     seeds = args.seeds or [args.seed]
     summaries, all_rows = {}, {mode: [] for mode in modes}
+    def run_folder(seed):
+        return (args.out or Path("runs")) / f"walk_seed{seed}" if (args.seeds or not args.out) else args.out
+
+    if args.record:
+        existing = [str(run_folder(seed) / f"bag_{mode}") for seed in seeds for mode in modes
+                    if (run_folder(seed) / f"bag_{mode}").exists()]
+        if existing:
+            parser.error(f"--record: {', '.join(existing)} exists already; remove it or choose another --out")
     for seed in seeds:
         args.seed = seed
-        out_dir = (args.out or Path("runs")) / f"walk_seed{seed}" if (args.seeds or not args.out) else args.out
+        out_dir = run_folder(seed)
         runs = {mode: run_graph(args, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, args)
         for mode in modes:

@@ -54,7 +54,8 @@ STREAM = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # (DDS discovery is not symmetric) still gets the first impacts. Volatile readers still match.
 EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # The step's picture (image, camera info, camera joint state): reliable (lockstep loses none),
-# the latest kept for a recorder or viewer that joins later. Best-effort readers match too.
+# the latest kept for a reader matched a moment late (DDS endpoint matching can lag the graph
+# the simulator's start-up check sees). Best-effort and volatile readers match too.
 PICTURE = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # What the graph's own nodes read with where a third-party publisher may sit (a camera driver,
 # another estimator): reliable and volatile, which matches any reliable publisher. The

@@ -30,6 +30,10 @@ PARAMETERS = {
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
+    # "transient_local": also get the picture published just before this reader was matched (the
+    # simulator keeps it); "volatile" for a camera driver that keeps no history (a transient-local
+    # reader does not match a volatile publisher).
+    "image_durability": "transient_local",
 }
 SUBSCRIBED = [graph.IMAGE, graph.CAMERA_JOINT_STATES, graph.IMPACT]
 KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
@@ -60,9 +64,13 @@ class EstimatorNode(Node):
         self.step_of_stamp: dict[tuple[int, int], int] = {}
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
+        durability = str(p["image_durability"])
+        if durability not in ("transient_local", "volatile"):
+            raise ValueError(f"image_durability must be 'transient_local' or 'volatile', got {durability!r}")
+        picture = graph.PICTURE if durability == "transient_local" else graph.READER
         self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.READER)
-        self.create_subscription(JointState, graph.CAMERA_JOINT_STATES, self._on_snapshot, graph.READER)
-        self.create_subscription(Image, graph.IMAGE, self._on_image, graph.READER)
+        self.create_subscription(JointState, graph.CAMERA_JOINT_STATES, self._on_snapshot, picture)
+        self.create_subscription(Image, graph.IMAGE, self._on_image, picture)
         # wall clock: under use_sim_time a lockstep simulator may be waiting on us, sim time stands still
         self.create_timer(0.1, self._refuse_stale_images, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # Weights loaded, subscriptions made: the simulator may start.

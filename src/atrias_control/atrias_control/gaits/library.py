@@ -61,6 +61,16 @@ class GaitLibrary:
     def step_length_max(self) -> float:
         return float(self.grid[-1])
 
+    def check_range(self, low: float, high: float, names=("low", "high")):
+        """Refuse a step-length range the library cannot walk (ValueError naming the bound)."""
+        if not (math.isfinite(low) and math.isfinite(high)):
+            raise ValueError(f"{names[0]} and {names[1]} must be finite, got {low}, {high}")
+        if low >= high:
+            raise ValueError(f"{names[0]} ({low}) must be below {names[1]} ({high})")
+        if low < self.step_length_min or high > self.step_length_max:
+            raise ValueError(f"{names[0]}-{names[1]} {low}-{high} m lies outside the gait library's "
+                             f"{self.step_length_min}-{self.step_length_max} m")
+
     def clamp(self, step_length: float) -> float:
         """Clamp into the library range, counting every clamp (never extrapolate silently)."""
         if not math.isfinite(step_length):

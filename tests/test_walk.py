@@ -1,0 +1,51 @@
+"""The walk entrypoint as a user runs it: separate processes, real DDS, the shipped CNN."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def walk(out, *extra):
+    result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", "--steps", "3", "--seed", "4", "--mode",
+                             "perception", "--out", str(out), "--no-progress", *extra],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())["perception"]
+    with open(out / "steps_perception.csv", encoding="utf-8") as stream:
+        rows = [{k: v for k, v in row.items() if k != "inference_latency_s"} for row in csv.DictReader(stream)]
+    return summary, rows
+
+
+def test_recording_changes_nothing_three_times_in_a_row(tmp_path):
+    """A recorder is one more reader of every topic: the walk must not start on it, the estimator
+    must not miss a picture, and lockstep makes the per-step numbers the same to the last digit."""
+    from rosbags.rosbag2 import Reader
+
+    plain_summary, plain = walk(tmp_path / "plain")
+    assert plain_summary["completed"] and len(plain) == 3
+    for attempt in range(3):
+        summary, rows = walk(tmp_path / f"recorded{attempt}", "--record")
+        assert summary["completed"], summary
+        assert rows == plain, f"recorded walk {attempt} differs"
+        assert summary["controller"]["invalid_estimates"] == 0
+        with Reader(tmp_path / f"recorded{attempt}" / "bag_perception") as bag:
+            images = [c for c in bag.connections if c.topic == "/camera/image_raw"]
+            assert sum(1 for _ in bag.messages(connections=images)) >= 4  # steps 0-3, the first one included
+
+
+def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path):
+    (tmp_path / "bag_perception").mkdir()
+    result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", "--steps", "1", "--mode", "perception",
+                             "--out", str(tmp_path), "--record"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "exists already" in result.stderr
+
+
+@pytest.mark.parametrize("argv, message", [(["--steps", "0"], "--steps"), (["--low", "0.8", "--high", "0.5"], "--low"),
+                                           (["--low", "0.1"], "outside the gait library")])
+def test_bad_walk_arguments_name_the_argument(argv, message):
+    result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", *argv], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2 and message in result.stderr
