@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk eval-walk bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn hparam-study
+.PHONY: setup test walk eval-walk eval-mc bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -19,6 +19,13 @@ walk: setup
 
 eval-walk: setup
 	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seeds $(SEEDS)
+
+# Vision in the loop without ROS, seeds in parallel (Ray; ADDRESS=ray://... for a cluster).
+# Default seeds 100-109, chosen before any figure was seen (seeds 0-2 are the graph's examples).
+MC_SEEDS := $(if $(filter command line environment,$(origin SEEDS)),$(SEEDS),100 101 102 103 104 105 106 107 108 109)
+eval-mc: setup
+	@$(ENV) python -m atrias_bringup.monte_carlo --seeds $(MC_SEEDS) --steps $${STEPS:-1000} --low $${LOW:-0.45} \
+	  --high $${HIGH:-0.85} --workers $${WORKERS:-2} $${ADDRESS:+--address $$ADDRESS}
 
 bench-graph: setup
 	@$(ENV) python bench/bench_graph.py

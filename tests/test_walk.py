@@ -2,16 +2,20 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
 import pytest
 
+# Walks of one DDS domain share their topics: keep these apart from anything else on the machine.
+ENV = {**os.environ, "ROS_DOMAIN_ID": str(90 + os.getpid() % 11)}
+
 
 def walk(out, *extra):
     result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", "--steps", "3", "--seed", "4", "--mode",
                              "perception", "--out", str(out), "--no-progress", *extra],
-                            capture_output=True, text=True, timeout=300)
+                            capture_output=True, text=True, timeout=300, env=ENV)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())["perception"]
     with open(out / "steps_perception.csv", encoding="utf-8") as stream:
@@ -19,12 +23,17 @@ def walk(out, *extra):
     return summary, rows
 
 
-def test_recording_changes_nothing_three_times_in_a_row(tmp_path):
+@pytest.fixture(scope="module")
+def plain_walk(tmp_path_factory):
+    return walk(tmp_path_factory.mktemp("plain"))
+
+
+def test_recording_changes_nothing_three_times_in_a_row(tmp_path, plain_walk):
     """A recorder is one more reader of every topic: the walk must not start on it, the estimator
     must not miss a picture, and lockstep makes the per-step numbers the same to the last digit."""
     from rosbags.rosbag2 import Reader
 
-    plain_summary, plain = walk(tmp_path / "plain")
+    plain_summary, plain = plain_walk
     assert plain_summary["completed"] and len(plain) == 3
     for attempt in range(3):
         summary, rows = walk(tmp_path / f"recorded{attempt}", "--record")
@@ -36,10 +45,22 @@ def test_recording_changes_nothing_three_times_in_a_row(tmp_path):
             assert sum(1 for _ in bag.messages(connections=images)) >= 4  # steps 0-3, the first one included
 
 
+def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
+    """`make eval-mc` walks without ROS; it must call what the nodes call, in their order."""
+    from atrias_bringup.monte_carlo import WalkSettings, walk_vision
+
+    _, graph_rows = plain_walk
+    result = walk_vision(4, WalkSettings(steps=3, low=0.45, high=0.85))
+    assert result["state"] == "finished" and len(result["rows"]) == len(graph_rows) == 3
+    for mine, theirs in zip(result["rows"], graph_rows):
+        for key in ("true_step_length_m", "predicted_step_length_m", "predicted_sigma_m", "foot_placement_error_m"):
+            assert mine[key] == float(theirs[key]), key  # bit for bit: both are lockstep and deterministic
+
+
 def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path):
     (tmp_path / "bag_perception").mkdir()
     result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", "--steps", "1", "--mode", "perception",
-                             "--out", str(tmp_path), "--record"], capture_output=True, text=True, timeout=60)
+                             "--out", str(tmp_path), "--record"], capture_output=True, text=True, timeout=60, env=ENV)
     assert result.returncode == 2 and "exists already" in result.stderr
 
 
@@ -47,5 +68,5 @@ def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path):
                                            (["--low", "0.1"], "outside the gait library")])
 def test_bad_walk_arguments_name_the_argument(argv, message):
     result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", *argv], capture_output=True, text=True,
-                            timeout=60)
+                            timeout=60, env=ENV)
     assert result.returncode == 2 and message in result.stderr

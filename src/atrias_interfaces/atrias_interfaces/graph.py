@@ -5,8 +5,9 @@ recorder import it.
 
 from __future__ import annotations
 
-import numpy as np
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from atrias_interfaces.joints import JOINT_NAMES, MOTOR_JOINTS, by_name, floating_order  # noqa: F401 (re-exported)
 
 # ---- nodes ------------------------------------------------------------------------------------
 SIMULATOR = "atrias_simulator"
@@ -75,29 +76,11 @@ TOPIC_QOS = {
     CONTROLLER_REPORT: LATEST, SIM_STATUS: LATEST, READY: LATEST, CONTROLLER_REQUEST: REQUESTS,
 }
 
-# ---- joint layout -----------------------------------------------------------------------------
-BASE_JOINTS = ["base_x", "base_z", "base_pitch"]
-MOTOR_JOINTS = ["left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
-JOINT_NAMES = BASE_JOINTS + MOTOR_JOINTS
-LEG_MOTORS = {"left": MOTOR_JOINTS[:2], "right": MOTOR_JOINTS[2:]}
-
-
-def floating_order(stance: str) -> list[str]:
-    """Joint names in the controller's floating-base order: base, stance leg (a, b), swing leg."""
-    swing = "right" if stance == "left" else "left"
-    return BASE_JOINTS + LEG_MOTORS[stance] + LEG_MOTORS[swing]
+# ---- joint layout (the robot's; see atrias_interfaces.joints) -----------------------------
 
 
 def joint_vectors(msg, names: list[str]):
     """(positions, velocities) of `names`, read by name from a sensor_msgs/JointState.
 
     Raises ValueError if a name is missing or the arrays do not match the names."""
-    if len(msg.position) != len(msg.name) or len(msg.velocity) != len(msg.name):
-        raise ValueError(f"joint state has {len(msg.name)} names, {len(msg.position)} positions and "
-                         f"{len(msg.velocity)} velocities")
-    index = {name: i for i, name in enumerate(msg.name)}
-    missing = [name for name in names if name not in index]
-    if missing:
-        raise ValueError(f"joint state lacks {', '.join(missing)}")
-    order = [index[name] for name in names]
-    return np.asarray(msg.position, dtype=float)[order], np.asarray(msg.velocity, dtype=float)[order]
+    return by_name(msg.name, msg.position, names), by_name(msg.name, msg.velocity, names)

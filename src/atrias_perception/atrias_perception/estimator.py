@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from atrias_interfaces.joints import by_name, floating_order
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, architecture_of, build_network
 from atrias_perception.train import bf16_is_fast, downsample_images, predict
 
@@ -82,6 +83,20 @@ def check_image(image: np.ndarray) -> np.ndarray:
     if image.shape != (IMAGE_HEIGHT, IMAGE_WIDTH, 3):
         raise ImageError(f"image must be {IMAGE_HEIGHT} x {IMAGE_WIDTH} x 3 (rgb8), got {image.shape}")
     return image
+
+
+def camera_offset_at_impact(model, joint_names, joint_positions) -> float:
+    """Camera minus stance toe along +x (m), from the encoders read at the exposure.
+
+    Pictures are taken at impacts, when the stance foot is the leading one: the offset is taken
+    to the leading toe, so no word of which leg is stance is needed (nor its message order).
+    NaN if the joint state lacks a joint or holds a non-finite value."""
+    try:
+        offsets = [float(model.camera_offset(by_name(joint_names, joint_positions, floating_order(stance)))[0])
+                   for stance in ("left", "right")]
+    except ValueError:
+        return math.nan
+    return min(offsets) if all(math.isfinite(o) for o in offsets) else math.nan
 
 
 @dataclasses.dataclass

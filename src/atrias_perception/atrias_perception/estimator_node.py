@@ -22,7 +22,7 @@ from atrias_control.node_main import spin_node
 from atrias_control.robot.model import default_model
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
-from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator, camera_offset_at_impact
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
@@ -95,16 +95,8 @@ class EstimatorNode(Node):
         return 0 if key == (0, 0) else self.last_impact_step + 1
 
     def camera_offset(self, state: JointState) -> float:
-        """Camera minus stance toe along +x (m), from the encoder readings at the exposure.
-
-        The picture is taken at an impact, when the stance foot is the leading one: the offset
-        is taken to the leading toe, so the estimator needs no word of which leg is stance."""
-        try:
-            offsets = [float(self.model.camera_offset(graph.joint_vectors(state, graph.floating_order(stance))[0])[0])
-                       for stance in ("left", "right")]
-        except ValueError:
-            return math.nan
-        return min(offsets) if all(math.isfinite(o) for o in offsets) else math.nan
+        """Camera minus stance toe along +x (m), from the joint state read at the exposure."""
+        return camera_offset_at_impact(self.model, state.name, state.position)
 
     def _on_snapshot(self, msg: JointState):
         key = self._key(msg.header.stamp)

@@ -109,6 +109,16 @@ class AtriasSimulator:
         """(q7, dq7) in stance/swing order."""
         return self.joints.floating(self.data, self.stance)
 
+    def joint_state(self):
+        """(positions, velocities, efforts) in robot.joints.JOINT_NAMES order: what the encoders
+        and motor drivers report (the planar base is measured too, as in the paper's simulation)."""
+        data, joints = self.data, self.joints
+        entries = list(joints.base) + [joints.legs[side][motor] for side in SIDES for motor in ("motor_a", "motor_b")]
+        positions = [float(data.qpos[adr]) for adr, _ in entries]
+        velocities = [float(data.qvel[dof]) for _, dof in entries]
+        efforts = [0.0, 0.0, 0.0] + [float(u) for u in data.ctrl[self._actuators]]
+        return positions, velocities, efforts
+
     def pinned_state(self):
         """(q5, dq5) for the controller: pitch and the four motor angles, stance leg first."""
         q7, dq7 = self.floating_state()

@@ -32,6 +32,7 @@ from atrias_sim.camera import TorsoCamera
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 from atrias_sim.textures import Scenery, TextureSet
+from atrias_sim.view import take_view
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
@@ -121,22 +122,13 @@ class SimulatorNode(Node):
         self.pub_clock.publish(Clock(clock=now))
         self.pub_joints.publish(self._joint_state(now))
 
-    def _joint_state(self, stamp) -> JointState:
-        data, joints = self.sim.data, self.sim.joints
-        qpos, qvel = [], []
-        for adr, dof in joints.base:
-            qpos.append(float(data.qpos[adr]))
-            qvel.append(float(data.qvel[dof]))
-        for side in ("left", "right"):
-            for motor in ("motor_a", "motor_b"):
-                adr, dof = joints.legs[side][motor]
-                qpos.append(float(data.qpos[adr]))
-                qvel.append(float(data.qvel[dof]))
-        msg = JointState(name=graph.JOINT_NAMES, position=qpos, velocity=qvel,
-                         effort=[0.0, 0.0, 0.0] + [float(u) for u in data.ctrl])
+    def _joint_state(self, stamp, state=None) -> JointState:
+        positions, velocities, efforts = state if state is not None else self.sim.joint_state()
+        msg = JointState(name=graph.JOINT_NAMES, position=positions, velocity=velocities, effort=efforts)
         msg.header.stamp = stamp
         msg.header.frame_id = "odom"
         return msg
+
     def _publish_impact(self, impact: Impact):
         now = stamp_of(impact.time)
         event = ImpactEvent(step_index=impact.step_index,
@@ -151,10 +143,8 @@ class SimulatorNode(Node):
         event.header.stamp = now
         event.header.frame_id = "odom"
         self.pub_impact.publish(event)
-        nxt = self.sim.next_stone
-        if nxt is not None and impact.on_stone:
-            self._publish_view(impact.time, impact.toe_position, impact.camera_position, nxt, self.sim.target_stone,
-                               impact.step_index + 1)
+        if impact.on_stone:
+            self._publish_view()
 
     def _finish(self, state: str, reason: str = ""):
         loop_wall = time.monotonic() - self._loop_started if hasattr(self, "_loop_started") else float("nan")
@@ -206,19 +196,17 @@ class SimulatorNode(Node):
             executor.spin_once(timeout_sec=0.05)
         return False
 
-    def _publish_first_view(self):
-        """The image and ground truth for step 0, taken standing on stone 0 before the first tick."""
-        toe, camera = self.sim.toe(self.sim.stance).copy(), self.sim.camera_position()
-        self._publish_view(0.0, toe, camera, self.sim.terrain.stones[1], 1)
-
-    def _publish_view(self, t, toe, camera, next_stone, next_index, step_index=0):
-        now = stamp_of(t)
-        truth = GroundTruthStep(step_index=step_index, step_length_m=float(next_stone.x - toe[0]),
-                                camera_to_stone_m=float(next_stone.x - camera[0]),
-                                camera_offset_m=float(camera[0] - toe[0]), next_stone_index=next_index)
+    def _publish_view(self):
+        """The ground truth and the picture of the step about to start (step 0: standing on stone 0)."""
+        view = take_view(self.sim, self.scenery, self.camera)
+        if view is None:
+            return
+        now = stamp_of(view.time_s)
+        truth = GroundTruthStep(step_index=view.step_index, step_length_m=view.step_length_m,
+                                camera_to_stone_m=view.camera_to_stone_m, camera_offset_m=view.camera_offset_m,
+                                next_stone_index=view.next_stone_index)
         truth.header.stamp = now
-        self.scenery.light_on(self.sim.terrain.stones[next_index - 1], self.sim.data)  # the stance stone, as in the dataset
-        image = self.camera.render(self.sim.data)
+        image = view.image
         img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
                     step=image.shape[1] * 3, data=image.tobytes())
         img.header.stamp = now
@@ -229,7 +217,7 @@ class SimulatorNode(Node):
                           r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
                           p=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
         info.header = img.header
-        joints = self._joint_state(now)  # the MjData the picture was rendered from
+        joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
         self.view = (truth, info, joints, img)
         self._publish_picture()
 
@@ -245,7 +233,7 @@ class SimulatorNode(Node):
             return self.result
         self._loop_started = time.monotonic()  # the real-time factor excludes start-up
         self._publish_state()
-        self._publish_first_view()
+        self._publish_view()
         lockstep = bool(self.p["lockstep"])
         steps = int(self.p["steps"])
         wall_start = time.monotonic()

@@ -1,0 +1,264 @@
+"""`make eval-mc`: vision in the loop without ROS, one process per seed, seeds in parallel.
+
+Each walk calls the library code the graph's nodes call, in the graph's order: the simulator's
+`take_view` at each impact (light on its dome, torso camera, encoders at the exposure), the
+estimator's `camera_offset_at_impact` and `StepLengthEstimator.estimate`, the controller's
+`StepStarter` (rigid impact map, gait blend, clamp counting, retake-then-halt without a usable
+estimate) and `IOLinearizingController.compute` every tick. In lockstep the graph's numbers are
+the same to the last digit (tests/test_walk.py checks it on a short walk).
+
+Seeds run as Ray tasks: a local Ray instance with `--workers` CPUs by default, an existing
+cluster with `--address`. Last line: JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from atrias_interfaces.joints import JOINT_NAMES
+from atrias_control.stepping import HALT, StepStarter
+from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator, camera_offset_at_impact
+from atrias_sim.terrain import TerrainConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class WalkSettings:
+    steps: int
+    low: float
+    high: float
+    weights: str = str(DEFAULT_WEIGHTS)
+    mirror_average: bool = True
+    max_retakes: int = 2
+    footstep_correction: bool = True
+    background: str = ""  # texture pair by name; "" = drawn from the seed, as the simulator node does
+    stone: str = ""
+
+
+def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
+    """One vision-in-the-loop walk. Returns the outcome and one row per step walked."""
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_control.robot.model import default_model
+    from atrias_sim.camera import TorsoCamera
+    from atrias_sim.simulator import AtriasSimulator, Fall, Impact
+    from atrias_sim.terrain import generate
+    from atrias_sim.textures import Scenery, TextureSet
+    from atrias_sim.view import take_view
+
+    started = time.perf_counter()
+    terrain = generate(settings.steps + 2, seed, TerrainConfig(step_length_range=(settings.low, settings.high)))
+    textures = TextureSet()
+    sim = AtriasSimulator(terrain, textures=textures)
+    scenery = Scenery(sim.model, textures, seed, settings.background, settings.stone)
+    library = GaitLibrary.load()
+    first = terrain.stones[1].x - terrain.stones[0].x
+    sim.reset(*library.start_state(first, first), stance=terrain.stones[0].side)
+    camera = TorsoCamera(sim.model, sim.robot.params.camera)
+    estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average)
+    model = default_model()
+    starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes)
+    rows: list[dict] = []
+    outcome = {"state": "finished", "reason": ""}
+
+    def perceive():
+        """(view, estimate) for the step about to start, or (view, None) after a halt."""
+        view = take_view(sim, scenery, camera)
+        while True:  # a retake shows the estimator the same picture: in lockstep nothing moved
+            offset = camera_offset_at_impact(model, JOINT_NAMES, view.joint_positions)
+            estimate = estimator.estimate(view.image, offset)
+            if estimate.valid and math.isfinite(estimate.step_length_m):
+                return view, estimate
+            action, reason = starter.without_step_length(view.step_index, f"invalid estimate: {estimate.status}", late=False)
+            if action == HALT:
+                outcome.update(state="stopped", reason=reason)
+                return view, None
+
+    view, estimate = perceive()
+    if estimate is not None:
+        starter.first_step(estimate.step_length_m)
+    while estimate is not None:
+        q5, dq5 = sim.pinned_state()
+        sim.set_torque(starter.controller.compute(q5, dq5).torque)
+        event = sim.step()
+        if isinstance(event, Fall):
+            outcome.update(state="fell", reason=event.reason)
+            break
+        if not isinstance(event, Impact):
+            continue
+        rows.append({"step": event.step_index, "true_step_length_m": view.step_length_m,
+                     "predicted_step_length_m": estimate.step_length_m,
+                     "prediction_error_m": estimate.step_length_m - view.step_length_m,
+                     "predicted_sigma_m": estimate.uncertainty_m,
+                     "foot_placement_error_m": event.foot_placement_error, "on_stone": event.on_stone})
+        if on_step is not None:
+            on_step()
+        if not event.on_stone:
+            outcome.update(state="fell", reason=f"step {event.step_index}: foot missed stone {event.target_stone_index}")
+            break
+        starter.touchdown(event.actual_step_length)
+        if sim.step_index >= settings.steps:
+            break
+        view, estimate = perceive()
+        if estimate is not None:
+            starter.start(event.actual_step_length, estimate.step_length_m, event.pre_impact_q5, event.pre_impact_dq5)
+    camera.close()
+    return {"seed": seed, **outcome, "steps": len(rows), "texture_pair": f"{scenery.background}/{scenery.stone}",
+            "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
+            "wall_time_s": time.perf_counter() - started}
+
+
+# ---- the sweep -------------------------------------------------------------------------------
+def _abs_stats(values) -> dict:
+    a = np.abs(np.asarray([v for v in values if math.isfinite(v)], dtype=float))
+    if not len(a):
+        return {"mean": None, "std": None, "p99": None, "max": None}
+    return {"mean": float(a.mean()), "std": float(a.std()), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
+    rows = [row for result in results for row in result["rows"]]
+    errors = np.array([r["prediction_error_m"] for r in rows])
+    sigmas = np.array([r["predicted_sigma_m"] for r in rows])
+    falls = sum(r["state"] == "fell" for r in results)
+    walked = [r["steps"] for r in results]
+    pairs = {}
+    for result in results:
+        pair = pairs.setdefault(result["texture_pair"], {"seeds": [], "errors": []})
+        pair["seeds"].append(result["seed"])
+        pair["errors"] += [row["prediction_error_m"] for row in result["rows"]]
+    calibrated = np.isfinite(sigmas) & (sigmas > 0)
+    return {
+        "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
+        "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
+        "steps_walked": walked, "steps_walked_total": int(sum(walked)),
+        # total steps over falls; with no fall, null (the walk reached steps_walked_total without one)
+        "steps_between_falls": float(sum(walked) / falls) if falls else None,
+        "outcomes": {str(r["seed"]): r["state"] + (f": {r['reason']}" if r["reason"] else "") for r in results},
+        "prediction_error_m": {**_abs_stats(errors), "signed_mean": float(errors.mean()) if len(errors) else None},
+        "foot_placement_error_m": _abs_stats([r["foot_placement_error_m"] for r in rows]),
+        "sigma_calibration": {
+            "within_1_sigma": float(np.mean(np.abs(errors[calibrated]) <= sigmas[calibrated])) if calibrated.any() else None,
+            "within_2_sigma": float(np.mean(np.abs(errors[calibrated]) <= 2 * sigmas[calibrated])) if calibrated.any() else None,
+        },
+        "per_texture_pair": {name: {"seeds": p["seeds"], "steps": len(p["errors"]),
+                                    "mean_abs_error_m": float(np.mean(np.abs(p["errors"]))) if p["errors"] else None,
+                                    "signed_mean_m": float(np.mean(p["errors"])) if p["errors"] else None,
+                                    "max_abs_error_m": float(np.max(np.abs(p["errors"]))) if p["errors"] else None}
+                             for name, p in sorted(pairs.items())},
+        "retakes": sum(r["controller"]["retakes"] for r in results),
+        "clamped": sum(r["controller"]["clamped"] for r in results),
+    }
+
+
+def seed_line(result: dict) -> str:
+    errors = [abs(r["prediction_error_m"]) for r in result["rows"]]
+    fpe = [abs(r["foot_placement_error_m"]) for r in result["rows"]]
+    outcome = "no fall" if result["state"] == "finished" else f"{result['state'].upper()}: {result['reason']}"
+    return (f"seed {result['seed']}: {result['steps']} steps, {outcome}; {result['texture_pair']}; "
+            f"|prediction error| mean {100 * np.mean(errors):.2f} cm max {100 * np.max(errors):.2f} cm; "
+            f"|fpe| mean {100 * np.mean(fpe):.2f} cm max {100 * np.max(fpe):.2f} cm; "
+            f"{result['wall_time_s']:.0f} s" if errors else f"seed {result['seed']}: 0 steps, {outcome}")
+
+
+def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, address: str | None = None,
+              progress: bool = True) -> list[dict]:
+    """Walk every seed as a Ray task; results in seed order."""
+    import ray
+    from tqdm import tqdm
+
+    env = {name: os.environ[name] for name in ("MUJOCO_GL", "OMP_NUM_THREADS") if name in os.environ}
+    if address:
+        ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+    else:
+        ray.init(num_cpus=workers, include_dashboard=False, runtime_env={"env_vars": env}, log_to_driver=False)
+    try:
+        @ray.remote
+        class Progress:
+            def __init__(self):
+                self.steps = 0
+
+            def add(self):
+                self.steps += 1
+
+            def get(self):
+                return self.steps
+
+        counter = Progress.remote()
+
+        @ray.remote(num_cpus=1)
+        def walk_task(seed):
+            return walk_vision(seed, settings, on_step=lambda: counter.add.remote())
+
+        pending = {walk_task.remote(seed): seed for seed in seeds}
+        results = {}
+        with tqdm(total=len(seeds) * settings.steps, unit="step", desc="vision walks", disable=not progress,
+                  file=sys.stderr) as bar:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+                bar.n = ray.get(counter.get.remote())
+                for ref in done:
+                    result = ray.get(ref)
+                    results[pending.pop(ref)] = result
+                    bar.total -= settings.steps - result["steps"]  # a fall ends a walk early
+                    tqdm.write(seed_line(result), file=sys.stdout)
+                bar.refresh()
+        return [results[seed] for seed in seeds]
+    finally:
+        ray.shutdown()
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", required=True)
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--low", type=float, default=0.45)
+    parser.add_argument("--high", type=float, default=0.85)
+    parser.add_argument("--workers", type=int, default=2, help="local Ray CPUs (one walk each)")
+    parser.add_argument("--address", default=None, help="an existing Ray cluster (e.g. ray://host:10001); default: local")
+    parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
+    parser.add_argument("--out", default="runs/eval_mc", help="per-seed step tables and the figures as JSON")
+    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps must be at least 1, got {args.steps}")
+    if args.workers < 1:
+        parser.error(f"--workers must be at least 1, got {args.workers}")
+    if len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds lists a seed twice: {args.seeds}")
+    from atrias_control.gaits.library import GaitLibrary
+
+    try:
+        GaitLibrary.load().check_range(args.low, args.high, names=("--low", "--high"))
+        TerrainConfig(step_length_range=(args.low, args.high)).validate()
+    except ValueError as error:
+        parser.error(str(error))
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights)
+    started = time.perf_counter()
+    results = run_sweep(args.seeds, settings, workers=args.workers, address=args.address, progress=args.progress)
+    figures = pooled_figures(results, settings)
+    figures["wall_time_s"] = time.perf_counter() - started
+    figures["workers"] = args.workers
+    from pathlib import Path
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "walks.json").write_text(json.dumps(results))
+    (out / "figures.json").write_text(json.dumps(figures, indent=1))
+    print(json.dumps(figures))
+    return 0 if figures["falls"] == 0 and figures["stops"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

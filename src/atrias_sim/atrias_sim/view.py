@@ -1,0 +1,46 @@
+"""The step's picture: what the simulator shows the estimator at an impact (no rclpy).
+
+One function for the simulator node and the in-process Monte Carlo loop: the light is moved on
+its dome facing the stance stone (as for every dataset image), the torso camera renders, and
+the encoders are read at the exposure; the ground truth of the step about to start comes with
+it (for the record and for truth-mode walks, never for the estimator).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from atrias_sim.camera import TorsoCamera
+from atrias_sim.simulator import AtriasSimulator
+from atrias_sim.textures import Scenery
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    step_index: int  # the step about to start
+    time_s: float  # sim time of the exposure (the impact; 0 for step 0)
+    image: np.ndarray  # rgb8, 223 x 149
+    joint_positions: list  # robot.joints.JOINT_NAMES order, at the exposure
+    joint_velocities: list
+    joint_efforts: list
+    step_length_m: float  # ground truth: stance toe -> next stone centre along +x
+    camera_to_stone_m: float  # the CNN's label
+    camera_offset_m: float  # camera minus stance toe along +x
+    next_stone_index: int
+
+
+def take_view(sim: AtriasSimulator, scenery: Scenery, camera: TorsoCamera) -> View | None:
+    """The picture for the step the simulator is about to walk; None past the last stone."""
+    next_stone = sim.next_stone
+    if next_stone is None:
+        return None
+    toe, camera_position = sim.toe(sim.stance), sim.camera_position()
+    scenery.light_on(sim.terrain.stones[sim.target_stone - 1], sim.data)  # the stance stone, as in the dataset
+    image = camera.render(sim.data)
+    positions, velocities, efforts = sim.joint_state()
+    return View(step_index=sim.step_index, time_s=sim.time, image=image, joint_positions=positions,
+                joint_velocities=velocities, joint_efforts=efforts,
+                step_length_m=float(next_stone.x - toe[0]), camera_to_stone_m=float(next_stone.x - camera_position[0]),
+                camera_offset_m=float(camera_position[0] - toe[0]), next_stone_index=sim.target_stone)
