@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk eval-walk eval-mc bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train eval-cnn bench-cnn hparam-study
+.PHONY: setup test walk eval-walk eval-mc bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train train-seeing eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -62,6 +62,10 @@ WEIGHTS_paper := paper_cnn_223x149
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
+
+# The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset`, sod-4)
+train-seeing: setup
+	@$(ENV) python -m atrias_perception.seeing --data data/sod
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

@@ -1,6 +1,7 @@
 """Network, dataset loader and estimator input checks (shipped weights are tested separately)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -117,6 +118,71 @@ def test_dataset_labels_and_images(small_dataset):
 
     image, scene = SceneRenderer().sample(7, 3)
     assert np.array_equal(image, data.images[3])
+
+
+def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
+    """sod-4: the positives are the draws sod-3 kept; the first out-of-view draw of an index is kept
+    as a negative (what the in-view head learns to refuse), with the next-but-one labels."""
+    from atrias_perception.dataset import SceneRenderer, SODataset
+
+    data = SODataset(small_dataset)
+    assert data.index["version"] == "sod-4" and data.index["negatives"] == len(data.negative_images) > 0
+    negative = data.negative_scenes[0]
+    (image, scene), (negative_image, negative_scene) = SceneRenderer().sample(7, negative["index"], negatives=True)
+    assert np.array_equal(image, data.images[negative["index"]]) and not negative_scene["in_view"]
+    assert np.array_equal(negative_image, data.negative_images[0])
+    images, in_view, next_but_one = data.seeing_split("train")
+    assert len(images) == len(in_view) == len(next_but_one) and in_view.sum() == len(range(24)[data.split_slices["train"]])
+    known = np.isfinite(next_but_one)
+    labels = np.concatenate([data.labels[data.split_slices["train"]], np.full((~in_view).sum(), np.nan)])
+    assert np.all(next_but_one[known & in_view] > labels[known & in_view] + 0.1)  # the stone after the next is further
+
+
+def test_the_estimator_node_loads_neither_mujoco_nor_the_training_code():
+    import subprocess
+    import sys
+
+    probe = ("import sys, atrias_perception.estimator_node; "
+             "print([m for m in ('mujoco', 'atrias_perception.train', 'atrias_perception.dataset', 'atrias_sim') "
+             "if m in sys.modules])")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip() == "[]"
+
+
+def _estimate(step_length, sigma=0.01, in_view=0.99, further=math.nan, further_sigma=math.nan, offset=0.1):
+    from atrias_perception.estimator import Estimate
+
+    valid = in_view > 0.5
+    return Estimate(step_length - offset, offset, step_length, sigma, 0.0, valid, "ok" if valid else "next stone out of view",
+                    in_view_probability=in_view, next_but_one_camera_to_stone_m=further,
+                    next_but_one_uncertainty_m=further_sigma)
+
+
+def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
+    """Step k's picture sees stone k+2 from camera x = 1.0 at 1.2 m (odom 2.2 m). At step k+1 the
+    toe is at 1.5 m (camera 1.6 m, offset 0.1 m): the previous look says 0.7 m."""
+    from atrias_perception.estimator import LookFusion
+
+    def after_one_look(**now):
+        fusion = LookFusion()
+        fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02), camera_x_m=1.0)
+        return fusion.fuse(5, _estimate(**now), camera_x_m=1.6)
+
+    agreeing = after_one_look(step_length=0.72, sigma=0.01)
+    assert agreeing.source == "fused with the previous picture" and agreeing.valid
+    assert agreeing.step_length_m == pytest.approx((0.72 / 0.01**2 + 0.70 / 0.02**2) / (1 / 0.01**2 + 1 / 0.02**2))
+    assert agreeing.uncertainty_m < 0.01
+    assert agreeing.camera_to_stone_m == pytest.approx(agreeing.step_length_m - 0.1)
+    disagreeing = after_one_look(step_length=0.85, sigma=0.01)  # 15 cm apart: one read another stone
+    assert disagreeing.step_length_m == 0.85 and disagreeing.source == "picture"
+    unseen = after_one_look(step_length=1.1, in_view=0.1)  # the network reads the stone after
+    assert unseen.valid and unseen.step_length_m == pytest.approx(0.70) and unseen.source == "previous picture"
+    alone = LookFusion().fuse(5, _estimate(1.1, in_view=0.1), camera_x_m=1.6)  # and no earlier look
+    assert not alone.valid and "out of view" in alone.status
+    skipped = LookFusion()
+    skipped.fuse(3, _estimate(0.6, further=1.2, further_sigma=0.02), camera_x_m=1.0)  # two steps back: not this stone
+    assert skipped.fuse(5, _estimate(1.1, in_view=0.1), camera_x_m=1.6).valid is False
 
 
 def test_a_next_stone_cut_by_the_image_edge_is_redrawn():

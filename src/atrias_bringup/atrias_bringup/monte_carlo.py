@@ -2,7 +2,7 @@
 
 Each walk calls the library code the graph's nodes call, in the graph's order: the simulator's
 `take_view` at each impact (light on its dome, torso camera, encoders at the exposure), the
-estimator's `camera_offset_at_impact` and `StepLengthEstimator.estimate`, the controller's
+estimator's `estimate_step` (camera offset, CNN, seeing heads, fusion of two looks), the controller's
 `StepStarter` (rigid impact map, gait blend, clamp counting, retake-then-halt without a usable
 estimate) and `IOLinearizingController.compute` every tick. In lockstep the graph's numbers are
 the same to the last digit (tests/test_walk.py checks it on a short walk).
@@ -22,10 +22,10 @@ import sys
 import time
 
 import numpy as np
-
 from atrias_interfaces.joints import JOINT_NAMES
+
 from atrias_control.stepping import HALT, StepStarter
-from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator, camera_offset_at_impact
+from atrias_perception.estimator import DEFAULT_SEEING, DEFAULT_WEIGHTS, LookFusion, StepLengthEstimator, estimate_step
 from atrias_sim.terrain import TerrainConfig
 
 
@@ -35,6 +35,8 @@ class WalkSettings:
     low: float
     high: float
     weights: str = str(DEFAULT_WEIGHTS)
+    seeing: str = str(DEFAULT_SEEING)  # "" = no seeing heads
+    fuse_looks: bool = True
     mirror_average: bool = True
     max_retakes: int = 2
     footstep_correction: bool = True
@@ -61,7 +63,9 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     first = terrain.stones[1].x - terrain.stones[0].x
     sim.reset(*library.start_state(first, first), stance=terrain.stones[0].side)
     camera = TorsoCamera(sim.model, sim.robot.params.camera)
-    estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average)
+    estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
+                                    seeing=settings.seeing or None)
+    fusion = LookFusion() if settings.fuse_looks else None
     model = default_model()
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes)
     rows: list[dict] = []
@@ -71,8 +75,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         """(view, estimate) for the step about to start, or (view, None) after a halt."""
         view = take_view(sim, scenery, camera)
         while True:  # a retake shows the estimator the same picture: in lockstep nothing moved
-            offset = camera_offset_at_impact(model, JOINT_NAMES, view.joint_positions)
-            estimate = estimator.estimate(view.image, offset)
+            estimate = estimate_step(estimator, fusion, model, view.step_index, view.image, JOINT_NAMES,
+                                     view.joint_positions)
             if estimate.valid and math.isfinite(estimate.step_length_m):
                 return view, estimate
             action, reason = starter.without_step_length(view.step_index, f"invalid estimate: {estimate.status}", late=False)
@@ -95,7 +99,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         rows.append({"step": event.step_index, "true_step_length_m": view.step_length_m,
                      "predicted_step_length_m": estimate.step_length_m,
                      "prediction_error_m": estimate.step_length_m - view.step_length_m,
-                     "predicted_sigma_m": estimate.uncertainty_m,
+                     "predicted_sigma_m": estimate.uncertainty_m, "source": estimate.source,
+                     "in_view_probability": estimate.in_view_probability,
                      "foot_placement_error_m": event.foot_placement_error, "on_stone": event.on_stone})
         if on_step is not None:
             on_step()

@@ -93,6 +93,8 @@ class Monitor(Node):
                 "prediction_error_m": predicted - true_length,
                 "predicted_sigma_m": estimate.uncertainty_m if estimate and estimate.valid else math.nan,
                 "estimate_valid": bool(estimate.valid) if estimate else False,
+                "estimate_source": estimate.source if estimate else "",
+                "in_view_probability": estimate.in_view_probability if estimate else math.nan,
                 "inference_latency_s": estimate.inference_latency_s if estimate else math.nan,
                 "actual_step_length_m": impact.step_length_actual_m,
                 "foot_placement_error_m": impact.foot_placement_error_m,

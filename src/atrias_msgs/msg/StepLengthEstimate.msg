@@ -10,3 +10,8 @@ float64 uncertainty_m        # one-sigma uncertainty of step_length_m (NaN if th
 bool valid                   # false: the numbers above must not be used
 float64 inference_latency_s  # wall time from image receipt to this estimate
 string status                # "ok", or why the estimate is invalid
+# What the estimator sees (NaN without its seeing heads):
+float64 in_view_probability      # that the next stone is wholly in the picture; <= 0.5: not valid
+float64 next_but_one_camera_to_stone_m  # camera -> the stone after the next (the next picture fuses it)
+float64 next_but_one_uncertainty_m
+string source                    # "picture", "fused with the previous picture" or "previous picture"

@@ -37,7 +37,10 @@ from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_st
 from atrias_sim.textures import TextureSet, apply_pair
 from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model, place_stone
 
-DATASET_VERSION = "sod-3"  # sod-3: camera pitched 50 deg down (sod-2: 60); whole next stone in view (sod-1: its centre only)
+# sod-4: sod-3's images (the same draws, bit for bit) plus, per index, the first scene whose next
+# stone was out of view as a negative, and next-but-one labels; sod-3: camera pitched 50 deg down
+# (sod-2: 60); whole next stone in view (sod-1: its centre only)
+DATASET_VERSION = "sod-4"
 SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
 MAX_STONES = 7  # stance stone, one behind, up to five ahead
 SHARD_SIZE = 1000
@@ -116,16 +119,17 @@ class SceneRenderer:
             "light_seed": int(rng.integers(2**31)),
         }
 
-    def _in_view(self, scene) -> bool:
-        # The whole top face of the next stone (near and far edge) must lie inside the cropped
-        # image: with an edge cut off, its centre (the label) is ambiguous by up to half the
-        # stone length (5-10 cm). While walking the next stone is >= 0.3 m ahead of the camera
-        # and always whole in view, so this removes no case the robot meets.
+    def _in_view(self, scene, stone_index: int = 2) -> bool:
+        # The whole top face of the stone (near and far edge) must lie inside the cropped image:
+        # with an edge cut off, its centre (the label) is ambiguous by up to half the stone
+        # length (5-10 cm). Stone 2 is the next one, 3 the one after it.
         cam_id = self.model.camera(DATASET_CAMERA).id
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         rot = self.data.cam_xmat[cam_id].reshape(3, 3)
-        nxt = scene["stones"][2]
+        if stone_index >= len(scene["stones"]):
+            return False
+        nxt = scene["stones"][stone_index]
         k = self.camera.intrinsics
         for x in (nxt["x"] - nxt["length"] / 2, nxt["x"] + nxt["length"] / 2):
             # The stone is wide: test where its edges cross the camera's vertical plane.
@@ -139,6 +143,13 @@ class SceneRenderer:
                     and IN_VIEW_MARGIN_PX <= v < k.height - IN_VIEW_MARGIN_PX):
                 return False
         return True
+
+    def _label(self, scene):
+        """Next-but-one label (camera -> the stone after the next, NaN if the scene has none) and
+        whether that stone is wholly in view."""
+        stones = scene["stones"]
+        scene["next_but_one_label"] = float(stones[3]["x"] - scene["camera"][0]) if len(stones) > 3 else math.nan
+        scene["next_but_one_in_view"] = self._in_view(scene, 3)
 
     def apply(self, scene):
         m = self.model
@@ -154,15 +165,27 @@ class SceneRenderer:
                            np.random.default_rng(scene["light_seed"]), radius=self.rand.light_radius)
         scene["light"] = light.tolist()
 
-    def sample(self, seed: int, index: int):
-        """(image, scene) for one dataset index; redraws scenes whose next stone is out of view."""
+    def sample(self, seed: int, index: int, negatives: bool = False):
+        """(image, scene) for one dataset index; redraws scenes whose next stone is out of view.
+
+        With negatives, also (image, scene) of the first out-of-view draw, or None: what the
+        in-view classifier learns to refuse. The draws, and so the positive, are the same."""
         rng = np.random.default_rng([seed, index])
+        negative = None
         for attempt in range(100):
             scene = self.draw(rng)
             self.apply(scene)
-            if self._in_view(scene):
+            in_view = self._in_view(scene)
+            if negatives and negative is None and not in_view:
+                scene["in_view"] = False
+                self._label(scene)
+                negative = (self.camera.render(self.data), scene)
+            if in_view:
                 scene["redraws"] = attempt
-                return self.camera.render(self.data), scene
+                scene["in_view"] = True
+                self._label(scene)
+                image = self.camera.render(self.data)
+                return ((image, scene), negative) if negatives else (image, scene)
         raise DatasetError(f"sample {index}: next stone out of view in 100 draws")
 
 
@@ -170,17 +193,23 @@ class SceneRenderer:
 def _render_shard(job):
     out_dir, seed, shard, start, count = job
     renderer = SceneRenderer()
-    images = np.zeros((count, renderer.params.camera.image_height, renderer.params.camera.image_width, 3), np.uint8)
-    scenes = []
+    shape = (renderer.params.camera.image_height, renderer.params.camera.image_width, 3)
+    images = np.zeros((count, *shape), np.uint8)
+    scenes, negative_images, negative_scenes = [], [], []
     for i in range(count):
-        images[i], scene = renderer.sample(seed, start + i)
+        (images[i], scene), negative = renderer.sample(seed, start + i, negatives=True)
         scenes.append(scene)
+        if negative is not None:
+            negative_images.append(negative[0])
+            negative_scenes.append({**negative[1], "index": start + i})
     np.save(out_dir / f"shard_{shard:04d}.npy", images)
+    np.save(out_dir / f"neg_{shard:04d}.npy", np.array(negative_images, np.uint8).reshape(-1, *shape))
+    (out_dir / f"neg_{shard:04d}.json").write_text(json.dumps({"scenes": negative_scenes}))
     meta = {"start": start, "count": count, "labels": [s["label"] for s in scenes],
             "step_lengths": [s["step_length"] for s in scenes],
             "camera_offsets": [s["camera_offset"] for s in scenes],
-            "redraws": int(sum(s["redraws"] for s in scenes)), "scenes": scenes}
-    (out_dir / f"shard_{shard:04d}.json").write_text(json.dumps(meta))
+            "redraws": int(sum(s["redraws"] for s in scenes)), "negatives": len(negative_scenes), "scenes": scenes}
+    (out_dir / f"shard_{shard:04d}.json").write_text(json.dumps(meta))  # written last: marks the shard complete
     return shard, count, meta["redraws"]
 
 
@@ -206,10 +235,14 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int
         path = out_dir / f"shard_{k:04d}.npy"
         meta = json.loads((out_dir / f"shard_{k:04d}.json").read_text())
         redraw_total += meta["redraws"]
+        negatives = out_dir / f"neg_{k:04d}.npy"
         shards.append({"file": path.name, "start": start, "count": count, "bytes": path.stat().st_size,
-                       "sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
+                       "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                       "negatives": {"file": negatives.name, "count": meta["negatives"], "bytes": negatives.stat().st_size,
+                                     "sha256": hashlib.sha256(negatives.read_bytes()).hexdigest()}})
     index = {"version": DATASET_VERSION, "seed": seed, "total": total, "splits": splits, "shards": shards,
              "image_shape": [223, 149, 3], "out_of_view_redraws": redraw_total,
+             "negatives": sum(s["negatives"]["count"] for s in shards),
              "randomization": dataclasses.asdict(Randomization()),
              "generation_wall_time_s": time.perf_counter() - started, "workers": workers}
     (out_dir / "index.json").write_text(json.dumps(index, indent=1))
@@ -225,10 +258,12 @@ def _scaled_splits(total: int) -> dict:
 
 def _shard_complete(out_dir: Path, shard: int, count: int) -> bool:
     path, meta = out_dir / f"shard_{shard:04d}.npy", out_dir / f"shard_{shard:04d}.json"
-    if not (path.exists() and meta.exists()):
+    negatives = out_dir / f"neg_{shard:04d}.npy"
+    if not (path.exists() and meta.exists() and negatives.exists()):
         return False
     try:
-        return np.load(path, mmap_mode="r").shape[0] == count
+        return (np.load(path, mmap_mode="r").shape[0] == count
+                and "negatives" in json.loads(meta.read_text()))  # not a shard of an older version
     except (ValueError, OSError):
         return False
 
@@ -243,31 +278,64 @@ class SODataset:
         if not index_path.exists():
             raise DatasetError(f"{index_path} not found: generate the dataset with `make dataset`")
         self.index = json.loads(index_path.read_text())
-        images, labels, step_lengths, offsets = [], [], [], []
+        images, labels, step_lengths, offsets, scenes = [], [], [], [], []
+        negative_images, negative_scenes = [], []
         for shard in self.index["shards"]:
-            path = self.directory / shard["file"]
-            if not path.exists():
-                raise DatasetError(f"shard {path} is missing")
-            if path.stat().st_size != shard["bytes"]:
-                raise DatasetError(f"shard {path} is truncated: {path.stat().st_size} bytes, index says {shard['bytes']}")
-            try:
-                array = np.load(path)
-            except ValueError as error:
-                raise DatasetError(f"shard {path} is corrupt: {error}") from error
-            if array.shape[0] != shard["count"] or array.dtype != np.uint8:
-                raise DatasetError(f"shard {path} holds {array.shape} {array.dtype}, index says {shard['count']} uint8")
-            meta = json.loads(path.with_suffix(".json").read_text())
-            images.append(array)
+            images.append(self._load_array(self.directory / shard["file"], shard["bytes"], shard["count"]))
+            meta = json.loads((self.directory / shard["file"]).with_suffix(".json").read_text())
             labels += meta["labels"]
             step_lengths += meta["step_lengths"]
             offsets += meta["camera_offsets"]
+            scenes += meta["scenes"]
+            if "negatives" in shard:  # sod-4 on
+                entry = shard["negatives"]
+                negative_images.append(self._load_array(self.directory / entry["file"], entry["bytes"], entry["count"]))
+                negative_scenes += json.loads((self.directory / entry["file"]).with_suffix(".json").read_text())["scenes"]
         self.images = np.concatenate(images)
         self.labels = np.asarray(labels, dtype=np.float32)
         self.step_lengths = np.asarray(step_lengths, dtype=np.float32)
         self.camera_offsets = np.asarray(offsets, dtype=np.float32)
+        self.scenes = scenes
         splits = self.index["splits"]
         edges = np.cumsum([0, splits["train"], splits["val"], splits["test"]])
         self.split_slices = {name: slice(int(edges[i]), int(edges[i + 1])) for i, name in enumerate(("train", "val", "test"))}
+        # Out-of-view negatives (sod-4): each belongs to the split of the index it was drawn for.
+        self.negative_images = (np.concatenate(negative_images) if negative_images
+                                else np.zeros((0, *self.images.shape[1:]), np.uint8))
+        self.negative_scenes = negative_scenes
+        self.negative_split = np.array([self._split_of(scene["index"]) for scene in negative_scenes], dtype=object)
+
+    def _split_of(self, index: int) -> str:
+        return next(name for name, s in self.split_slices.items() if s.start <= index < s.stop)
+
+    @staticmethod
+    def _load_array(path: Path, size: int, count: int) -> np.ndarray:
+        if not path.exists():
+            raise DatasetError(f"shard {path} is missing")
+        if path.stat().st_size != size:
+            raise DatasetError(f"shard {path} is truncated: {path.stat().st_size} bytes, index says {size}")
+        try:
+            array = np.load(path)
+        except ValueError as error:
+            raise DatasetError(f"shard {path} is corrupt: {error}") from error
+        if array.shape[0] != count or array.dtype != np.uint8:
+            raise DatasetError(f"shard {path} holds {array.shape} {array.dtype}, index says {count} uint8")
+        return array
+
+    def seeing_split(self, name: str):
+        """What the seeing heads train on, positives then negatives of the split: images, in-view
+        flags, next-but-one labels [m] (NaN where that stone is not wholly in view or absent)."""
+        s = self.split_slices[name]
+        keep = self.negative_split == name
+        positives, negatives = self.scenes[s], [scene for scene, k in zip(self.negative_scenes, keep) if k]
+
+        def next_but_one(scenes):
+            return np.array([sc["next_but_one_label"] if sc.get("next_but_one_in_view") else np.nan for sc in scenes],
+                            dtype=np.float32)
+
+        images = np.concatenate([self.images[s], self.negative_images[keep]])
+        in_view = np.concatenate([np.ones(len(positives), bool), np.zeros(len(negatives), bool)])
+        return images, in_view, np.concatenate([next_but_one(positives), next_but_one(negatives)])
 
     def split(self, name: str):
         if name not in self.split_slices:

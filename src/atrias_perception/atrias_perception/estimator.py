@@ -16,15 +16,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from atrias_interfaces.joints import by_name, floating_order
+
+from atrias_perception.inference import CM, bf16_is_fast, downsample_images, predict, to_tensor
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, architecture_of, build_network
-from atrias_perception.train import bf16_is_fast, downsample_images, predict
+from atrias_perception.seeing import IN_VIEW_THRESHOLD, load_heads, trunk_and_output
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
 # The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN); the paper's
 # network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
+DEFAULT_SEEING = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on DEFAULT_WEIGHTS' trunk (seeing.py)
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
@@ -99,6 +101,14 @@ def camera_offset_at_impact(model, joint_names, joint_positions) -> float:
     return min(offsets) if all(math.isfinite(o) for o in offsets) else math.nan
 
 
+def camera_x(model, joint_names, joint_positions) -> float:
+    """The camera's position along the walk in odom [m] (the joint state carries the planar base)."""
+    try:
+        return float(model.camera_position(by_name(joint_names, joint_positions, floating_order("left")))[0])
+    except ValueError:
+        return math.nan
+
+
 @dataclasses.dataclass
 class Estimate:
     camera_to_stone_m: float
@@ -108,11 +118,22 @@ class Estimate:
     latency_s: float
     valid: bool
     status: str
+    # what the seeing heads say (NaN / None without them)
+    in_view_probability: float = math.nan
+    next_but_one_camera_to_stone_m: float = math.nan
+    next_but_one_uncertainty_m: float = math.nan
+    source: str = "picture"  # or "fused with the previous picture", "previous picture"
+
+    @property
+    def next_in_view(self) -> bool:
+        return not self.in_view_probability <= IN_VIEW_THRESHOLD  # NaN (no heads): in view, as before
 
 
 class StepLengthEstimator:
     def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None,
-                 mirror_average: bool = True):
+                 mirror_average: bool = True, seeing: Path | None = DEFAULT_SEEING):
+        """seeing: the heads that say whether the next stone is in view and where the one after
+        it is (seeing.py); used when the file exists and was trained on these weights' trunk."""
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
@@ -120,7 +141,10 @@ class StepLengthEstimator:
         # The baseline predicts no uncertainty: report its validation residual spread instead.
         self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
         self.downsample = int(self.metadata.get("downsample", 1))
-        self.mirror_average = mirror_average  # see train.predict
+        self.mirror_average = mirror_average  # see inference.predict
+        self.heads = None
+        if seeing is not None and Path(seeing).exists() and architecture_of(self.model) == "coord":
+            self.heads = load_heads(Path(seeing), self.model)
         self.warm_up()
 
     def warm_up(self, n: int = 5):
@@ -129,8 +153,29 @@ class StepLengthEstimator:
             self._forward(blank)
 
     def _forward(self, batch: np.ndarray):
-        return predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average)
+        """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None."""
+        if self.heads is None:
+            mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average)
+            return mean, sigma, None
+        n = len(batch)
+        both = np.concatenate([batch, batch[:, :, ::-1]]) if self.mirror_average else batch
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            features, out = trunk_and_output(self.model, to_tensor(both))
+            seen = self.heads(features).float()
+        out = out.float()
+        mean, sigma = out[:, 0].numpy() / CM, np.exp(0.5 * out[:, 1].numpy()) / CM
+        probability = torch.sigmoid(seen[:, 0]).numpy()
+        further, further_sigma = seen[:, 1].numpy() / CM, np.exp(0.5 * seen[:, 2].numpy()) / CM
+        if self.mirror_average:  # as inference.predict: the mean of both looks, the RMS of their sigmas
+            def average(v):
+                return (v[:n] + v[n:]) / 2
 
+            def rms(v):
+                return np.sqrt((v[:n] ** 2 + v[n:] ** 2) / 2)
+
+            mean, sigma, probability = average(mean), rms(sigma), average(probability)
+            further, further_sigma = average(further), rms(further_sigma)
+        return mean, sigma, (probability, further, further_sigma)
     def estimate(self, image: np.ndarray, camera_offset_m: float) -> Estimate:
         start = time.perf_counter()
         if not math.isfinite(camera_offset_m):
@@ -139,10 +184,72 @@ class StepLengthEstimator:
             check_image(image)
         except ImageError as error:
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
-        mean, sigma = self._forward(downsample_images(image[None], self.downsample))
+        mean, sigma, seen = self._forward(downsample_images(image[None], self.downsample))
         distance = float(mean[0])
         sigma = float(sigma[0]) if sigma is not None else self.default_sigma
         latency = time.perf_counter() - start
         if not math.isfinite(distance):
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite")
-        return Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, True, "ok")
+        estimate = Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, True, "ok")
+        if seen is not None:
+            estimate.in_view_probability = float(seen[0][0])
+            estimate.next_but_one_camera_to_stone_m = float(seen[1][0])
+            estimate.next_but_one_uncertainty_m = float(seen[2][0])
+            if not estimate.next_in_view:
+                # never a number the controller trusts: the network reads some other stone
+                estimate.valid = False
+                estimate.status = f"next stone out of view (p = {estimate.in_view_probability:.2f})"
+        return estimate
+
+
+class LookFusion:
+    """Two looks at each stone: the picture taken standing before it (the next stone) and the one
+    taken a step earlier (the stone after the next). Kept in odom (the joint state carries the
+    planar base), fused by their predicted sigmas.
+
+    The rule, fixed before any walk was measured: the previous look alone when the next stone is
+    out of view; both, inverse-variance weighted, when they agree within 3 combined sigma; this
+    picture's alone when they do not (one of them read the wrong stone)."""
+
+    GATE_SIGMAS = 3.0
+
+    def __init__(self):
+        self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
+
+    def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float) -> Estimate:
+        """The estimate for step `step_index` with the previous picture's look folded in."""
+        toe_x = camera_x_m - estimate.camera_offset_m
+        prior = self.further.get(step_index - 1)
+        if math.isfinite(estimate.next_but_one_camera_to_stone_m) and math.isfinite(camera_x_m):
+            self.further[step_index] = (camera_x_m + estimate.next_but_one_camera_to_stone_m,
+                                        estimate.next_but_one_uncertainty_m)
+        self.further.pop(step_index - 2, None)
+        if prior is None or not math.isfinite(toe_x):
+            return estimate
+        prior_step, prior_sigma = prior[0] - toe_x, prior[1]
+        if not estimate.next_in_view:
+            return dataclasses.replace(estimate, step_length_m=prior_step,
+                                       camera_to_stone_m=prior_step - estimate.camera_offset_m,
+                                       uncertainty_m=prior_sigma, valid=True, source="previous picture",
+                                       status=f"ok: {estimate.status}; the previous picture's look")
+        if not estimate.valid:
+            return estimate
+        sigma = estimate.uncertainty_m
+        if abs(estimate.step_length_m - prior_step) > self.GATE_SIGMAS * math.hypot(sigma, prior_sigma):
+            return dataclasses.replace(estimate, status="ok; the previous picture's look disagrees, not used")
+        w_this, w_prior = 1 / sigma**2, 1 / prior_sigma**2
+        fused = (w_this * estimate.step_length_m + w_prior * prior_step) / (w_this + w_prior)
+        return dataclasses.replace(estimate, step_length_m=fused, camera_to_stone_m=fused - estimate.camera_offset_m,
+                                   uncertainty_m=(w_this + w_prior) ** -0.5, source="fused with the previous picture")
+
+
+
+def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | None, model, step_index: int, image: np.ndarray,
+                  joint_names, joint_positions) -> Estimate:
+    """One step's estimate from its picture and the encoders at the exposure: what the estimator
+    node publishes and the Monte Carlo loop walks on."""
+    offset = camera_offset_at_impact(model, joint_names, joint_positions)
+    estimate = estimator.estimate(image, offset)
+    if fusion is not None and math.isfinite(offset):
+        estimate = fusion.fuse(step_index, estimate, camera_x(model, joint_names, joint_positions))
+    return estimate

@@ -22,11 +22,20 @@ from atrias_control.node_main import spin_node
 from atrias_control.robot.model import default_model
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
-from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator, camera_offset_at_impact
+from atrias_perception.estimator import (
+    DEFAULT_SEEING,
+    DEFAULT_WEIGHTS,
+    LookFusion,
+    StepLengthEstimator,
+    camera_offset_at_impact,
+    estimate_step,
+)
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
+    "seeing_weights": str(DEFAULT_SEEING),  # in-view and next-but-one heads; "" = none
+    "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
@@ -55,7 +64,9 @@ class EstimatorNode(Node):
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]))
+        self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]),
+                                             seeing=p["seeing_weights"] or None)
+        self.fusion = LookFusion() if p["fuse_looks"] else None
         self.model = default_model()
         self.snapshot_timeout_s = float(p["snapshot_timeout_s"])
         # image and joint state come on two topics in either order: pair them by time stamp
@@ -137,13 +148,20 @@ class EstimatorNode(Node):
         if not math.isfinite(offset):
             self._publish(msg, offset, None, f"joint state unusable for the camera offset: {list(state.position)}")
             return
-        result = self.estimator.estimate(image, offset)
+        result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
+                               image, state.name, state.position)
         self._publish(msg, offset, result, result.status)
 
     def _publish(self, msg: Image, offset: float, result, status: str):
         step_index = self._step_index(self._key(msg.header.stamp))
         out = StepLengthEstimate(step_index=step_index, camera_offset_m=offset, status=status)
         out.header = msg.header
+        out.in_view_probability = out.next_but_one_camera_to_stone_m = out.next_but_one_uncertainty_m = math.nan
+        if result is not None:
+            out.in_view_probability = result.in_view_probability
+            out.next_but_one_camera_to_stone_m = result.next_but_one_camera_to_stone_m
+            out.next_but_one_uncertainty_m = result.next_but_one_uncertainty_m
+            out.source = result.source
         if result is not None and result.valid:
             out.valid = True
             out.step_length_m = result.step_length_m

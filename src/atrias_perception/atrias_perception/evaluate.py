@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, load_weights
-from atrias_perception.train import downsample_images, error_table, predict
+from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_SEEING, DEFAULT_WEIGHTS, load_weights
+from atrias_perception.inference import downsample_images, predict
+from atrias_perception.train import error_table
 
 
 def _project(point, camera_pos, pitch_down, fy, cx, cy):
@@ -130,10 +131,23 @@ def main(argv=None) -> int:
         print(f"{name:38s} mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
               f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm ({row['n']} test images)", flush=True)
     print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
+    seeing = None
+    if DEFAULT_SEEING.exists() and len(data.negative_images):
+        from atrias_perception.estimator import StepLengthEstimator
+        from atrias_perception.seeing import evaluate_heads
+
+        estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True)
+        seeing = evaluate_heads(estimator, *data.seeing_split("test"))
+        view, further = seeing["in_view"], seeing["next_but_one"]
+        print(f"in view (test positives + {view['out_of_view']} out-of-view negatives): precision {view['precision']:.4f}, "
+              f"recall {view['recall']:.4f}, {view['out_of_view_called_in_view']} out-of-view called in view")
+        print(f"next but one ({further['n']} test images with it wholly in view): mean |error| {further['mean_cm']:.3f} cm, "
+              f"std {further['std_cm']:.3f} cm, {further['pct_above_5cm']:.3f} % above 5 cm, max {further['max_cm']:.2f} cm; "
+              f"{further['pct_within_1_sigma']:.1f} % within 1 sigma, {further['pct_within_2_sigma']:.1f} % within 2")
     top = rows[Path(args.weights).stem + " + mirror average"]
     table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n", "weights")},
              "mirror_average": True, "dataset_version": data.index["version"], "models": rows,
-             "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}}
+             "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing}
     print(json.dumps(table))
     return 0
 

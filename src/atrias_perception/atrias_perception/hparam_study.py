@@ -17,8 +17,9 @@ import numpy as np
 import torch
 
 from atrias_perception.dataset import SODataset
+from atrias_perception.inference import CM, downsample_images, predict, to_tensor
 from atrias_perception.network import build_network, count_parameters
-from atrias_perception.train import CM, TrainConfig, downsample_images, error_table, loss_terms, predict, to_tensor
+from atrias_perception.train import TrainConfig, error_table, loss_terms
 
 # name: (architecture, network config fields, training overrides)
 VARIANTS = {
