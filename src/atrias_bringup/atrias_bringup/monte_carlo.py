@@ -25,7 +25,7 @@ import numpy as np
 from atrias_interfaces.joints import JOINT_NAMES
 
 from atrias_control.stepping import HALT, StepStarter
-from atrias_perception.estimator import DEFAULT_SEEING, DEFAULT_WEIGHTS, LookFusion, StepLengthEstimator, estimate_step
+from atrias_perception.estimator import DEFAULT_WEIGHTS, SEEING_WEIGHTS, LookFusion, StepLengthEstimator, estimate_step
 from atrias_sim.terrain import TerrainConfig
 
 
@@ -35,7 +35,7 @@ class WalkSettings:
     low: float
     high: float
     weights: str = str(DEFAULT_WEIGHTS)
-    seeing: str = str(DEFAULT_SEEING)  # "" = no seeing heads
+    seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     fuse_looks: bool = True
     mirror_average: bool = True
     max_retakes: int = 2
@@ -228,6 +228,7 @@ def parse_args(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="local Ray CPUs (one walk each)")
     parser.add_argument("--address", default=None, help="an existing Ray cluster (e.g. ray://host:10001); default: local")
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
+    parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS.name}); default none")
     parser.add_argument("--out", default="runs/eval_mc", help="per-seed step tables and the figures as JSON")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
@@ -249,7 +250,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights)
+    settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing)
     started = time.perf_counter()
     results = run_sweep(args.seeds, settings, workers=args.workers, address=args.address, progress=args.progress)
     figures = pooled_figures(results, settings)

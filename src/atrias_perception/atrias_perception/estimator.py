@@ -26,7 +26,9 @@ WEIGHTS_DIR = Path(__file__).with_name("weights")
 # The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN); the paper's
 # network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
-DEFAULT_SEEING = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on DEFAULT_WEIGHTS' trunk (seeing.py)
+# In-view and next-but-one heads on DEFAULT_WEIGHTS' trunk (seeing.py): shipped, measured, and off
+# by default (README, Perception: not good enough yet to walk on).
+SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
@@ -131,9 +133,9 @@ class Estimate:
 
 class StepLengthEstimator:
     def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None,
-                 mirror_average: bool = True, seeing: Path | None = DEFAULT_SEEING):
+                 mirror_average: bool = True, seeing: Path | None = None):
         """seeing: the heads that say whether the next stone is in view and where the one after
-        it is (seeing.py); used when the file exists and was trained on these weights' trunk."""
+        it is (seeing.py, e.g. SEEING_WEIGHTS); refused unless trained on these weights' trunk."""
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
@@ -143,7 +145,11 @@ class StepLengthEstimator:
         self.downsample = int(self.metadata.get("downsample", 1))
         self.mirror_average = mirror_average  # see inference.predict
         self.heads = None
-        if seeing is not None and Path(seeing).exists() and architecture_of(self.model) == "coord":
+        if seeing is not None:
+            if architecture_of(self.model) != "coord":  # coord_seeing has its own
+                raise WeightsError("seeing heads need the coordinate network's trunk")
+            if not Path(seeing).exists():
+                raise WeightsError(f"seeing heads {seeing} not found")
             self.heads = load_heads(Path(seeing), self.model)
         self.warm_up()
 
@@ -152,16 +158,25 @@ class StepLengthEstimator:
         for _ in range(n):
             self._forward(blank)
 
+    @property
+    def sees(self) -> bool:
+        """Does this estimator say whether the next stone is in view (and see the one after)?"""
+        return self.heads is not None or architecture_of(self.model) == "coord_seeing"
+
     def _forward(self, batch: np.ndarray):
         """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None."""
-        if self.heads is None:
+        if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average)
             return mean, sigma, None
         n = len(batch)
         both = np.concatenate([batch, batch[:, :, ::-1]]) if self.mirror_average else batch
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            features, out = trunk_and_output(self.model, to_tensor(both))
-            seen = self.heads(features).float()
+            if self.heads is not None:
+                features, out = trunk_and_output(self.model, to_tensor(both))
+                seen = self.heads(features).float()
+            else:  # the network predicts all five
+                full = self.model(to_tensor(both)).float()
+                out, seen = full[:, :2], full[:, 2:]
         out = out.float()
         mean, sigma = out[:, 0].numpy() / CM, np.exp(0.5 * out[:, 1].numpy()) / CM
         probability = torch.sigmoid(seen[:, 0]).numpy()
@@ -176,6 +191,7 @@ class StepLengthEstimator:
             mean, sigma, probability = average(mean), rms(sigma), average(probability)
             further, further_sigma = average(further), rms(further_sigma)
         return mean, sigma, (probability, further, further_sigma)
+
     def estimate(self, image: np.ndarray, camera_offset_m: float) -> Estimate:
         start = time.perf_counter()
         if not math.isfinite(camera_offset_m):

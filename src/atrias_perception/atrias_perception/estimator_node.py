@@ -23,7 +23,6 @@ from atrias_control.robot.model import default_model
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
-    DEFAULT_SEEING,
     DEFAULT_WEIGHTS,
     LookFusion,
     StepLengthEstimator,
@@ -34,7 +33,7 @@ from atrias_perception.estimator import (
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
-    "seeing_weights": str(DEFAULT_SEEING),  # in-view and next-but-one heads; "" = none
+    "seeing_weights": "",  # in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)

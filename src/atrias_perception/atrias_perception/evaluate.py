@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_SEEING, DEFAULT_WEIGHTS, load_weights
+from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SEEING_WEIGHTS, load_weights
 from atrias_perception.inference import downsample_images, predict
 from atrias_perception.train import error_table
 
@@ -132,12 +132,15 @@ def main(argv=None) -> int:
               f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm ({row['n']} test images)", flush=True)
     print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
     seeing = None
-    if DEFAULT_SEEING.exists() and len(data.negative_images):
+    if len(data.negative_images):
         from atrias_perception.estimator import StepLengthEstimator
         from atrias_perception.seeing import evaluate_heads
 
         estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True)
-        seeing = evaluate_heads(estimator, *data.seeing_split("test"))
+        if not estimator.sees and SEEING_WEIGHTS.exists():  # the heads on the frozen trunk
+            estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
+        seeing = evaluate_heads(estimator, *data.seeing_split("test")) if estimator.sees else None
+    if seeing:
         view, further = seeing["in_view"], seeing["next_but_one"]
         print(f"in view (test positives + {view['out_of_view']} out-of-view negatives): precision {view['precision']:.4f}, "
               f"recall {view['recall']:.4f}, {view['out_of_view_called_in_view']} out-of-view called in view")

@@ -130,7 +130,45 @@ class CoordStepLengthCNN(nn.Module):
         return self.output(self.head(self.features(torch.cat([images, coords], 1))))
 
 
-ARCHITECTURES = {"paper": (NetworkConfig, StepLengthCNN), "coord": (CoordNetConfig, CoordStepLengthCNN)}
+class SeeingHeads(nn.Module):
+    """What else a picture shows, read from the coordinate network's flattened conv features:
+    is the next stone wholly in view (a logit), and camera -> the stone after it [cm] with its
+    log-variance [cm^2]. Two separate small networks (3584-256-256, BatchNorm)."""
+
+    def __init__(self, in_features: int, dense: int = 256):
+        super().__init__()
+
+        def mlp(outputs):
+            return nn.Sequential(nn.Linear(in_features, dense), nn.BatchNorm1d(dense), nn.ReLU(inplace=True),
+                                 nn.Linear(dense, dense), nn.BatchNorm1d(dense), nn.ReLU(inplace=True),
+                                 nn.Linear(dense, outputs))
+
+        self.in_features = in_features
+        self.in_view = mlp(1)
+        self.next_but_one = mlp(2)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """(N, 3): in-view logit, next-but-one distance [cm], its log-variance [cm^2]."""
+        return torch.cat([self.in_view(features), self.next_but_one(features)], 1)
+
+
+class CoordSeeingCNN(CoordStepLengthCNN):
+    """The coordinate network with the seeing heads on its trunk, trained together. Outputs
+    (N, 5): next-stone distance [cm], its log-variance, in-view logit, next-but-one distance
+    [cm], its log-variance. The first two are what CoordStepLengthCNN gives."""
+
+    def __init__(self, config: CoordNetConfig | None = None, in_height: int = IMAGE_HEIGHT, in_width: int = IMAGE_WIDTH):
+        super().__init__(config, in_height, in_width)
+        self.seeing = SeeingHeads(self.head[1].in_features)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        coords = self.coords.expand(images.shape[0], -1, -1, -1).to(images.dtype)
+        features = torch.flatten(self.features(torch.cat([images, coords], 1)), 1)
+        return torch.cat([self.output(self.head(features)), self.seeing(features)], 1)
+
+
+ARCHITECTURES = {"paper": (NetworkConfig, StepLengthCNN), "coord": (CoordNetConfig, CoordStepLengthCNN),
+                 "coord_seeing": (CoordNetConfig, CoordSeeingCNN)}
 
 
 def architecture_of(model: nn.Module) -> str:

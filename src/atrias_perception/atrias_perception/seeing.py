@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import io
 import json
 import math
 import sys
@@ -27,27 +26,10 @@ import torch
 from torch import nn
 
 from atrias_perception.inference import CM, bf16_is_fast, to_tensor
+from atrias_perception.network import SeeingHeads
 
 WEIGHTS_FORMAT = "atrias-seeing-heads-1"
 IN_VIEW_THRESHOLD = 0.5
-
-
-class SeeingHeads(nn.Module):
-    def __init__(self, in_features: int, dense: int = 256):
-        super().__init__()
-
-        def mlp(outputs):
-            return nn.Sequential(nn.Linear(in_features, dense), nn.BatchNorm1d(dense), nn.ReLU(inplace=True),
-                                 nn.Linear(dense, dense), nn.BatchNorm1d(dense), nn.ReLU(inplace=True),
-                                 nn.Linear(dense, outputs))
-
-        self.in_features = in_features
-        self.in_view = mlp(1)
-        self.next_but_one = mlp(2)
-
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """(N, 3): in-view logit, next-but-one distance [cm], its log-variance [cm^2]."""
-        return torch.cat([self.in_view(features), self.next_but_one(features)], 1)
 
 
 def trunk_and_output(model: nn.Module, images: torch.Tensor):
@@ -58,9 +40,12 @@ def trunk_and_output(model: nn.Module, images: torch.Tensor):
 
 
 def state_sha256(model: nn.Module) -> str:
-    buffer = io.BytesIO()
-    torch.save(model.state_dict(), buffer)
-    return hashlib.sha256(buffer.getvalue()).hexdigest()
+    """The weights' identity, whatever their memory format (the estimator runs channels_last)."""
+    digest = hashlib.sha256()
+    for name, value in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(value.detach().contiguous().cpu().numpy().tobytes())
+    return digest.hexdigest()
 
 
 def save_heads(heads: SeeingHeads, path: Path, metadata: dict):
@@ -126,8 +111,11 @@ def features_of(model: nn.Module, images: np.ndarray, mirror: bool, batch_size: 
     return torch.cat(out)
 
 
-def head_losses(out: torch.Tensor, in_view: torch.Tensor, next_but_one_cm: torch.Tensor):
-    classify = nn.functional.binary_cross_entropy_with_logits(out[:, 0], in_view.float())
+def head_losses(out: torch.Tensor, in_view: torch.Tensor, next_but_one_cm: torch.Tensor, negative_weight: float = 1.0):
+    # the classes are weighted to balance (out-of-view scenes are ~1 in 5): the costly mistake is
+    # an out-of-view stone called in view
+    weight = torch.where(in_view, torch.ones_like(out[:, 0]), torch.full_like(out[:, 0], negative_weight))
+    classify = nn.functional.binary_cross_entropy_with_logits(out[:, 0], in_view.float(), weight=weight)
     known = torch.isfinite(next_but_one_cm)
     if not known.any():
         return classify, out.sum() * 0.0
@@ -159,7 +147,7 @@ def head_figures(out: torch.Tensor, in_view: np.ndarray, next_but_one_m: np.ndar
     return figures
 
 
-def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 24, lr: float = 1e-3, seed: int = 0,
+def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 40, lr: float = 1e-3, seed: int = 0,
                 batch_size: int = 256) -> dict:
     from atrias_perception.dataset import SODataset
     from atrias_perception.estimator import load_weights
@@ -182,6 +170,12 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 24, lr: 
         split[name] = (features, torch.from_numpy(np.tile(in_view, repeat)),
                        torch.from_numpy(np.tile(next_but_one, repeat) * CM), np.tile(next_but_one, repeat))
     heads = SeeingHeads(split["train"][0].shape[1])
+    known = np.isfinite(split["train"][3])
+    with torch.no_grad():  # start the distance at the mean label, its variance at the labels' spread
+        heads.next_but_one[-1].bias[0] = float(np.mean(split["train"][3][known]) * CM)
+        heads.next_but_one[-1].bias[1] = float(np.log(np.var(split["train"][3][known] * CM)))
+    train_in_view = split["train"][1].numpy()
+    negative_weight = float(train_in_view.sum() / max((~train_in_view).sum(), 1))
     optimizer = torch.optim.Adam(heads.parameters(), lr=lr, weight_decay=0.0)
     n = len(split["train"][0])
     steps = epochs * math.ceil(n / batch_size)
@@ -194,9 +188,9 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 24, lr: 
         for start in range(0, n, batch_size):
             pick = torch.from_numpy(order[start:start + batch_size])
             features, in_view, next_but_one_cm = (t[pick] for t in split["train"][:3])
-            classify, regress = head_losses(heads(features), in_view, next_but_one_cm)
+            classify, regress = head_losses(heads(features), in_view, next_but_one_cm, negative_weight)
             optimizer.zero_grad()
-            (classify + 0.01 * regress).backward()  # cm^2 errors are ~100x the cross-entropy
+            (classify + regress).backward()  # two separate networks: Adam scales each on its own
             optimizer.step()
             schedule.step()
         heads.eval()
@@ -211,6 +205,7 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 24, lr: 
             best = (score, epoch, {k: v.clone() for k, v in heads.state_dict().items()}, figures)
     heads.load_state_dict(best[2])
     metadata = {"command": " ".join(sys.argv), "seed": seed, "epochs": epochs, "lr": lr, "batch_size": batch_size,
+                "negative_weight": negative_weight,
                 "trunk_weights": Path(weights).name, "trunk_sha256": state_sha256(trunk), "dataset": data.index["version"],
                 "dataset_seed": data.index["seed"], "best_epoch": best[1], "val": best[3], "log": log}
     save_heads(heads, out, metadata)
@@ -218,13 +213,13 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 24, lr: 
 
 
 def main(argv=None) -> int:
-    from atrias_perception.estimator import DEFAULT_SEEING, DEFAULT_WEIGHTS
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, SEEING_WEIGHTS
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the trunk (kept frozen)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_SEEING)
-    parser.add_argument("--epochs", type=int, default=24)
+    parser.add_argument("--out", type=Path, default=SEEING_WEIGHTS)
+    parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.set_num_threads(2)

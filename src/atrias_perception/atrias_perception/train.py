@@ -53,6 +53,8 @@ class TrainConfig:
     # after the last epoch, re-estimate the kept epoch's BatchNorm statistics over the whole
     # training set (the running averages only remember the last few dozen batches)
     bn_recalibrate: bool = False
+    # coord_seeing: the seeing heads' state (seeing.py's file) to start them from
+    init_heads_from: str | None = None
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
@@ -124,18 +126,34 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
     data = SODataset(dataset_dir)
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
+    seeing = config.architecture == "coord_seeing"
+    if seeing:
+        # positives and the out-of-view negatives; the next-stone label only where it is in view
+        train_x, train_in_view, train_further = data.seeing_split("train")
+        train_y = np.concatenate([train_y, np.full(len(train_x) - len(train_y), np.nan, np.float32)])
+        negative_weight = float(train_in_view.sum() / max((~train_in_view).sum(), 1))
+        val_seeing = data.seeing_split("val")
     if limit:
         train_x, train_y = train_x[:limit], train_y[:limit]
+        if seeing:
+            train_in_view, train_further = train_in_view[:limit], train_further[:limit]
     train_x = downsample_images(train_x, config.downsample)
     val_x = downsample_images(val_x, config.downsample)
+    if seeing:
+        val_seeing = (downsample_images(val_seeing[0], config.downsample), *val_seeing[1:])
     model = build_network(config.architecture, network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
     with torch.no_grad():
         # Start the output at the mean label: Adam moves each weight by ~lr per step, so at
         # lr 1e-4 a zero-initialised bias would need ~5e5 steps to reach ~50 cm.
-        model.output.bias[0] = float(train_y.mean() * CM)
+        model.output.bias[0] = float(np.nanmean(train_y) * CM)
     if config.init_from:
-        model.load_state_dict(torch.load(config.init_from, map_location="cpu", weights_only=True))
-        print(f"initialised from {config.init_from}")
+        state = torch.load(config.init_from, map_location="cpu", weights_only=True)
+        state = state.get("state_dict", state)  # a best_model.pt, or a shipped weights file
+        missing, _ = model.load_state_dict(state, strict=not seeing)
+        print(f"initialised from {config.init_from}" + (f" ({len(missing)} tensors of the seeing heads new)" if missing else ""))
+    if seeing and config.init_heads_from:
+        model.seeing.load_state_dict(torch.load(config.init_heads_from, map_location="cpu", weights_only=True)["state_dict"])
+        print(f"seeing heads initialised from {config.init_heads_from}")
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     batches_per_epoch = len(train_x) // config.batch_size
     if config.schedule == "cosine":
@@ -176,7 +194,15 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
             target = torch.from_numpy(train_y[idx] * CM)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
                 out = model(images).float()
-            loss = loss_terms(out, target, config.loss)
+            if seeing:
+                from atrias_perception.seeing import head_losses
+
+                known = torch.isfinite(target)
+                classify, further = head_losses(out[:, 2:], torch.from_numpy(train_in_view[idx]),
+                                                torch.from_numpy(train_further[idx] * CM), negative_weight)
+                loss = loss_terms(out[known], target[known], config.loss) + classify + 0.01 * further
+            else:
+                loss = loss_terms(out, target, config.loss)
             reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
             optimizer.zero_grad(set_to_none=True)
             (loss + reg).backward()
@@ -196,6 +222,13 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
                   "images_per_s": len(order) / (time.perf_counter() - started)}
         if sigma is not None:
             record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - val_y) / sigma) ** 2)))
+        if seeing:
+            from atrias_perception.seeing import head_figures
+
+            with torch.no_grad():
+                out = torch.cat([model.eval()(to_tensor(val_seeing[0][k:k + 250:]))[:, 2:].float()
+                                 for k in range(0, len(val_seeing[0]), 250)])
+            record["val_seeing"] = head_figures(out, val_seeing[1], val_seeing[2])
         print(json.dumps(record), flush=True)
         with open(log_path, "a", encoding="utf-8") as log:
             log.write(json.dumps(record) + "\n")
@@ -254,6 +287,7 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
 # the peak lr), "coord_stage3" (12 more at a quarter), "coord" (10 at 3e-4 with photometric
 # jitter). A preset's "after" names the run it starts from; main() runs (or resumes) that one
 # first, recursively.
+_WEIGHTS = Path(__file__).with_name("weights")
 # What every cycle of the coordinate network shares.
 _COORD = {"architecture": "coord", "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4, "loss": "mse+nll",
           "downsample": 2, "flip": True, "select_on": "mean_cm"}
@@ -266,6 +300,11 @@ PRESETS = {
     "coord_stage2": {**_COORD, "lr": 1e-3, "epochs": 20, "after": "coord_stage1"},
     "coord_stage3": {**_COORD, "lr": 5e-4, "epochs": 12, "after": "coord_stage2"},
     "coord": {**_COORD, "lr": 3e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True, "after": "coord_stage3"},
+    # the shipped coordinate network with the seeing heads (started from their frozen-trunk
+    # training, `make train-seeing`), trained together on sod-4's positives and negatives
+    "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
+                     "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
+                     "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},
 }
 
 
