@@ -22,7 +22,7 @@ import sys
 import time
 
 import numpy as np
-from atrias_interfaces.joints import JOINT_NAMES
+from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 
 from atrias_control.stepping import HALT, StepStarter
 from atrias_perception.estimator import DEFAULT_WEIGHTS, SEEING_WEIGHTS, LookFusion, StepLengthEstimator, estimate_step
@@ -89,7 +89,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         starter.first_step(estimate.step_length_m)
     while estimate is not None:
         q5, dq5 = sim.pinned_state()
-        sim.set_torque(starter.controller.compute(q5, dq5).torque)
+        sim.set_motor_torque(stance_swing_to_motors(starter.controller.compute(q5, dq5).torque, sim.stance))
         event = sim.step()
         if isinstance(event, Fall):
             outcome.update(state="fell", reason=event.reason)

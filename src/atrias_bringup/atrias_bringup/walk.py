@@ -158,6 +158,7 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
             processes.append(sim_process)
             deadline = started + args.timeout
+            shown = 0
             while monitor.status is None or monitor.status.get("state") == "running":
                 executor.spin_once(timeout_sec=0.1)
                 if sim_process.poll() is not None:
@@ -167,8 +168,9 @@ def run_graph(args, mode: str, out_dir: Path) -> dict:
                 if time.monotonic() > deadline:
                     monitor.status = {"state": "aborted", "reason": f"walk exceeded {args.timeout} s"}
                     break
-                if args.progress and monitor.impacts:
-                    sys.stderr.write(f"\r[{mode}] step {max(monitor.impacts) + 1}/{args.steps}")
+                if args.progress and monitor.impacts and max(monitor.impacts) + 1 != shown:
+                    shown = max(monitor.impacts) + 1
+                    sys.stderr.write(f"\r[{mode}] step {shown}/{args.steps}")
             drain = time.monotonic() + 0.5  # the last impact may arrive after the final status
             while time.monotonic() < drain:
                 executor.spin_once(timeout_sec=0.05)

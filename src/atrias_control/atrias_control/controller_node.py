@@ -20,6 +20,7 @@ import math
 import time
 
 import numpy as np
+from atrias_interfaces.joints import stance_swing_to_motors
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -195,11 +196,11 @@ class ControllerNode(Node):
         except (NonFiniteInput, ValueError) as error:
             self.get_logger().error(f"unusable joint state, commanding zero torque: {error}")
             stance_swing = np.zeros(4)
-        left, right = (stance_swing[:2], stance_swing[2:]) if self.stance == "left" else (stance_swing[2:], stance_swing[:2])
         cmd = JointTorqueCommand(tick=int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
                                                 / float(self.p["control_period"]))),
                                  step_index=self.step_index,
-                                 joint_names=graph.MOTOR_JOINTS, motor_torque=[float(v) for v in (*left, *right)])
+                                 joint_names=graph.MOTOR_JOINTS,
+                                 motor_torque=[float(v) for v in stance_swing_to_motors(stance_swing, self.stance)])
         cmd.header.stamp = msg.header.stamp
         self.pub_torque.publish(cmd)
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from atrias_control.controller import IOLinearizingController
 from atrias_control.robot.model import PlanarAtriasModel, default_model
+from atrias_control.stepping import FALL
 
 
 @dataclasses.dataclass
@@ -138,10 +139,10 @@ class ReferenceSimulator:
                     touchdown = (qm, dqm, t + mid)
                     break
                 q, dq, height, t = q_new, dq_new, new_height, t + self.dt
-                if abs(q[0]) > 0.6 or not np.all(np.isfinite(q)):
+                if abs(q[0]) > FALL.torso_pitch_rad or not np.all(np.isfinite(q)):
                     return WalkResult(steps, True, f"step {index}: torso pitch {q[0]:.2f} rad", stance_x)
                 hip_z = float(self._fast.hip(q, dq)[0][1])
-                if hip_z < 0.45:
+                if hip_z < FALL.hip_height_m:
                     return WalkResult(steps, True, f"step {index}: hip height {hip_z:.2f} m", stance_x)
             if touchdown is None:
                 return WalkResult(steps, True, f"step {index}: no touchdown within {self.max_step_time} s", stance_x)

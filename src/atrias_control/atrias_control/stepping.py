@@ -22,6 +22,16 @@ RETAKE, HALT = "retake", "halt"
 
 
 @dataclasses.dataclass(frozen=True)
+class FallLimits:
+    """When a walk has fallen, for both simulators (MuJoCo and the rigid reference)."""
+    torso_pitch_rad: float = 0.6  # ~34 deg either way
+    hip_height_m: float = 0.5  # hip above the stance toe
+
+
+FALL = FallLimits()
+
+
+@dataclasses.dataclass(frozen=True)
 class StepLength:
     """A step length as perception or the ground truth gave it; usable only if valid and finite."""
     value: float

@@ -33,3 +33,12 @@ def by_name(names, values, wanted: list[str]) -> np.ndarray:
     if missing:
         raise ValueError(f"joint state lacks {', '.join(missing)}")
     return np.asarray(values, dtype=float)[[index[name] for name in wanted]]
+
+
+def stance_swing_to_motors(torque_stance_swing, stance: str) -> np.ndarray:
+    """Motor torques [stance a, stance b, swing a, swing b] (the controller's order) in
+    MOTOR_JOINTS order [left a, left b, right a, right b] (what commands and the simulator use)."""
+    u = np.asarray(torque_stance_swing, dtype=float)
+    if u.shape != (4,):
+        raise ValueError(f"need 4 motor torques, got {u.shape}")
+    return u if stance == "left" else u[[2, 3, 0, 1]]

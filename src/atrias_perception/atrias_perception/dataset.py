@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from atrias_control.robot.params import load_robot_params
+from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH
 from atrias_sim.camera import TorsoCamera, dome_light
 from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_stones
 from atrias_sim.textures import TextureSet, apply_pair
@@ -241,7 +242,7 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int
                        "negatives": {"file": negatives.name, "count": meta["negatives"], "bytes": negatives.stat().st_size,
                                      "sha256": hashlib.sha256(negatives.read_bytes()).hexdigest()}})
     index = {"version": DATASET_VERSION, "seed": seed, "total": total, "splits": splits, "shards": shards,
-             "image_shape": [223, 149, 3], "out_of_view_redraws": redraw_total,
+             "image_shape": [IMAGE_HEIGHT, IMAGE_WIDTH, 3], "out_of_view_redraws": redraw_total,
              "negatives": sum(s["negatives"]["count"] for s in shards),
              "randomization": dataclasses.asdict(Randomization()),
              "generation_wall_time_s": time.perf_counter() - started, "workers": workers}

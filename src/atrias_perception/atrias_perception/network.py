@@ -13,7 +13,10 @@ import dataclasses
 import torch
 from torch import nn
 
-IMAGE_HEIGHT, IMAGE_WIDTH = 223, 149
+from atrias_control.robot.params import load_robot_params
+
+_CAMERA = load_robot_params().camera
+IMAGE_HEIGHT, IMAGE_WIDTH = _CAMERA.image_height, _CAMERA.image_width  # the torso camera's cropped image
 
 
 @dataclasses.dataclass(frozen=True)

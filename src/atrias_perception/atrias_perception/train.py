@@ -22,7 +22,7 @@ import torch
 
 from atrias_perception.dataset import SODataset
 from atrias_perception.inference import CM, bf16_is_fast, downsample_images, predict, to_tensor
-from atrias_perception.network import build_network, count_parameters
+from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, build_network, count_parameters
 
 
 @dataclasses.dataclass
@@ -266,7 +266,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
 
 
 def export(state_path: Path, weights_out: Path, network: dict, config: TrainConfig, index: dict, best: dict,
-           dataset_dir: Path, input_hw=(223, 149)):
+           dataset_dir: Path, input_hw=(IMAGE_HEIGHT, IMAGE_WIDTH)):
     from atrias_perception.estimator import save_weights
 
     model = build_network(config.architecture, network, *input_hw)

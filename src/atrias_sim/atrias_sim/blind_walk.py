@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+from atrias_interfaces.joints import stance_swing_to_motors
 
 from atrias_control.gaits.library import GaitLibrary
 from atrias_control.stepping import StepStarter
@@ -57,7 +58,7 @@ def walk(terrain, library: GaitLibrary, steps: int, footstep_correction: bool = 
     started = time.perf_counter()
     while len(impacts) < steps:
         q5, dq5 = sim.pinned_state()
-        sim.set_torque(starter.controller.compute(q5, dq5).torque)
+        sim.set_motor_torque(stance_swing_to_motors(starter.controller.compute(q5, dq5).torque, sim.stance))
         event = sim.step()
         if on_tick is not None:
             on_tick(sim)

@@ -50,7 +50,3 @@ class JointMap:
             q += [data.qpos[leg["motor_a"][0]], data.qpos[leg["motor_b"][0]]]
             dq += [data.qvel[leg["motor_a"][1]], data.qvel[leg["motor_b"][1]]]
         return np.array(q), np.array(dq)
-
-    def actuator_order(self, stance: str):
-        """Indices into [qa_st, qb_st, qa_sw, qb_sw] for actuators (left a, left b, right a, right b)."""
-        return (0, 1, 2, 3) if stance == "left" else (2, 3, 0, 1)

@@ -2,7 +2,8 @@
 
 It owns stance bookkeeping, touchdown detection (an event that closes a step), fall detection
 and per-step contact measurements. It knows nothing of ROS or of the controller: callers pass
-motor torques in stance/swing order and read the pinned-model state the controller expects.
+motor torques by motor (left a, left b, right a, right b) and read the pinned-model state the
+controller expects.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import mujoco
 import numpy as np
 
 from atrias_control.robot.model import default_model
+from atrias_control.stepping import FALL
 from atrias_sim.mjcf import FOOT_RADIUS
 from atrias_sim.robot_state import JointMap
 from atrias_sim.terrain import Terrain
@@ -125,14 +127,12 @@ class AtriasSimulator:
         return q7[2:], dq7[2:]
 
     # ---- stepping -------------------------------------------------------------------------
-    def set_torque(self, torque_stance_swing: np.ndarray):
-        """Motor torques [qa_st, qb_st, qa_sw, qb_sw] in N m (motor side)."""
-        u = np.asarray(torque_stance_swing, dtype=float)
+    def set_motor_torque(self, torque: np.ndarray):
+        """Motor torques [left a, left b, right a, right b] (joints.MOTOR_JOINTS) in N m, motor side."""
+        u = np.asarray(torque, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)):
             raise ValueError(f"torque must be 4 finite numbers, got {u}")
-        stance_first = self.stance == "left"
-        ordered = u if stance_first else u[[2, 3, 0, 1]]
-        self.data.ctrl[self._actuators] = ordered
+        self.data.ctrl[self._actuators] = u
 
     def step(self):
         """Advance one control period. Returns an Impact, a Fall, or None."""
@@ -157,10 +157,10 @@ class AtriasSimulator:
         q7, _ = self.floating_state()
         if not np.all(np.isfinite(self.data.qpos)):
             return Fall(t, self.step_index, "simulation diverged (non-finite state)")
-        if abs(q7[2]) > 0.6:
+        if abs(q7[2]) > FALL.torso_pitch_rad:
             return Fall(t, self.step_index, f"torso pitch {math.degrees(q7[2]):.0f} deg")
         hip_height = q7[1] - float(stance_toe[2]) + FOOT_RADIUS
-        if hip_height < 0.5:
+        if hip_height < FALL.hip_height_m:
             return Fall(t, self.step_index, f"hip height {hip_height:.2f} m above the stance foot")
         swing = other(self.stance)
         swing_geom = self._foot_geom[swing]

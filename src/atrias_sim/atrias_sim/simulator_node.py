@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import time
 
-import numpy as np
 import rclpy
 import rclpy.executors
 from builtin_interfaces.msg import Time
@@ -259,7 +258,12 @@ class SimulatorNode(Node):
                 if time.monotonic() < target:
                     time.sleep(target - time.monotonic())
             if self.command is not None:
-                self.sim.set_torque(self._stance_swing_torque(self.command))
+                try:
+                    self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
+                                                            graph.MOTOR_JOINTS))
+                except ValueError as error:
+                    self._finish("aborted", f"unusable torque command for tick {self.tick}: {error}")
+                    break
             event = self.sim.step()
             self.tick += 1
             if isinstance(event, Fall):
@@ -274,12 +278,6 @@ class SimulatorNode(Node):
                     self._finish("finished")
                     break
         return self.result
-
-    def _stance_swing_torque(self, msg: JointTorqueCommand) -> np.ndarray:
-        by_name = dict(zip(msg.joint_names, msg.motor_torque))
-        left = [by_name.get("left_motor_a", 0.0), by_name.get("left_motor_b", 0.0)]
-        right = [by_name.get("right_motor_a", 0.0), by_name.get("right_motor_b", 0.0)]
-        return np.array(left + right if self.sim.stance == "left" else right + left)
 
 
 def main(args=None):
