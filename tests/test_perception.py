@@ -319,3 +319,29 @@ def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_datas
     after = torch.load(second / "best_model.pt", weights_only=True)
     weights = [k for k in before if k.endswith("weight")]
     assert weights and all(torch.equal(before[k], after[k]) for k in weights)
+
+
+def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(small_dataset, tmp_path):
+    """make train-seeing on a small sod-4; the estimator then says whether the next stone is in view
+    and refuses to use an estimate it calls out of view; heads of another trunk are refused."""
+    from atrias_perception.dataset import SceneRenderer
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+    from atrias_perception.seeing import train_heads
+
+    out = tmp_path / "heads.pt"
+    metadata = train_heads(small_dataset, DEFAULT_WEIGHTS, out, epochs=2, batch_size=8)
+    assert metadata["dataset"] == "sod-4" and len(metadata["log"]) == 2 and out.exists()
+    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, seeing=out)
+    assert estimator.sees
+    (image, scene), _ = SceneRenderer().sample(7, 5, negatives=True)
+    estimate = estimator.estimate(image, scene["camera_offset"][0])
+    assert 0.0 <= estimate.in_view_probability <= 1.0 and math.isfinite(estimate.next_but_one_camera_to_stone_m)
+    assert estimate.valid == (estimate.in_view_probability > 0.5)
+    assert estimate.valid or "out of view" in estimate.status
+    plain = StepLengthEstimator(DEFAULT_WEIGHTS)  # the heads change nothing of the step length
+    assert plain.estimate(image, scene["camera_offset"][0]).camera_to_stone_m == pytest.approx(estimate.camera_to_stone_m,
+                                                                                               abs=1e-6)
+    other = CoordStepLengthCNN(CoordNetConfig(), 112, 75)
+    save_weights(other, tmp_path / "other.pt", {"downsample": 2})
+    with pytest.raises(WeightsError, match="another trunk"):
+        StepLengthEstimator(tmp_path / "other.pt", seeing=out)

@@ -82,20 +82,34 @@ def evaluate_heads(estimator, images: np.ndarray, in_view: np.ndarray, next_but_
         further.append(seen[1])
         further_sigma.append(seen[2])
     probability, further, further_sigma = (np.concatenate(v) for v in (probability, further, further_sigma))
+    return head_figures(probability, further, further_sigma, in_view, next_but_one_m)
+
+
+def head_figures(probability: np.ndarray, further_m: np.ndarray, further_sigma_m: np.ndarray, in_view: np.ndarray,
+                 next_but_one_m: np.ndarray) -> dict:
+    """Precision / recall of 'in view', Table II of the next-but-one head (cm) and its sigma calibration."""
     said = probability > IN_VIEW_THRESHOLD
     true_positive = int(np.sum(said & in_view))
     figures = {"in_view": {"precision": true_positive / max(int(said.sum()), 1),
                            "recall": true_positive / max(int(in_view.sum()), 1),
+                           # the case that matters: an out-of-view next stone called in view
                            "out_of_view_called_in_view": int(np.sum(said & ~in_view)),
                            "out_of_view": int(np.sum(~in_view)), "n": int(len(in_view))}}
     known = np.isfinite(next_but_one_m)
-    error = np.abs(further[known] - next_but_one_m[known]) * CM
-    sigma = further_sigma[known] * CM
-    figures["next_but_one"] = {"mean_cm": float(error.mean()), "std_cm": float(error.std()),
-                               "pct_above_5cm": float(100 * np.mean(error > 5)), "max_cm": float(error.max()),
-                               "pct_within_1_sigma": float(100 * np.mean(error <= sigma)),
-                               "pct_within_2_sigma": float(100 * np.mean(error <= 2 * sigma)), "n": int(known.sum())}
+    if known.any():
+        error = np.abs(further_m[known] - next_but_one_m[known]) * CM
+        sigma = further_sigma_m[known] * CM
+        figures["next_but_one"] = {"mean_cm": float(error.mean()), "std_cm": float(error.std()),
+                                   "pct_above_5cm": float(100 * np.mean(error > 5)), "max_cm": float(error.max()),
+                                   "pct_within_1_sigma": float(100 * np.mean(error <= sigma)),
+                                   "pct_within_2_sigma": float(100 * np.mean(error <= 2 * sigma)), "n": int(known.sum())}
     return figures
+
+
+def output_figures(out: torch.Tensor, in_view: np.ndarray, next_but_one_m: np.ndarray) -> dict:
+    """head_figures of raw head outputs (logit, cm, log-variance in cm^2)."""
+    return head_figures(torch.sigmoid(out[:, 0]).numpy(), out[:, 1].numpy() / CM, np.exp(0.5 * out[:, 2].numpy()) / CM,
+                        in_view, next_but_one_m)
 
 
 # ---- training --------------------------------------------------------------------------------
@@ -124,27 +138,6 @@ def head_losses(out: torch.Tensor, in_view: torch.Tensor, next_but_one_cm: torch
     # the variance learns how wrong the distance is, without discounting hard images from its loss
     nll = 0.5 * (torch.exp(-log_var) * error2.detach() + log_var)
     return classify, error2.mean() + nll.mean()
-
-
-def head_figures(out: torch.Tensor, in_view: np.ndarray, next_but_one_m: np.ndarray) -> dict:
-    """Precision / recall of 'in view' and Table II of the next-but-one head (cm), its sigma calibration."""
-    probability = torch.sigmoid(out[:, 0]).numpy()
-    said = probability > IN_VIEW_THRESHOLD
-    true_positive = int(np.sum(said & in_view))
-    figures = {"in_view": {"precision": true_positive / max(int(said.sum()), 1),
-                           "recall": true_positive / max(int(in_view.sum()), 1),
-                           # the case that matters: an out-of-view next stone called in view
-                           "out_of_view_called_in_view": int(np.sum(said & ~in_view)),
-                           "out_of_view": int(np.sum(~in_view)), "n": int(len(in_view))}}
-    known = np.isfinite(next_but_one_m)
-    if known.any():
-        error = np.abs(out[known, 1].numpy() / CM - next_but_one_m[known]) * CM
-        sigma = np.exp(0.5 * out[known, 2].numpy())
-        figures["next_but_one"] = {"mean_cm": float(error.mean()), "std_cm": float(error.std()),
-                                   "pct_above_5cm": float(100 * np.mean(error > 5)), "max_cm": float(error.max()),
-                                   "within_1_sigma": float(np.mean(error <= sigma)),
-                                   "within_2_sigma": float(np.mean(error <= 2 * sigma)), "n": int(known.sum())}
-    return figures
 
 
 def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 40, lr: float = 1e-3, seed: int = 0,
@@ -196,7 +189,7 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 40, lr: 
         heads.eval()
         with torch.no_grad():
             val_out = heads(split["val"][0])
-        figures = head_figures(val_out, split["val"][1].numpy(), split["val"][3])
+        figures = output_figures(val_out, split["val"][1].numpy(), split["val"][3])
         # kept: fewest out-of-view stones called in view, then the next-but-one mean error
         score = (figures["in_view"]["out_of_view_called_in_view"], figures["next_but_one"]["mean_cm"])
         log.append({"epoch": epoch, **figures, "wall_s": time.perf_counter() - started})

@@ -223,12 +223,12 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
         if sigma is not None:
             record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - val_y) / sigma) ** 2)))
         if seeing:
-            from atrias_perception.seeing import head_figures
+            from atrias_perception.seeing import output_figures
 
             with torch.no_grad():
                 out = torch.cat([model.eval()(to_tensor(val_seeing[0][k:k + 250:]))[:, 2:].float()
                                  for k in range(0, len(val_seeing[0]), 250)])
-            record["val_seeing"] = head_figures(out, val_seeing[1], val_seeing[2])
+            record["val_seeing"] = output_figures(out, val_seeing[1], val_seeing[2])
         print(json.dumps(record), flush=True)
         with open(log_path, "a", encoding="utf-8") as log:
             log.write(json.dumps(record) + "\n")
