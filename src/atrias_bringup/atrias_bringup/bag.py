@@ -26,12 +26,18 @@ def project_typestore():
     return typestore
 
 
+def message_class(type_name: str):
+    """'pkg/msg/Type' -> the Python message class."""
+    import importlib
+
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
 class BagRecorder:
     def __init__(self, node, output: str | os.PathLike, topics=None, available=None, best_effort_topics=(), qos=None):
         """qos: {topic: QoSProfile} to subscribe with (e.g. transient local where the publisher
         keeps history); other topics are matched to their publishers' reliability."""
-        from atrias_bringup.cli import message_class
-
         self._node = node
         self._message_class = message_class
         self.typestore = project_typestore()

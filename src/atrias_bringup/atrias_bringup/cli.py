@@ -15,6 +15,8 @@ import os
 import sys
 import time
 
+from atrias_bringup.bag import message_class
+
 
 def _find_executable(package: str, executable: str) -> str:
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
@@ -63,14 +65,6 @@ def cmd_topic_list(args) -> int:
     for name, types in sorted(_wait_for_topics(node, args.wait)):
         print(f"{name} [{', '.join(types)}]" if args.show_types else name)
     return 0
-
-
-def message_class(type_name: str):
-    """'pkg/msg/Type' -> the Python message class."""
-    import importlib
-
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 def _topic_type(node, topic: str, timeout_s: float) -> str:

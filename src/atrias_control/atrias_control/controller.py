@@ -64,12 +64,10 @@ class IOLinearizingController:
         self.torque_limit = self.model.params.torque_limit
         self.footstep_correction = footstep_correction
         self.impact_blend = impact_blend
-        self._input_matrix = self.model.input_matrix5
         self._law = control_law(self.model)
         self._gait_vector = None
         self.gait: Gait | None = None
         self.commanded_step_length = math.nan
-        self.previous_commanded_step_length = math.nan
         self.last_placement_error = 0.0
 
     # ---- gait switching at impact ---------------------------------------------------------
@@ -93,7 +91,6 @@ class IOLinearizingController:
         command = desired_step_length
         if self.footstep_correction:
             command = desired_step_length - self.last_placement_error
-        self.previous_commanded_step_length = self.commanded_step_length
         self.commanded_step_length = self.library.clamp(command)
         self.gait = self.library.gait(previous_step_length, self.commanded_step_length)
         if q5 is not None and dq5 is not None and self.impact_blend:
@@ -122,10 +119,6 @@ class IOLinearizingController:
             self.last_placement_error = actual_step_length - self.commanded_step_length
 
     # ---- the control law -------------------------------------------------------------------
-    def phase(self, q5: np.ndarray) -> float:
-        gait = self.gait
-        return (float(H_THETA @ q5) - gait.theta_start) / (gait.theta_end - gait.theta_start)
-
     def compute(self, q5: np.ndarray, dq5: np.ndarray) -> ControlOutput:
         if self.gait is None:
             raise RuntimeError("start_step() must select a gait before compute()")

@@ -1,14 +1,72 @@
-"""Running a trained step-length network (no dataset, no MuJoCo, no training code): what the
-estimator node, training, evaluation and the Monte Carlo loop share."""
+"""Running a trained step-length network (no dataset, no MuJoCo, no training code): weights
+files, preprocessing and the forward pass that the estimator node, training, evaluation and the
+Monte Carlo loop share."""
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import io
+import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from atrias_perception.network import architecture_of, build_network
+
 CM = 100.0  # the networks work in centimetres
+
+WEIGHTS_DIR = Path(__file__).with_name("weights")
+# The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN); the paper's
+# network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
+# In-view and next-but-one heads on DEFAULT_WEIGHTS' trunk (seeing.py): shipped, measured, and off
+# by default (README, Perception: not good enough yet to walk on).
+SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
+BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
+WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
+
+
+class WeightsError(RuntimeError):
+    pass
+
+
+def save_weights(model: torch.nn.Module, path: Path, metadata: dict):
+    """Weights + the network config + metadata in one file, and the metadata as JSON beside it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save(model.state_dict(), buffer)
+    blob = buffer.getvalue()
+    payload = {"format": WEIGHTS_FORMAT, "architecture": architecture_of(model), "network": dataclasses.asdict(model.config),
+               "input_shape": list(model.input_shape), "state_dict_sha256": hashlib.sha256(blob).hexdigest(),
+               "metadata": metadata}
+    torch.save({**payload, "state_dict": model.state_dict()}, path)
+    path.with_suffix(".json").write_text(json.dumps(payload, indent=1, default=str))
+
+
+def load_weights(path: Path = DEFAULT_WEIGHTS) -> tuple[torch.nn.Module, dict]:
+    path = Path(path)
+    if not path.exists():
+        raise WeightsError(f"weights file {path} not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for corrupt pickles/zips
+        raise WeightsError(f"weights file {path} is corrupt or not a torch file: {error}") from error
+    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
+        raise WeightsError(f"{path} is not an {WEIGHTS_FORMAT} weights file")
+    try:
+        # Files written before the coordinate network existed carry no architecture: the paper's.
+        model = build_network(payload.get("architecture", "paper"), payload["network"], *payload["input_shape"][1:])
+    except (TypeError, ValueError, KeyError) as error:
+        raise WeightsError(f"{path} declares a network this code cannot build: {error}") from error
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as error:
+        raise WeightsError(f"weights in {path} do not match the network they declare: {error}") from error
+    model.eval()
+    return model, payload["metadata"]
 
 
 def bf16_is_fast() -> bool:

@@ -25,7 +25,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from atrias_perception.inference import CM, bf16_is_fast, to_tensor
+from atrias_perception.inference import (
+    CM,
+    DEFAULT_WEIGHTS,
+    SEEING_WEIGHTS,
+    WeightsError,
+    bf16_is_fast,
+    downsample_images,
+    load_weights,
+    to_tensor,
+)
 from atrias_perception.network import SeeingHeads
 
 WEIGHTS_FORMAT = "atrias-seeing-heads-1"
@@ -55,8 +64,6 @@ def save_heads(heads: SeeingHeads, path: Path, metadata: dict):
 
 
 def load_heads(path: Path, trunk: nn.Module) -> SeeingHeads:
-    from atrias_perception.estimator import WeightsError
-
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for corrupt files
@@ -73,7 +80,7 @@ def load_heads(path: Path, trunk: nn.Module) -> SeeingHeads:
 def evaluate_heads(estimator, images: np.ndarray, in_view: np.ndarray, next_but_one_m: np.ndarray,
                    batch_size: int = 128) -> dict:
     """The heads as the graph runs them (estimator._forward: mirror average), on full-size images."""
-    from atrias_perception.inference import downsample_images
+
 
     probability, further, further_sigma = [], [], []
     for start in range(0, len(images), batch_size):
@@ -143,8 +150,7 @@ def head_losses(out: torch.Tensor, in_view: torch.Tensor, next_but_one_cm: torch
 def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 40, lr: float = 1e-3, seed: int = 0,
                 batch_size: int = 256) -> dict:
     from atrias_perception.dataset import SODataset
-    from atrias_perception.estimator import load_weights
-    from atrias_perception.inference import downsample_images
+
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -206,8 +212,6 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 40, lr: 
 
 
 def main(argv=None) -> int:
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, SEEING_WEIGHTS
-
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the trunk (kept frozen)")

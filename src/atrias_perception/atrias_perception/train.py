@@ -267,7 +267,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
 
 def export(state_path: Path, weights_out: Path, network: dict, config: TrainConfig, index: dict, best: dict,
            dataset_dir: Path, input_hw=(IMAGE_HEIGHT, IMAGE_WIDTH)):
-    from atrias_perception.estimator import save_weights
+    from atrias_perception.inference import save_weights
 
     model = build_network(config.architecture, network, *input_hw)
     model.load_state_dict(torch.load(state_path, map_location="cpu", weights_only=True))

@@ -31,10 +31,6 @@ class Intrinsics:
     cx: float
     cy: float
 
-    @property
-    def matrix(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
-
 
 def intrinsics(mount: CameraMount) -> Intrinsics:
     f = (mount.render_size / 2) / math.tan(mount.fovy / 2)

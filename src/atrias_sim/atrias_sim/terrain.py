@@ -75,13 +75,6 @@ class Terrain:
         xs = np.array([s.x for s in self.stones])
         return np.diff(xs)
 
-    def stone_under(self, x: float, side: str) -> int:
-        """Index of the stone of that foot's side whose top spans x, or -1."""
-        for index, stone in enumerate(self.stones):
-            if stone.side == side and stone.contains_x(x):
-                return index
-        return -1
-
 
 def generate(n_stones: int, seed: int, config: TerrainConfig | None = None, start_x: float = 0.0) -> Terrain:
     config = config or TerrainConfig()
