@@ -25,7 +25,7 @@ from atrias_control.robot.model import H0, H_THETA, PlanarAtriasModel, default_m
 @dataclasses.dataclass(frozen=True)
 class ControllerGains:
     # Critically damped output dynamics at 20 rad/s (reference gains 228.6 / 14.3 are
-    # underdamped; see README "Choices").
+    # underdamped; see docs/choices.md).
     kp: float = 400.0
     kd: float = 40.0
 

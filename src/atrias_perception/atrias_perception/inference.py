@@ -22,7 +22,7 @@ WEIGHTS_DIR = Path(__file__).with_name("weights")
 # network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
 # In-view and next-but-one heads on DEFAULT_WEIGHTS' trunk (seeing.py): shipped, measured, and off
-# by default (README, Perception: not good enough yet to walk on).
+# by default (docs/perception.md: not good enough yet to walk on).
 SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"

@@ -281,7 +281,7 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
 
 # Named settings. "paper": the paper's network and optimizer at full size (the GPU job).
 # "paper_112x75": the shipped baseline, the same network on 2x-downsampled images at 10x the lr
-# (at 1e-4 it learns too slowly for the epochs a CPU affords, see README). "coord": the shipped
+# (at 1e-4 it learns too slowly for the epochs a CPU affords, see docs/perception.md). "coord": the shipped
 # estimator (network.CoordStepLengthCNN), trained in four cosine cycles (warm restarts):
 # "coord_stage1" (12 epochs from scratch), "coord_stage2" (20 epochs from its best epoch at half
 # the peak lr), "coord_stage3" (12 more at a quarter), "coord" (10 at 3e-4 with photometric

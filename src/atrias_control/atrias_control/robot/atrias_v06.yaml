@@ -46,11 +46,11 @@ hip_half_width: 0.16
 
 # Torso camera (ZED-like monocular view), mounted on a short boom ahead of the hip so that at
 # foot impact the camera sits -0.10..0.20 m ahead of the new stance toe over 0.45-0.85 m steps,
-# the range the Synthetic Outdoor Dataset randomizes (see README "Choices").
+# the range the Synthetic Outdoor Dataset randomizes (see docs/choices.md).
 camera:
   forward: 0.35          # ahead of the hip along the torso x axis [m]
   up: 0.20               # above the hip along the torso axis [m]
-  pitch_down_deg: 50.0   # optical axis below the horizontal (README "Choices": why 50)
+  pitch_down_deg: 50.0   # optical axis below the horizontal (docs/choices.md: why 50)
   fovy_deg: 60.0         # vertical field of view of the 223 x 223 render
   render_size: 223       # square render [px], then cropped left/right
   crop_fraction: 0.1659  # each side: 223 - 2 * 37 = 149 px wide (the paper's "15 %")

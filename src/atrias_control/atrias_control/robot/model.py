@@ -11,7 +11,7 @@ The four-bar is a parallelogram, so its closed chain is exact in these coordinat
 Rotors enter as reflected armature (rotor_inertia * gear_ratio^2 on the motor diagonal), the
 same model the MuJoCo `armature` attribute implements. The Grizzle model's small torso-rotor
 cross term (rotor_inertia * gear_ratio = 0.035 kg m^2, 2 % of the armature) is left out on
-purpose so that this model and the MJCF agree exactly; see README "Choices".
+purpose so that this model and the MJCF agree exactly; see docs/choices.md.
 """
 
 from __future__ import annotations

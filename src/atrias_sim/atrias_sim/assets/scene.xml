@@ -4,7 +4,7 @@
   <include file="robot/atrias_planar.xml"/>
 
   <!-- 0.5 ms steps with an elliptic friction cone, Newton solver and implicitfast integration:
-       stiff, slip-resistant point-foot contact (README "Choices"). -->
+       stiff, slip-resistant point-foot contact (docs/choices.md). -->
   <option timestep="0.0005" integrator="implicitfast" solver="Newton" cone="elliptic" impratio="10"
           iterations="50" tolerance="1e-10">
     <flag energy="enable"/>
