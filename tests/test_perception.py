@@ -153,7 +153,7 @@ def test_the_estimator_node_loads_neither_mujoco_nor_the_training_code():
 def _estimate(step_length, sigma=0.01, in_view=0.99, further=math.nan, further_sigma=math.nan, offset=0.1):
     from atrias_perception.estimator import Estimate
 
-    valid = in_view > 0.5
+    valid = not in_view <= 0.5  # NaN: no seeing heads, valid as before
     return Estimate(step_length - offset, offset, step_length, sigma, 0.0, valid, "ok" if valid else "next stone out of view",
                     in_view_probability=in_view, next_but_one_camera_to_stone_m=further,
                     next_but_one_uncertainty_m=further_sigma)
@@ -183,6 +183,29 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     skipped = LookFusion()
     skipped.fuse(3, _estimate(0.6, further=1.2, further_sigma=0.02), camera_x_m=1.0)  # two steps back: not this stone
     assert skipped.fuse(5, _estimate(1.1, in_view=0.1), camera_x_m=1.6).valid is False
+    # No seeing heads (in view unknown): the previous look puts the stone 0.6 m ahead of the
+    # camera, but the lowest row sees only from 0.7 m on: this picture's 1.3 m is another stone.
+    fusion = LookFusion()
+    fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+    below = fusion.fuse(5, _estimate(1.3, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7)
+    assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
+
+
+def test_the_lowest_visible_point_follows_the_camera_mount():
+    """At the 0.6 m orbit's start the camera is ~1.14 m above the stones, the lowest row looks
+    80 deg below the horizon (50 deg pitch + half the 60 deg field of view): ~0.20 m ahead."""
+    from atrias_interfaces.joints import JOINT_NAMES
+
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_control.robot.model import default_model
+    from atrias_perception.estimator import lowest_visible_ahead
+
+    model = default_model()
+    q7 = np.asarray(model.lift(*GaitLibrary.load().start_state(0.6, 0.6))[0]).ravel()
+    height = model.camera_position(q7)[1]
+    assert lowest_visible_ahead(model, JOINT_NAMES, list(q7)) == pytest.approx(
+        height / math.tan(math.radians(80) - q7[2]), rel=1e-6)
+    assert math.isnan(lowest_visible_ahead(model, JOINT_NAMES[:-1], list(q7[:-1])))
 
 
 def test_a_next_stone_cut_by_the_image_edge_is_redrawn():

@@ -20,12 +20,20 @@ import math
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 
 from atrias_control.stepping import HALT, StepStarter
-from atrias_perception.estimator import DEFAULT_WEIGHTS, SEEING_WEIGHTS, LookFusion, StepLengthEstimator, estimate_step
+from atrias_perception.estimator import (
+    DEFAULT_WEIGHTS,
+    SECOND_LOOK_WEIGHTS,
+    SEEING_WEIGHTS,
+    LookFusion,
+    StepLengthEstimator,
+    estimate_step,
+)
 from atrias_sim.terrain import TerrainConfig
 
 
@@ -36,6 +44,7 @@ class WalkSettings:
     high: float
     weights: str = str(DEFAULT_WEIGHTS)
     seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
+    second_look: str = ""  # the next-but-one network (estimator.SECOND_LOOK_WEIGHTS); "" = none
     fuse_looks: bool = True
     mirror_average: bool = True
     max_retakes: int = 2
@@ -64,7 +73,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     sim.reset(*library.start_state(first, first), stance=terrain.stones[0].side)
     camera = TorsoCamera(sim.model, sim.robot.params.camera)
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
-                                    seeing=settings.seeing or None)
+                                    seeing=settings.seeing or None, second_look=settings.second_look or None)
     fusion = LookFusion() if settings.fuse_looks else None
     model = default_model()
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes)
@@ -142,6 +151,7 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
     return {
         "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
         "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
+        "errors": sum(r["state"] == "error" for r in results),
         "steps_walked": walked, "steps_walked_total": int(sum(walked)),
         # total steps over falls; with no fall, null (the walk reached steps_walked_total without one)
         "steps_between_falls": float(sum(walked) / falls) if falls else None,
@@ -173,8 +183,9 @@ def seed_line(result: dict) -> str:
 
 
 def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, address: str | None = None,
-              progress: bool = True) -> list[dict]:
-    """Walk every seed as a Ray task; results in seed order."""
+              progress: bool = True, journal: Path | None = None) -> list[dict]:
+    """Walk every seed as a Ray task; results in seed order, each also appended to `journal`
+    (JSON lines) as it comes."""
     import ray
     from tqdm import tqdm
 
@@ -199,7 +210,12 @@ def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, addres
 
         @ray.remote(num_cpus=1)
         def walk_task(seed):
-            return walk_vision(seed, settings, on_step=lambda: counter.add.remote())
+            try:
+                return walk_vision(seed, settings, on_step=lambda: counter.add.remote())
+            except Exception as error:  # one broken walk must not lose the sweep: report it
+                return {"seed": seed, "state": "error", "reason": f"{type(error).__name__}: {error}", "steps": 0,
+                        "texture_pair": "", "rows": [], "controller": {"retakes": 0, "clamped": 0},
+                        "sim_time_s": 0.0, "wall_time_s": 0.0}
 
         pending = {walk_task.remote(seed): seed for seed in seeds}
         results = {}
@@ -211,6 +227,9 @@ def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, addres
                 for ref in done:
                     result = ray.get(ref)
                     results[pending.pop(ref)] = result
+                    if journal is not None:
+                        with open(journal, "a", encoding="utf-8") as stream:
+                            stream.write(json.dumps(result) + "\n")
                     bar.total -= settings.steps - result["steps"]  # a fall ends a walk early
                     tqdm.write(seed_line(result), file=sys.stdout)
                 bar.refresh()
@@ -228,8 +247,10 @@ def parse_args(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="local Ray CPUs (one walk each)")
     parser.add_argument("--address", default=None, help="an existing Ray cluster (e.g. ray://host:10001); default: local")
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
+    parser.add_argument("--second-look", default="", help="the next-but-one network to fuse with (e.g. "
+                        f"{SECOND_LOOK_WEIGHTS.name}); default none")
     parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS.name}); default none")
-    parser.add_argument("--out", default="runs/eval_mc", help="per-seed step tables and the figures as JSON")
+    parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -250,20 +271,20 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing)
+    settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
+                            second_look=args.second_look)
     started = time.perf_counter()
-    results = run_sweep(args.seeds, settings, workers=args.workers, address=args.address, progress=args.progress)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "walks.jsonl").unlink(missing_ok=True)
+    results = run_sweep(args.seeds, settings, workers=args.workers, address=args.address, progress=args.progress,
+                        journal=out / "walks.jsonl")
     figures = pooled_figures(results, settings)
     figures["wall_time_s"] = time.perf_counter() - started
     figures["workers"] = args.workers
-    from pathlib import Path
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "walks.json").write_text(json.dumps(results))
     (out / "figures.json").write_text(json.dumps(figures, indent=1))
     print(json.dumps(figures))
-    return 0 if figures["falls"] == 0 and figures["stops"] == 0 else 1
+    return 0 if all(r["state"] == "finished" for r in results) else 1
 
 
 if __name__ == "__main__":

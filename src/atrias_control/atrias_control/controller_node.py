@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import OrderedDict
 
 import numpy as np
 from atrias_interfaces.joints import stance_swing_to_motors
@@ -43,6 +44,7 @@ PARAMETERS = {
     "initial_stance_leg": "left",
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
+RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
 
 
 def stamp_key(stamp) -> tuple[int, int]:
@@ -67,6 +69,8 @@ class ControllerNode(Node):
         self.started = False  # has its gait been selected?
         self.halted = False
         self.last_state: JointState | None = None
+        self.recent_states: OrderedDict[tuple[int, int], JointState] = OrderedDict()  # by stamp
+        self.step_stamp = (0, 0)  # the stamp of the step's impact (0 for step 0)
         self.pending_since = 0.0  # wall time the step began to wait for its step length
         # Everything per step is keyed by the step's stamp: its impact, its picture, its estimate
         # and its ground truth all carry the sim time of the impact (0 for step 0).
@@ -97,11 +101,13 @@ class ControllerNode(Node):
         self._try_start_step()
 
     def _on_impact(self, msg: ImpactEvent):
-        self.impacts[stamp_key(msg.header.stamp)] = msg
-        if self.last_state is not None and stamp_key(self.last_state.header.stamp) == stamp_key(msg.header.stamp):
-            # The new step's first state came before its impact (two topics, no promised order)
-            # and was answered for the old step, which the simulator refuses: answer it again.
-            self._on_joint_state(self.last_state)
+        key = stamp_key(msg.header.stamp)
+        self.impacts[key] = msg
+        if self.started and not self.halted and key in self.recent_states:
+            # The state of the impact tick came before its impact (two topics, no promised order)
+            # and was answered for the old step (lockstep refuses that): the step starts now.
+            self._next_step(msg)
+            self._try_start_step()
 
     def _step_length(self, stamp: tuple[int, int]):
         """(value, why not) for the step stamped `stamp`: None while nothing came, NaN if unusable."""
@@ -123,8 +129,10 @@ class ControllerNode(Node):
     def _on_joint_state(self, msg: JointState):
         if self.halted:
             return
-        self.last_state = msg
         key = stamp_key(msg.header.stamp)
+        self.last_state = self.recent_states[key] = msg
+        while len(self.recent_states) > RECENT_STATES:
+            self.recent_states.popitem(last=False)
         if self.started and key in self.impacts:
             self._next_step(self.impacts[key])  # the state at an impact is the next step's first
         if self.started:
@@ -136,15 +144,19 @@ class ControllerNode(Node):
 
     def _next_step(self, impact: ImpactEvent):
         self.step_index = impact.step_index + 1
+        self.step_stamp = stamp_key(impact.header.stamp)
         self.started = False
-        self.pending_since = 0.0
+        self.pending_since = time.monotonic()
         self.controller.record_touchdown(impact.step_length_actual_m)
 
     def _try_start_step(self, timed_out: bool = False):
-        state = self.last_state
+        """Start the step once its step length (keyed by the step's stamp) is known. The impact
+        map takes the state of the impact tick; the first command answers the latest state (the
+        same one in lockstep, where the simulator waits)."""
+        key = self.step_stamp
+        state = self.recent_states.get(key)
         if self.started or self.halted or state is None:
             return
-        key = stamp_key(state.header.stamp)
         desired, why = self._step_length(key)
         if desired is None and not timed_out:
             return  # wait (the lockstep simulator waits for our command)
@@ -161,17 +173,19 @@ class ControllerNode(Node):
             self.starter.start(impact.step_length_actual_m, desired, q_pre, dq_pre)
         self.started = True
         self.pending_since = 0.0
-        self.estimates.pop(key, None)
-        self.truths.pop(key, None)
+        # what belongs to this step or an earlier one is done with (late answers, retakes)
+        for table in (self.estimates, self.truths, self.impacts):
+            for stale in [k for k in table if k <= key]:
+                del table[stale]
         self._publish_report()
-        self._command(state)
+        self._command(self.last_state)
 
     def _without_step_length(self, key, why: str, late: bool):
         action, reason = self.starter.without_step_length(self.step_index, why, late)
         self.get_logger().warning(reason)
         request = ControllerRequest(step_index=self.step_index, reason=reason,
                                     request=ControllerRequest.HALT if action == HALT else ControllerRequest.RETAKE)
-        request.header.stamp = self.last_state.header.stamp
+        request.header.stamp = self.recent_states[key].header.stamp
         self.estimates.pop(key, None)  # wait for the retake's answer
         self.pending_since = time.monotonic()
         self.halted = action == HALT

@@ -323,6 +323,15 @@ class SODataset:
             raise DatasetError(f"shard {path} holds {array.shape} {array.dtype}, index says {count} uint8")
         return array
 
+    def next_but_one_split(self, name: str):
+        """(images, camera -> the stone after the next [m]) of the split's positives where that
+        stone is wholly in view: what the second look trains on."""
+        s = self.split_slices[name]
+        labels = np.array([sc["next_but_one_label"] if sc.get("next_but_one_in_view") else np.nan
+                           for sc in self.scenes[s]], dtype=np.float32)
+        keep = np.isfinite(labels)
+        return self.images[s][keep], labels[keep]
+
     def seeing_split(self, name: str):
         """What the seeing heads train on, positives then negatives of the split: images, in-view
         flags, next-but-one labels [m] (NaN where that stone is not wholly in view or absent)."""

@@ -19,6 +19,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     BASELINE_WEIGHTS,
     CM,
     DEFAULT_WEIGHTS,
+    SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
     WEIGHTS_DIR,
     WEIGHTS_FORMAT,
@@ -71,6 +72,22 @@ def camera_x(model, joint_names, joint_positions) -> float:
         return math.nan
 
 
+def lowest_visible_ahead(model, joint_names, joint_positions) -> float:
+    """How far ahead of the camera [m] the picture's lowest row meets the level of the stance
+    toe (the stone tops), from the encoders and the camera mount; NaN for an unusable state."""
+    try:
+        q7 = by_name(joint_names, joint_positions, floating_order("left"))
+    except ValueError:
+        return math.nan
+    camera = model.camera_position(q7)
+    toes = [np.asarray(toe).ravel() for toe in model.toes7(q7)[:2]]
+    height = camera[1] - min(toe[1] for toe in toes)  # at an impact both toes are on the stone tops
+    mount = model.params.camera
+    # a positive torso pitch leans back and turns the camera up
+    below_horizon = mount.pitch_down - float(q7[2]) + mount.fovy / 2
+    return float(height / math.tan(below_horizon))
+
+
 @dataclasses.dataclass
 class Estimate:
     camera_to_stone_m: float
@@ -93,9 +110,11 @@ class Estimate:
 
 class StepLengthEstimator:
     def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None,
-                 mirror_average: bool = True, seeing: Path | None = None):
+                 mirror_average: bool = True, seeing: Path | None = None, second_look: Path | None = None):
         """seeing: the heads that say whether the next stone is in view and where the one after
-        it is (seeing.py, e.g. SEEING_WEIGHTS); refused unless trained on these weights' trunk."""
+        it is (seeing.py, e.g. SEEING_WEIGHTS); refused unless trained on these weights' trunk.
+        second_look: a network that reads camera -> the stone after the next (SECOND_LOOK_WEIGHTS,
+        `make train PRESET=second_look`); it gives the next-but-one figures, the heads' aside."""
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
@@ -111,6 +130,12 @@ class StepLengthEstimator:
             if not Path(seeing).exists():
                 raise WeightsError(f"seeing heads {seeing} not found")
             self.heads = load_heads(Path(seeing), self.model)
+        self.second_look = None
+        if second_look is not None:
+            self.second_look, meta = load_weights(second_look)
+            self.second_look = self.second_look.to(memory_format=torch.channels_last)
+            if int(meta.get("downsample", 1)) != self.downsample:
+                raise WeightsError(f"{second_look} sees other images than {weights}: downsample {meta.get('downsample')}")
         self.warm_up()
 
     def warm_up(self, n: int = 5):
@@ -160,7 +185,11 @@ class StepLengthEstimator:
             check_image(image)
         except ImageError as error:
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
-        mean, sigma, seen = self._forward(downsample_images(image[None], self.downsample))
+        small = downsample_images(image[None], self.downsample)
+        mean, sigma, seen = self._forward(small)
+        if self.second_look is not None:
+            further, further_sigma = predict(self.second_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
+            seen = (seen[0] if seen is not None else np.array([math.nan]), further, further_sigma)
         distance = float(mean[0])
         sigma = float(sigma[0]) if sigma is not None else self.default_sigma
         latency = time.perf_counter() - start
@@ -171,7 +200,7 @@ class StepLengthEstimator:
             estimate.in_view_probability = float(seen[0][0])
             estimate.next_but_one_camera_to_stone_m = float(seen[1][0])
             estimate.next_but_one_uncertainty_m = float(seen[2][0])
-            if not estimate.next_in_view:
+            if estimate.in_view_probability <= IN_VIEW_THRESHOLD:
                 # never a number the controller trusts: the network reads some other stone
                 estimate.valid = False
                 estimate.status = f"next stone out of view (p = {estimate.in_view_probability:.2f})"
@@ -184,16 +213,21 @@ class LookFusion:
     planar base), fused by their predicted sigmas.
 
     The rule, fixed before any walk was measured: the previous look alone when the next stone is
-    out of view; both, inverse-variance weighted, when they agree within 3 combined sigma; this
-    picture's alone when they do not (one of them read the wrong stone)."""
+    out of view (the previous look puts its near edge below the picture's lowest row, or the
+    seeing heads say so); both, inverse-variance weighted, when they agree within 3 combined
+    sigma; this picture's alone when they do not (one of them read the wrong stone)."""
 
     GATE_SIGMAS = 3.0
+    # half the shortest stone (the terrain's 0.10-0.20 m): a stone whose centre is this close to
+    # the lowest visible point has its near edge out of the picture
+    NEAR_EDGE_M = 0.05
 
     def __init__(self):
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
 
-    def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float) -> Estimate:
-        """The estimate for step `step_index` with the previous picture's look folded in."""
+    def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:
+        """The estimate for step `step_index` with the previous picture's look folded in;
+        lowest_visible_m: how far ahead of the camera the picture's lowest row meets the stones."""
         toe_x = camera_x_m - estimate.camera_offset_m
         prior = self.further.get(step_index - 1)
         if math.isfinite(estimate.next_but_one_camera_to_stone_m) and math.isfinite(camera_x_m):
@@ -203,11 +237,13 @@ class LookFusion:
         if prior is None or not math.isfinite(toe_x):
             return estimate
         prior_step, prior_sigma = prior[0] - toe_x, prior[1]
-        if not estimate.next_in_view:
+        below = prior[0] - camera_x_m - self.NEAR_EDGE_M < lowest_visible_m
+        if below or not estimate.next_in_view:
+            why = "the next stone is below the picture" if below else estimate.status
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
                                        uncertainty_m=prior_sigma, valid=True, source="previous picture",
-                                       status=f"ok: {estimate.status}; the previous picture's look")
+                                       status=f"ok: {why}; the previous picture's look")
         if not estimate.valid:
             return estimate
         sigma = estimate.uncertainty_m
@@ -227,5 +263,6 @@ def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | None, mod
     offset = camera_offset_at_impact(model, joint_names, joint_positions)
     estimate = estimator.estimate(image, offset)
     if fusion is not None and math.isfinite(offset):
-        estimate = fusion.fuse(step_index, estimate, camera_x(model, joint_names, joint_positions))
+        estimate = fusion.fuse(step_index, estimate, camera_x(model, joint_names, joint_positions),
+                               lowest_visible_ahead(model, joint_names, joint_positions))
     return estimate

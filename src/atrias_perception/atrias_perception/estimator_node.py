@@ -34,6 +34,7 @@ from atrias_perception.estimator import (
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
     "seeing_weights": "",  # in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
+    "second_look_weights": "",  # the next-but-one network (estimator.SECOND_LOOK_WEIGHTS); "" = none
     "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
@@ -64,7 +65,8 @@ class EstimatorNode(Node):
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]),
-                                             seeing=p["seeing_weights"] or None)
+                                             seeing=p["seeing_weights"] or None,
+                                             second_look=p["second_look_weights"] or None)
         self.fusion = LookFusion() if p["fuse_looks"] else None
         self.model = default_model()
         self.snapshot_timeout_s = float(p["snapshot_timeout_s"])

@@ -25,6 +25,8 @@ DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
 # by default (docs/perception.md: not good enough yet to walk on).
 SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
+# The second look: camera -> the stone after the next (`make train PRESET=second_look`).
+SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 

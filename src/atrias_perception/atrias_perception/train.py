@@ -55,6 +55,9 @@ class TrainConfig:
     bn_recalibrate: bool = False
     # coord_seeing: the seeing heads' state (seeing.py's file) to start them from
     init_heads_from: str | None = None
+    # "next": camera -> the next stone (the step length); "next_but_one": camera -> the stone
+    # after it, trained on the images where that stone is wholly in view (sod-4): the second look
+    target: str = "next"
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
@@ -126,6 +129,10 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
     data = SODataset(dataset_dir)
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
+    if config.target == "next_but_one":
+        (train_x, train_y), (val_x, val_y) = (data.next_but_one_split(name) for name in ("train", "val"))
+    elif config.target != "next":
+        raise ValueError(f"unknown target {config.target!r}")
     seeing = config.architecture == "coord_seeing"
     if seeing:
         # positives and the out-of-view negatives; the next-stone label only where it is in view
@@ -151,6 +158,9 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
         state = state.get("state_dict", state)  # a best_model.pt, or a shipped weights file
         missing, _ = model.load_state_dict(state, strict=not seeing)
         print(f"initialised from {config.init_from}" + (f" ({len(missing)} tensors of the seeing heads new)" if missing else ""))
+        if config.target == "next_but_one":
+            with torch.no_grad():  # a network that found the next stone, shifted by the mean step to the one after
+                model.output.bias[0] += float((np.mean(train_y) - np.mean(data.split("train")[1])) * CM)
     if seeing and config.init_heads_from:
         model.seeing.load_state_dict(torch.load(config.init_heads_from, map_location="cpu", weights_only=True)["state_dict"])
         print(f"seeing heads initialised from {config.init_heads_from}")
@@ -302,6 +312,10 @@ PRESETS = {
     "coord": {**_COORD, "lr": 3e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True, "after": "coord_stage3"},
     # the shipped coordinate network with the seeing heads (started from their frozen-trunk
     # training, `make train-seeing`), trained together on sod-4's positives and negatives
+    # the second look: the coordinate network, started from the shipped one, taught the stone
+    # after the next (what the next picture fuses with its own look, estimator.LookFusion)
+    "second_look": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 12, "photometric": 0.2,
+                    "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},

@@ -54,6 +54,7 @@ PARAMETERS = {
     "background_texture": "",
     "stone_texture": "",
 }
+FREE_RUN_SPINS = 8  # callbacks served per tick when free-running
 
 
 def stamp_of(seconds: float) -> Time:
@@ -111,7 +112,8 @@ class SimulatorNode(Node):
     def _on_request(self, msg: ControllerRequest):
         if msg.request == ControllerRequest.HALT:
             self.halt_reason = msg.reason or f"the controller ended the walk before step {msg.step_index}"
-        elif msg.request == ControllerRequest.RETAKE and self.view is not None:
+        elif msg.request == ControllerRequest.RETAKE and self.view is not None \
+                and msg.step_index == self.view[0].step_index:  # not a stale request of an earlier step
             self.get_logger().warning(f"retake for step {msg.step_index}: {msg.reason}")
             self.retakes += 1
             self._publish_picture()
@@ -250,7 +252,10 @@ class SimulatorNode(Node):
                                                 f"within {self.p['command_timeout_s']} s")
                     break
             else:
-                executor.spin_once(timeout_sec=0.0)
+                # Serve what came (one callback per spin_once): in one process the controller's
+                # and estimator's callbacks run here too.
+                for _ in range(FREE_RUN_SPINS):
+                    executor.spin_once(timeout_sec=0.0)
                 if self.halt_reason:
                     self._finish("stopped", self.halt_reason)
                     break

@@ -27,8 +27,9 @@ SLOTS_BEHIND = 2  # the previous stance stone (lift-off) and the one before it
 
 
 def slot_count(terrain: Terrain) -> int:
-    """Slots that cover every stone the robot can touch or the camera can see (not the walk's length)."""
-    shortest = terrain.config.step_length_range[0]
+    """Slots that cover every stone the robot can touch or the camera can see, from the shortest
+    step the terrain's range allows (or holds, for explicit stones): not from the walk's length."""
+    shortest = min(terrain.config.step_length_range[0], float(terrain.step_lengths.min()))
     return SLOTS_BEHIND + 1 + math.ceil(VIEW_AHEAD_M / shortest)
 
 
