@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk eval-walk eval-mc bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train train-seeing eval-cnn bench-cnn hparam-study
+.PHONY: setup test walk eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train train-seeing eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -26,6 +26,10 @@ MC_SEEDS := $(if $(filter command line environment,$(origin SEEDS)),$(SEEDS),100
 eval-mc: setup
 	@$(ENV) python -m atrias_bringup.monte_carlo --seeds $(MC_SEEDS) --steps $${STEPS:-1000} --low $${LOW:-0.45} \
 	  --high $${HIGH:-0.85} --workers $${WORKERS:-2} $${ADDRESS:+--address $$ADDRESS}
+
+# The paper's sensitivity study: error vs step length (0.20-0.90 m) and vs camera shift, walking on truth
+sensitivity: setup
+	@$(ENV) python -m atrias_bringup.sensitivity --workers $${WORKERS:-2}
 
 bench-graph: setup
 	@$(ENV) python bench/bench_graph.py

@@ -57,16 +57,44 @@ def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
             assert mine[key] == float(theirs[key]), key  # bit for bit: both are lockstep and deterministic
 
 
-def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path):
+def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path, capsys):
+    from atrias_bringup.walk import main
+
     (tmp_path / "bag_perception").mkdir()
-    result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", "--steps", "1", "--mode", "perception",
-                             "--out", str(tmp_path), "--record"], capture_output=True, text=True, timeout=60, env=ENV)
-    assert result.returncode == 2 and "exists already" in result.stderr
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--steps", "1", "--mode", "perception", "--out", str(tmp_path), "--record"])
+    assert exit_info.value.code == 2 and "exists already" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, message", [(["--steps", "0"], "--steps"), (["--low", "0.8", "--high", "0.5"], "--low"),
                                            (["--low", "0.1"], "outside the gait library")])
-def test_bad_walk_arguments_name_the_argument(argv, message):
-    result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", *argv], capture_output=True, text=True,
-                            timeout=60, env=ENV)
-    assert result.returncode == 2 and message in result.stderr
+def test_bad_walk_arguments_name_the_argument(argv, message, capsys):
+    from atrias_bringup.walk import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_sweep_runs_seeds_as_ray_tasks_and_reports_a_broken_walk(tmp_path):
+    """A local Ray instance with one worker: a walk that cannot start (no such weights) is an
+    'error' outcome with its reason, journaled; the sweep itself goes on."""
+    from atrias_bringup.monte_carlo import WalkSettings, pooled_figures, run_sweep
+
+    settings = WalkSettings(steps=2, low=0.45, high=0.85, weights=str(tmp_path / "absent.pt"))
+    results = run_sweep([5], settings, workers=1, progress=False, journal=tmp_path / "walks.jsonl")
+    assert results[0]["state"] == "error" and "not found" in results[0]["reason"]
+    assert json.loads((tmp_path / "walks.jsonl").read_text())["seed"] == 5
+    assert pooled_figures(results, settings)["errors"] == 1
+
+
+@pytest.mark.parametrize("argv, message", [(["--seeds"], "--seeds"), (["--seeds", "1", "--steps", "0"], "--steps"),
+                                           (["--seeds", "1", "--low", "0.9", "--high", "0.5"], "--low"),
+                                           (["--seeds", "1", "--low", "0.1"], "outside the gait library"),
+                                           (["--seeds", "1", "1"], "twice")])
+def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
+    from atrias_bringup.monte_carlo import parse_args
+
+    with pytest.raises(SystemExit) as exit_info:
+        parse_args(argv)
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err

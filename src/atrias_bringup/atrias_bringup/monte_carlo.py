@@ -51,12 +51,17 @@ class WalkSettings:
     footstep_correction: bool = True
     background: str = ""  # texture pair by name; "" = drawn from the seed, as the simulator node does
     stone: str = ""
+    # "perception": walk on the estimates; "truth": walk on the true step lengths and only record
+    # what the estimator says (the sensitivity study: the walk outlives the estimator's errors)
+    control: str = "perception"
+    camera_shift_m: tuple[float, float] = (0.0, 0.0)  # the torso camera moved forward / up on its mount
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     """One vision-in-the-loop walk. Returns the outcome and one row per step walked."""
     from atrias_control.gaits.library import GaitLibrary
-    from atrias_control.robot.model import default_model
+    from atrias_control.robot.model import PlanarAtriasModel
+    from atrias_control.robot.params import load_robot_params
     from atrias_sim.camera import TorsoCamera
     from atrias_sim.simulator import AtriasSimulator, Fall, Impact
     from atrias_sim.terrain import generate
@@ -71,11 +76,18 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     library = GaitLibrary.load()
     first = terrain.stones[1].x - terrain.stones[0].x
     sim.reset(*library.start_state(first, first), stance=terrain.stones[0].side)
-    camera = TorsoCamera(sim.model, sim.robot.params.camera)
+    params = load_robot_params()
+    if settings.camera_shift_m != (0.0, 0.0):  # the simulator's camera and the estimator's kinematics alike
+        forward, up = settings.camera_shift_m
+        params = dataclasses.replace(params, camera=dataclasses.replace(params.camera, forward=params.camera.forward + forward,
+                                                                        up=params.camera.up + up))
+        sim.model.cam_pos[sim.model.camera("torso_camera").id] += (forward, 0.0, up)
+        mujoco_forward(sim)
+    camera = TorsoCamera(sim.model, params.camera)
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
                                     seeing=settings.seeing or None, second_look=settings.second_look or None)
     fusion = LookFusion() if settings.fuse_looks else None
-    model = default_model()
+    model = PlanarAtriasModel(params)
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes)
     rows: list[dict] = []
     outcome = {"state": "finished", "reason": ""}
@@ -86,16 +98,19 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         while True:  # a retake shows the estimator the same picture: in lockstep nothing moved
             estimate = estimate_step(estimator, fusion, model, view.step_index, view.image, JOINT_NAMES,
                                      view.joint_positions)
-            if estimate.valid and math.isfinite(estimate.step_length_m):
+            if settings.control == "truth" or (estimate.valid and math.isfinite(estimate.step_length_m)):
                 return view, estimate
             action, reason = starter.without_step_length(view.step_index, f"invalid estimate: {estimate.status}", late=False)
             if action == HALT:
                 outcome.update(state="stopped", reason=reason)
                 return view, None
 
+    def walked(view, estimate):
+        return view.step_length_m if settings.control == "truth" else estimate.step_length_m
+
     view, estimate = perceive()
     if estimate is not None:
-        starter.first_step(estimate.step_length_m)
+        starter.first_step(walked(view, estimate))
     while estimate is not None:
         q5, dq5 = sim.pinned_state()
         sim.set_motor_torque(stance_swing_to_motors(starter.controller.compute(q5, dq5).torque, sim.stance))
@@ -109,7 +124,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
                      "predicted_step_length_m": estimate.step_length_m,
                      "prediction_error_m": estimate.step_length_m - view.step_length_m,
                      "predicted_sigma_m": estimate.uncertainty_m, "source": estimate.source,
-                     "in_view_probability": estimate.in_view_probability,
+                     "in_view_probability": estimate.in_view_probability, "estimate_valid": estimate.valid,
+                     "camera_offset_m": view.camera_offset_m,
                      "foot_placement_error_m": event.foot_placement_error, "on_stone": event.on_stone})
         if on_step is not None:
             on_step()
@@ -121,11 +137,17 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
             break
         view, estimate = perceive()
         if estimate is not None:
-            starter.start(event.actual_step_length, estimate.step_length_m, event.pre_impact_q5, event.pre_impact_dq5)
+            starter.start(event.actual_step_length, walked(view, estimate), event.pre_impact_q5, event.pre_impact_dq5)
     camera.close()
     return {"seed": seed, **outcome, "steps": len(rows), "texture_pair": f"{scenery.background}/{scenery.stone}",
             "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
             "wall_time_s": time.perf_counter() - started}
+
+
+def mujoco_forward(sim):
+    import mujoco
+
+    mujoco.mj_forward(sim.model, sim.data)
 
 
 # ---- the sweep -------------------------------------------------------------------------------
@@ -182,10 +204,11 @@ def seed_line(result: dict) -> str:
             f"{result['wall_time_s']:.0f} s" if errors else f"seed {result['seed']}: 0 steps, {outcome}")
 
 
-def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, address: str | None = None,
+def run_sweep(seeds: list[int], settings: WalkSettings | list[WalkSettings], workers: int = 2, address: str | None = None,
               progress: bool = True, journal: Path | None = None) -> list[dict]:
-    """Walk every seed as a Ray task; results in seed order, each also appended to `journal`
-    (JSON lines) as it comes."""
+    """Walk every seed (with its settings, or one for all) as a Ray task; results in the seeds'
+    order, each also appended to `journal` (JSON lines) as it comes."""
+    jobs = list(zip(seeds, settings if isinstance(settings, list) else [settings] * len(seeds)))
     import ray
     from tqdm import tqdm
 
@@ -209,7 +232,7 @@ def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, addres
         counter = Progress.remote()
 
         @ray.remote(num_cpus=1)
-        def walk_task(seed):
+        def walk_task(seed, settings):
             try:
                 return walk_vision(seed, settings, on_step=lambda: counter.add.remote())
             except Exception as error:  # one broken walk must not lose the sweep: report it
@@ -217,23 +240,24 @@ def run_sweep(seeds: list[int], settings: WalkSettings, workers: int = 2, addres
                         "texture_pair": "", "rows": [], "controller": {"retakes": 0, "clamped": 0},
                         "sim_time_s": 0.0, "wall_time_s": 0.0}
 
-        pending = {walk_task.remote(seed): seed for seed in seeds}
+        pending = {walk_task.remote(seed, job_settings): (k, job_settings) for k, (seed, job_settings) in enumerate(jobs)}
         results = {}
-        with tqdm(total=len(seeds) * settings.steps, unit="step", desc="vision walks", disable=not progress,
+        with tqdm(total=sum(job.steps for _, job in jobs), unit="step", desc="vision walks", disable=not progress,
                   file=sys.stderr) as bar:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
                 bar.n = ray.get(counter.get.remote())
                 for ref in done:
                     result = ray.get(ref)
-                    results[pending.pop(ref)] = result
+                    k, job_settings = pending.pop(ref)
+                    results[k] = result
                     if journal is not None:
                         with open(journal, "a", encoding="utf-8") as stream:
                             stream.write(json.dumps(result) + "\n")
-                    bar.total -= settings.steps - result["steps"]  # a fall ends a walk early
+                    bar.total -= job_settings.steps - result["steps"]  # a fall ends a walk early
                     tqdm.write(seed_line(result), file=sys.stdout)
                 bar.refresh()
-        return [results[seed] for seed in seeds]
+        return [results[k] for k in range(len(jobs))]
     finally:
         ray.shutdown()
 
