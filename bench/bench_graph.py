@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-from atrias_bringup.walk import run_graph
+from atrias_bringup.walk import WalkConfig, run_graph
 
 
 def main(argv=None):
@@ -20,8 +20,7 @@ def main(argv=None):
     results = {}
     for mode in cli.modes:
         for in_process in (False, True):
-            args = argparse.Namespace(seed=0, steps=cli.steps, low=0.45, high=0.85, estimate_timeout=2.0, record=False,
-                                      in_process=in_process, timeout=900.0, progress=False)
+            args = WalkConfig(seed=0, steps=cli.steps, in_process=in_process, timeout=900.0, progress=False)
             run = run_graph(args, mode, Path("runs/bench_graph"))
             sim_time = run["result"].get("sim_time_s", float("nan"))
             lat = sorted(run["image_to_estimate_latency_s"])

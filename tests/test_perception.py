@@ -368,3 +368,21 @@ def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(smal
     save_weights(other, tmp_path / "other.pt", {"downsample": 2})
     with pytest.raises(WeightsError, match="another trunk"):
         StepLengthEstimator(tmp_path / "other.pt", seeing=out)
+
+
+def test_the_second_look_reads_the_stone_after_the_next():
+    """The shipped second-look network (camera -> the stone after the next), as LookFusion uses it."""
+    from atrias_perception.dataset import SceneRenderer
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
+
+    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
+    renderer = SceneRenderer()
+    errors = []
+    for index in range(12):
+        image, scene = renderer.sample(41, index)
+        if not scene["next_but_one_in_view"]:
+            continue
+        estimate = estimator.estimate(image, scene["camera_offset"][0])
+        assert estimate.valid and estimate.next_but_one_uncertainty_m > 0
+        errors.append(abs(estimate.next_but_one_camera_to_stone_m - scene["next_but_one_label"]))
+    assert len(errors) >= 6 and np.median(errors) < 0.05  # validation: mean 2.3 cm

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -109,7 +110,21 @@ def _executable(package, name):
     return _find_executable(package, name)
 
 
-def run_graph(args, mode: str, out_dir: Path) -> dict:
+@dataclasses.dataclass
+class WalkConfig:
+    """One walk through the graph (what `run_graph` needs; the CLI builds it from its arguments)."""
+    seed: int = 0
+    steps: int = 100
+    low: float = 0.45
+    high: float = 0.85
+    estimate_timeout: float = 2.0
+    record: bool = False
+    in_process: bool = False
+    timeout: float = 1800.0
+    progress: bool = True
+
+
+def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     # The walk starts when these nodes say they are ready: nobody misses step 0.
     wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
@@ -208,7 +223,7 @@ def _stats(values):
     return {"mean": float(a.mean()), "std": float(a.std()), "max": float(a.max())}
 
 
-def write_outputs(out_dir: Path, runs: dict, args) -> dict:
+def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {"seed": args.seed, "steps_requested": args.steps, "range_m": [args.low, args.high]}
     for mode, run in runs.items():
@@ -303,10 +318,11 @@ def main(argv: list[str] | None = None) -> int:
         if existing:
             parser.error(f"--record: {', '.join(existing)} exists already; remove it or choose another --out")
     for seed in seeds:
-        args.seed = seed
+        config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
+                            record=args.record, in_process=args.in_process, timeout=args.timeout, progress=args.progress)
         out_dir = run_folder(seed)
-        runs = {mode: run_graph(args, mode, out_dir) for mode in modes}
-        summaries[seed] = summary = write_outputs(out_dir, runs, args)
+        runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
+        summaries[seed] = summary = write_outputs(out_dir, runs, config)
         for mode in modes:
             all_rows[mode] += runs[mode]["rows"]
             s = summary[mode]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SEEING_WEIGHTS, load_weights
+from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, SEEING_WEIGHTS, load_weights
 from atrias_perception.inference import downsample_images, predict
 from atrias_perception.train import error_table
 
@@ -147,10 +147,22 @@ def main(argv=None) -> int:
         print(f"next but one ({further['n']} test images with it wholly in view): mean |error| {further['mean_cm']:.3f} cm, "
               f"std {further['std_cm']:.3f} cm, {further['pct_above_5cm']:.3f} % above 5 cm, max {further['max_cm']:.2f} cm; "
               f"{further['pct_within_1_sigma']:.1f} % within 1 sigma, {further['pct_within_2_sigma']:.1f} % within 2")
+    second_look = None
+    if SECOND_LOOK_WEIGHTS.exists() and len(data.negative_images):
+        images2, labels2 = data.next_but_one_split("test")
+        model2, meta2 = load_weights(SECOND_LOOK_WEIGHTS)
+        pred2, sigma2 = predict(model2, downsample_images(images2, int(meta2.get("downsample", 1))), mirror_average=True)
+        second_look = {**error_table(pred2, labels2), "uncertainty": calibration(pred2, sigma2, labels2)}
+        print(f"second look (camera -> the stone after the next, {second_look['n']} test images with it in view): "
+              f"mean |error| {second_look['mean_cm']:.3f} cm, std {second_look['std_cm']:.3f} cm, "
+              f"{second_look['pct_above_5cm']:.3f} % above 5 cm, max {second_look['max_cm']:.2f} cm; "
+              f"{second_look['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
+              f"{second_look['uncertainty']['pct_within_2_sigma']:.1f} % within 2")
     top = rows[Path(args.weights).stem + " + mirror average"]
     table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n", "weights")},
              "mirror_average": True, "dataset_version": data.index["version"], "models": rows,
-             "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing}
+             "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing,
+             "second_look": second_look}
     print(json.dumps(table))
     return 0
 
