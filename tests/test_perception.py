@@ -174,8 +174,11 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     assert agreeing.step_length_m == pytest.approx((0.72 / 0.01**2 + 0.70 / 0.02**2) / (1 / 0.01**2 + 1 / 0.02**2))
     assert agreeing.uncertainty_m < 0.01
     assert agreeing.camera_to_stone_m == pytest.approx(agreeing.step_length_m - 0.1)
-    disagreeing = after_one_look(step_length=0.85, sigma=0.01)  # 15 cm apart: one read another stone
-    assert disagreeing.step_length_m == 0.85 and disagreeing.source == "picture"
+    # 15 cm apart: one of them read the stone after its own; the shorter look wins
+    farther = after_one_look(step_length=0.85, sigma=0.01)
+    assert farther.step_length_m == pytest.approx(0.70) and farther.source == "previous picture"
+    nearer = after_one_look(step_length=0.55, sigma=0.01)
+    assert nearer.step_length_m == 0.55 and nearer.source == "picture"
     unseen = after_one_look(step_length=1.1, in_view=0.1)  # the network reads the stone after
     assert unseen.valid and unseen.step_length_m == pytest.approx(0.70) and unseen.source == "previous picture"
     alone = LookFusion().fuse(5, _estimate(1.1, in_view=0.1), camera_x_m=1.6)  # and no earlier look

@@ -44,7 +44,7 @@ class WalkSettings:
     high: float
     weights: str = str(DEFAULT_WEIGHTS)
     seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
-    second_look: str = ""  # the next-but-one network (estimator.SECOND_LOOK_WEIGHTS); "" = none
+    second_look: str = str(SECOND_LOOK_WEIGHTS)  # the next-but-one network LookFusion folds in; "" = none
     fuse_looks: bool = True
     mirror_average: bool = True
     max_retakes: int = 2
@@ -271,8 +271,8 @@ def parse_args(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="local Ray CPUs (one walk each)")
     parser.add_argument("--address", default=None, help="an existing Ray cluster (e.g. ray://host:10001); default: local")
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
-    parser.add_argument("--second-look", default="", help="the next-but-one network to fuse with (e.g. "
-                        f"{SECOND_LOOK_WEIGHTS.name}); default none")
+    parser.add_argument("--second-look", default=str(SECOND_LOOK_WEIGHTS),
+                        help='the next-but-one network LookFusion folds in; "" = none (one look per stone)')
     parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS.name}); default none")
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--no-progress", dest="progress", action="store_false")

@@ -212,10 +212,12 @@ class LookFusion:
     taken a step earlier (the stone after the next). Kept in odom (the joint state carries the
     planar base), fused by their predicted sigmas.
 
-    The rule, fixed before any walk was measured: the previous look alone when the next stone is
-    out of view (the previous look puts its near edge below the picture's lowest row, or the
-    seeing heads say so); both, inverse-variance weighted, when they agree within 3 combined
-    sigma; this picture's alone when they do not (one of them read the wrong stone)."""
+    The rule: the previous look alone when the next stone is out of view (the previous look puts
+    its near edge below the picture's lowest row, or the seeing heads say so); both,
+    inverse-variance weighted, when they agree within 3 combined sigma; when they do not, the
+    shorter of the two (either look's usual mistake is to read the stone after its own). The
+    last clause replaced "this picture alone" after the tuning seeds showed walks at 0.30-0.90 m
+    stepping onto the stone after a cut one (docs/choices.md)."""
 
     GATE_SIGMAS = 3.0
     # half the shortest stone (the terrain's 0.10-0.20 m): a stone whose centre is this close to
@@ -248,7 +250,14 @@ class LookFusion:
             return estimate
         sigma = estimate.uncertainty_m
         if abs(estimate.step_length_m - prior_step) > self.GATE_SIGMAS * math.hypot(sigma, prior_sigma):
-            return dataclasses.replace(estimate, status="ok; the previous picture's look disagrees, not used")
+            # One of the two read another stone, and the mistake either look makes is to read the
+            # stone after its own (the nearer one cut by the picture's lower edge): the shorter wins.
+            if estimate.step_length_m <= prior_step:
+                return dataclasses.replace(estimate, status="ok; the previous picture's look disagrees (longer), not used")
+            return dataclasses.replace(estimate, step_length_m=prior_step,
+                                       camera_to_stone_m=prior_step - estimate.camera_offset_m,
+                                       uncertainty_m=prior_sigma, source="previous picture",
+                                       status="ok; this picture reads a farther stone than the previous one's look")
         w_this, w_prior = 1 / sigma**2, 1 / prior_sigma**2
         fused = (w_this * estimate.step_length_m + w_prior * prior_step) / (w_this + w_prior)
         return dataclasses.replace(estimate, step_length_m=fused, camera_to_stone_m=fused - estimate.camera_offset_m,

@@ -24,6 +24,7 @@ from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
+    SECOND_LOOK_WEIGHTS,
     LookFusion,
     StepLengthEstimator,
     camera_offset_at_impact,
@@ -34,7 +35,8 @@ from atrias_perception.estimator import (
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
     "seeing_weights": "",  # in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
-    "second_look_weights": "",  # the next-but-one network (estimator.SECOND_LOOK_WEIGHTS); "" = none
+    # the network that reads the stone after the next, for LookFusion; "" = none
+    "second_look_weights": str(SECOND_LOOK_WEIGHTS),
     "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
