@@ -275,6 +275,8 @@ def parse_args(argv=None):
                         help='the next-but-one network LookFusion folds in; "" = none (one look per stone)')
     parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS.name}); default none")
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
+    parser.add_argument("--control", choices=["perception", "truth"], default="perception",
+                        help="truth: walk on the true step lengths, still recording every estimate")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -296,7 +298,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
-                            second_look=args.second_look)
+                            second_look=args.second_look, control=args.control)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
