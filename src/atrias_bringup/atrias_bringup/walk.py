@@ -160,6 +160,10 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             for _ in range(20):
                 executor.spin_once(timeout_sec=0.01)
             sim.camera.close()
+            for node in (sim, *nodes):
+                # gone with the walk: their transient-local history must not reach the next one
+                executor.remove_node(node)
+                node.destroy_node()
         else:
             def ros_args(params):
                 return ["--ros-args", *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")]]

@@ -81,9 +81,11 @@ class ControllerNode(Node):
         self.pub_report = self.create_publisher(String, graph.CONTROLLER_REPORT, graph.LATEST)
         self.pub_request = self.create_publisher(ControllerRequest, graph.CONTROLLER_REQUEST, graph.REQUESTS)
         self.pub_ready = self.create_publisher(NodeReady, graph.READY, graph.LATEST)
-        self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.EVENTS)
+        # Volatile readers: the simulator starts only once it sees them, and a lingering simulator of
+        # an earlier walk must not hand this one its history.
+        self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.READER)
         self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.READER)
-        self.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, self._on_truth, graph.EVENTS)
+        self.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, self._on_truth, graph.READER)
         self.create_subscription(JointState, graph.JOINT_STATES, self._on_joint_state, graph.STREAM)
         # Watchdog for a missing step length, on the wall clock: with use_sim_time a sim-time
         # timer would never fire while the lockstep simulator waits for us.
@@ -101,6 +103,8 @@ class ControllerNode(Node):
         self._try_start_step()
 
     def _on_impact(self, msg: ImpactEvent):
+        if msg.step_index != self.step_index:
+            return  # not the end of the step being walked (another walk's, or a duplicate)
         key = stamp_key(msg.header.stamp)
         self.impacts[key] = msg
         if self.started and not self.halted and key in self.recent_states:
