@@ -40,6 +40,9 @@ PARAMETERS = {
     "control_period": 0.001,
     "estimate_timeout_s": 2.0,  # wall time a step waits for its step length before a retake
     "max_retakes": 2,  # then the walk ends before the step, reason "no estimate"
+    # "transient_local" (this graph's estimator keeps its estimates); "volatile" for an estimator
+    # that keeps none (a transient-local reader does not match a volatile publisher)
+    "estimate_durability": "transient_local",
     "footstep_correction": True,
     "initial_stance_leg": "left",
 }
@@ -84,7 +87,13 @@ class ControllerNode(Node):
         # Volatile readers: the simulator starts only once it sees them, and a lingering simulator of
         # an earlier walk must not hand this one its history.
         self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.READER)
-        self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.READER)
+        durability = str(self.p["estimate_durability"])
+        if durability not in ("transient_local", "volatile"):
+            raise ValueError(f"estimate_durability must be 'transient_local' or 'volatile', got {durability!r}")
+        # transient local: an estimate published before the estimator's writer matched this reader
+        # (the simulator checks only its own links) still comes
+        self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate,
+                                 graph.ESTIMATES if durability == "transient_local" else graph.READER)
         self.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, self._on_truth, graph.READER)
         self.create_subscription(JointState, graph.JOINT_STATES, self._on_joint_state, graph.STREAM)
         # Watchdog for a missing step length, on the wall clock: with use_sim_time a sim-time
