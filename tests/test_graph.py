@@ -326,17 +326,23 @@ def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
     rclpy = rclpy_context
     node = rclpy.create_node("test_kill_monitor")
     impacts, reports, status = [], [], []
-    node.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
+    node.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, interface.EVENTS)
     node.create_subscription(String, "/atrias/controller_report", lambda m: reports.append(json.loads(m.data)),
                              interface.LATEST)
-    node.create_subscription(String, "/atrias/sim_status", lambda m: status.append(json.loads(m.data)), 10)
+    node.create_subscription(String, "/atrias/sim_status", lambda m: status.append(json.loads(m.data)), interface.LATEST)
+    from atrias_msgs.msg import NodeReady
+
+    # the simulator waits for this test's node too: it must not miss the first impact
+    node.create_publisher(NodeReady, "/atrias/ready", interface.LATEST).publish(
+        NodeReady(node_name="/test_kill_monitor", role="monitor", subscribed_topics=["/atrias/impact"]))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     env = dict(os.environ)
     estimator = subprocess.Popen([_find_executable("atrias_perception", "step_length_estimator")], env=env)
     controller = subprocess.Popen([_find_executable("atrias_control", "controller_node"), "--ros-args",
                                    "-p", "estimate_timeout_s:=0.5"], env=env)
-    sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=6"], env=env)
+    sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=6", "-p",
+                            "wait_for_nodes:=atrias_controller,atrias_step_length_estimator,test_kill_monitor"], env=env)
     try:
         assert spin_until(executor, lambda: impacts or status, timeout_s=180)
         assert impacts, f"no first impact; simulator status: {status}"
