@@ -5,9 +5,10 @@ recorder import it.
 
 from __future__ import annotations
 
+import numpy as np
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from atrias_interfaces.joints import JOINT_NAMES, MOTOR_JOINTS, by_name, floating_order  # noqa: F401 (re-exported)
+from atrias_interfaces.joints import JOINT_NAMES, MOTOR_JOINTS, by_name, floating_order, name_order  # noqa: F401 (re-exported)
 
 # ---- nodes ------------------------------------------------------------------------------------
 SIMULATOR = "atrias_simulator"
@@ -83,4 +84,8 @@ def joint_vectors(msg, names: list[str]):
     """(positions, velocities) of `names`, read by name from a sensor_msgs/JointState.
 
     Raises ValueError if a name is missing or the arrays do not match the names."""
-    return by_name(msg.name, msg.position, names), by_name(msg.name, msg.velocity, names)
+    if len(msg.position) != len(msg.name) or len(msg.velocity) != len(msg.name):
+        raise ValueError(f"joint state has {len(msg.name)} names, {len(msg.position)} positions and "
+                         f"{len(msg.velocity)} velocities")
+    order = name_order(msg.name, names)  # once for both: the controller reads a state every tick
+    return np.asarray(msg.position, dtype=float)[order], np.asarray(msg.velocity, dtype=float)[order]

@@ -23,16 +23,21 @@ def floating_order(stance: str) -> list[str]:
     return BASE_JOINTS + LEG_MOTORS[stance] + LEG_MOTORS[swing]
 
 
+def name_order(names, wanted: list[str]) -> list[int]:
+    """Indices of `wanted` in `names`; ValueError naming what is missing."""
+    index = {name: i for i, name in enumerate(names)}
+    missing = [name for name in wanted if name not in index]
+    if missing:
+        raise ValueError(f"joint state lacks {', '.join(missing)}")
+    return [index[name] for name in wanted]
+
+
 def by_name(names, values, wanted: list[str]) -> np.ndarray:
     """values (one per name) reordered to `wanted`; ValueError if a name is missing or the
     lengths disagree."""
     if len(values) != len(names):
         raise ValueError(f"{len(names)} joint names but {len(values)} values")
-    index = {name: i for i, name in enumerate(names)}
-    missing = [name for name in wanted if name not in index]
-    if missing:
-        raise ValueError(f"joint state lacks {', '.join(missing)}")
-    return np.asarray(values, dtype=float)[[index[name] for name in wanted]]
+    return np.asarray(values, dtype=float)[name_order(names, wanted)]
 
 
 def stance_swing_to_motors(torque_stance_swing, stance: str) -> np.ndarray:
