@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-from atrias_bringup.walk import WalkConfig, run_graph
+from atrias_bringup.launcher import WalkConfig, run_graph
 
 
 def main(argv=None):

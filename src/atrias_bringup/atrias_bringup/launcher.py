@@ -1,0 +1,134 @@
+"""Starts one walk's node graph (separate processes, or all nodes in this process) and walks it.
+
+  atrias_sim/simulator_node  --/clock /joint_states /camera/image_raw /camera/joint_states /atrias/impact
+                                /atrias/ground_truth-->
+  atrias_perception/step_length_estimator  --/atrias/step_length_estimate-->
+  atrias_control/controller_node  --/atrias/joint_torque_command--> simulator
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+import rclpy.executors
+
+from atrias_bringup.monitor import Monitor
+from atrias_interfaces import graph
+
+
+def _executable(package, name):
+    from atrias_bringup.cli import _find_executable
+
+    return _find_executable(package, name)
+
+
+@dataclasses.dataclass
+class WalkConfig:
+    """One walk through the graph (what `run_graph` needs; the CLI builds it from its arguments)."""
+    seed: int = 0
+    steps: int = 100
+    low: float = 0.45
+    high: float = 0.85
+    estimate_timeout: float = 2.0
+    record: bool = False
+    in_process: bool = False
+    timeout: float = 1800.0
+    progress: bool = True
+
+
+def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
+    # The walk starts when these nodes say they are ready: nobody misses step 0.
+    wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
+    sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
+                  "wait_for_nodes": ",".join(wait_for)}
+    ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
+    processes = []
+    bag = None
+    rclpy.init()
+    monitor = Monitor()
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(monitor)
+    started = time.monotonic()
+    try:
+        if args.record:
+            from atrias_bringup.bag import BagRecorder
+
+            topics = [t for t in graph.TOPIC_TYPES if t != graph.READY]
+            bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=topics,
+                              available=[(t, [graph.TOPIC_TYPES[t]]) for t in topics], qos=graph.TOPIC_QOS)
+        monitor.announce(sorted({graph.IMPACT, graph.GROUND_TRUTH, graph.ESTIMATE} | set(bag.topics if bag else ())))
+        if args.in_process:
+            from atrias_control.controller_node import ControllerNode
+            from atrias_perception.estimator_node import EstimatorNode
+            from atrias_sim.simulator_node import SimulatorNode
+
+            sim = SimulatorNode(**sim_params)
+            nodes = [ControllerNode(**ctl_params)]
+            if mode == "perception":
+                nodes.append(EstimatorNode())
+            for node in (sim, *nodes):
+                executor.add_node(node)
+            result = sim.run(executor)
+            for _ in range(20):
+                executor.spin_once(timeout_sec=0.01)
+            sim.camera.close()
+            for node in (sim, *nodes):
+                # gone with the walk: their transient-local history must not reach the next one
+                executor.remove_node(node)
+                node.destroy_node()
+        else:
+            def ros_args(params):
+                return ["--ros-args", *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")]]
+
+            env = dict(os.environ)
+            processes.append(subprocess.Popen([_executable("atrias_control", "controller_node"),
+                                               *ros_args({**ctl_params, "use_sim_time": True})], env=env))
+            if mode == "perception":
+                processes.append(subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
+                                                   *ros_args({"use_sim_time": False})], env=env))
+            sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
+            processes.append(sim_process)
+            deadline = started + args.timeout
+            shown = 0
+            while monitor.status is None or monitor.status.get("state") == "running":
+                executor.spin_once(timeout_sec=0.1)
+                if sim_process.poll() is not None:
+                    for _ in range(20):
+                        executor.spin_once(timeout_sec=0.05)
+                    break
+                if time.monotonic() > deadline:
+                    monitor.status = {"state": "aborted", "reason": f"walk exceeded {args.timeout} s"}
+                    break
+                if args.progress and monitor.impacts and max(monitor.impacts) + 1 != shown:
+                    shown = max(monitor.impacts) + 1
+                    sys.stderr.write(f"\r[{mode}] step {shown}/{args.steps}")
+            drain = time.monotonic() + 0.5  # the last impact may arrive after the final status
+            while time.monotonic() < drain:
+                executor.spin_once(timeout_sec=0.05)
+            result = monitor.status or {"state": "aborted", "reason": "simulator exited without a status"}
+        wall = time.monotonic() - started
+    finally:
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            try:
+                process.wait(5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        if bag is not None:
+            bag.close()
+        rows = monitor.rows()
+        report = dict(monitor.report)
+        latencies = monitor.latencies()
+        executor.shutdown()
+        rclpy.try_shutdown()
+    if args.progress:
+        sys.stderr.write("\n")
+    return {"mode": mode, "result": result, "rows": rows, "controller": report, "wall_time_s": wall,
+            "image_to_estimate_latency_s": latencies}

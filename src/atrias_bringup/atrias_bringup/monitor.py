@@ -1,0 +1,84 @@
+"""The walk's monitor node: collects the per-step record of one walk from the graph's topics."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from atrias_interfaces import graph
+from atrias_msgs.msg import GroundTruthStep, ImpactEvent, NodeReady, StepLengthEstimate
+
+
+class Monitor(Node):
+    """Collects the walk's per-step record from the graph's topics (and records them, if asked)."""
+
+    def __init__(self):
+        super().__init__(graph.MONITOR)
+        self.impacts: dict[int, ImpactEvent] = {}
+        self.truths: dict[int, GroundTruthStep] = {}
+        self.estimates: dict[int, StepLengthEstimate] = {}
+        self.status = None
+        self.report = {}
+        self.create_subscription(ImpactEvent, graph.IMPACT, lambda m: self.impacts.__setitem__(m.step_index, m),
+                                 graph.EVENTS)
+        self.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, lambda m: self.truths.__setitem__(m.step_index, m),
+                                 graph.EVENTS)
+        self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.ESTIMATES)
+        self.create_subscription(String, graph.SIM_STATUS, self._on_status, graph.LATEST)
+        # Wall-clock receipt of each image and of its estimate: the graph's image -> estimate latency.
+        # Best effort: the monitor is a viewer, never a reader the walk waits on for its pictures.
+        self.image_seen: dict[tuple[int, int], float] = {}
+        self.estimate_seen: dict[tuple[int, int], float] = {}
+        self.create_subscription(Image, graph.IMAGE, self._on_image, qos_profile_sensor_data)
+        self.create_subscription(String, graph.CONTROLLER_REPORT, self._on_report, graph.LATEST)
+
+    def announce(self, subscribed_topics):
+        """Say ready (the simulator waits for it by name): every subscription, the recorder's too, exists."""
+        self.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(
+            NodeReady(node_name=self.get_fully_qualified_name(), role="monitor", subscribed_topics=subscribed_topics))
+
+    def _on_image(self, msg):
+        self.image_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
+
+    def _on_estimate(self, msg):
+        self.estimates[msg.step_index] = msg
+        self.estimate_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
+
+    def latencies(self):
+        return [self.estimate_seen[k] - self.image_seen[k] for k in self.estimate_seen if k in self.image_seen]
+
+    def _on_status(self, msg):
+        self.status = json.loads(msg.data)
+
+    def _on_report(self, msg):
+        self.report = json.loads(msg.data)
+
+    def rows(self):
+        rows = []
+        for step in sorted(self.impacts):
+            impact = self.impacts[step]
+            truth = self.truths.get(step)  # ground truth of the step that ended here
+            estimate = self.estimates.get(step)
+            true_length = truth.step_length_m if truth else math.nan
+            predicted = estimate.step_length_m if estimate and estimate.valid else math.nan
+            rows.append({
+                "step": step,
+                "true_step_length_m": true_length,
+                "predicted_step_length_m": predicted,
+                "prediction_error_m": predicted - true_length,
+                "predicted_sigma_m": estimate.uncertainty_m if estimate and estimate.valid else math.nan,
+                "estimate_valid": bool(estimate.valid) if estimate else False,
+                "estimate_source": estimate.source if estimate else "",
+                "in_view_probability": estimate.in_view_probability if estimate else math.nan,
+                "inference_latency_s": estimate.inference_latency_s if estimate else math.nan,
+                "actual_step_length_m": impact.step_length_actual_m,
+                "foot_placement_error_m": impact.foot_placement_error_m,
+                "on_stone": bool(impact.on_stone),
+            })
+        return rows
