@@ -123,11 +123,25 @@ def test_bilinear_interpolation_and_clamping(library):
     assert np.allclose(corner.alpha, library.alpha[0, -1])
     mid = library.gait((g[0] + g[1]) / 2, g[0])
     assert np.allclose(mid.alpha, (library.alpha[0, 0] + library.alpha[1, 0]) / 2)
-    library.clamp_count = 0
+    assert corner.clamped == mid.clamped == 0
     far = library.gait(g[0], g[-1] + 0.5)
-    assert far.step_length == g[-1] and library.clamp_count == 1
+    assert far.step_length == g[-1] and far.clamped == 1
+    both = library.gait(g[0] - 0.1, g[-1] + 0.5)
+    assert (both.previous_step_length, both.step_length, both.clamped) == (g[0], g[-1], 2)
     with pytest.raises(ValueError):
         library.gait(float("nan"), 0.5)
+
+
+def test_the_step_starter_counts_the_step_lengths_the_lookup_clamped(library):
+    from atrias_control.stepping import StepStarter
+
+    g = library.grid
+    starter = StepStarter(library, footstep_correction=False)
+    starter.first_step(g[-1] + 0.3)  # the first step's previous and next: both beyond the range
+    assert starter.counters["clamped"] == 2 and starter.controller.commanded_step_length == g[-1]
+    starter.first_step(0.6)
+    assert starter.counters["clamped"] == 2 and starter.controller.commanded_step_length == 0.6
+    assert starter.counters["steps"] == 2
 
 
 def test_controller_reproduces_the_optimized_torque_on_the_orbit(model, library):

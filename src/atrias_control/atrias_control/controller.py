@@ -91,8 +91,8 @@ class IOLinearizingController:
         command = desired_step_length
         if self.footstep_correction:
             command = desired_step_length - self.last_placement_error
-        self.commanded_step_length = self.library.clamp(command)
-        self.gait = self.library.gait(previous_step_length, self.commanded_step_length)
+        self.gait = self.library.gait(previous_step_length, command)
+        self.commanded_step_length = self.gait.step_length  # the command, clamped into the library range
         if q5 is not None and dq5 is not None and self.impact_blend:
             self.gait = self._blend_into(self.gait, _check_finite("post-impact positions", q5),
                                          _check_finite("post-impact velocities", dq5))

@@ -28,8 +28,7 @@ def walk_report(library, low, high, steps, seed, footstep_correction):
     summary = result.summary()
     summary.update({"range_m": [low, high], "seed": seed, "footstep_correction": footstep_correction,
                     "falls": int(result.fell), "wall_time_s": round(time.perf_counter() - started, 1),
-                    "clamped_commands": library.clamp_count})
-    library.clamp_count = 0
+                    "clamped_commands": result.clamped_commands})
     return summary
 
 

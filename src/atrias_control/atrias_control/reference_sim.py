@@ -41,6 +41,7 @@ class WalkResult:
     fell: bool
     fall_reason: str
     stance_toe_x: float
+    clamped_commands: int = 0  # step lengths the walk's gait lookups clamped into the library range
 
     def summary(self) -> dict:
         if not self.steps:
@@ -103,9 +104,10 @@ class ReferenceSimulator:
         q, dq = controller.library.start_state(first_previous, true_next)
         previous = first_previous
         steps: list[StepRecord] = []
+        clamped = 0
         for index in range(len(stones) - 1):
             true_next = float(stones[index + 1] - stance_x)
-            controller.start_step(previous, perceive(index, true_next), q, dq)
+            clamped += controller.start_step(previous, perceive(index, true_next), q, dq).clamped
             t, max_u, max_u_raw, min_fz, max_ratio, saturated = 0.0, 0.0, 0.0, math.inf, 0.0, 0
             height, _, _ = self._swing_height(q, dq)
             touchdown = None
@@ -119,7 +121,7 @@ class ReferenceSimulator:
                 saturated += int(out.saturated)
                 min_fz = min(min_fz, fz)
                 if fz <= 0.0:
-                    return WalkResult(steps, True, f"step {index}: stance foot lifts off (Fz = {fz:.1f} N)", stance_x)
+                    return WalkResult(steps, True, f"step {index}: stance foot lifts off (Fz = {fz:.1f} N)", stance_x, clamped)
                 max_ratio = max(max_ratio, abs(fx) / fz)
                 q_new, dq_new = self._rk4(q, dq, u, self.dt)
                 new_height, _, _ = self._swing_height(q_new, dq_new)
@@ -140,19 +142,20 @@ class ReferenceSimulator:
                     break
                 q, dq, height, t = q_new, dq_new, new_height, t + self.dt
                 if abs(q[0]) > FALL.torso_pitch_rad or not np.all(np.isfinite(q)):
-                    return WalkResult(steps, True, f"step {index}: torso pitch {q[0]:.2f} rad", stance_x)
+                    return WalkResult(steps, True, f"step {index}: torso pitch {q[0]:.2f} rad", stance_x, clamped)
                 hip_z = float(self._fast.hip(q, dq)[0][1])
                 if hip_z < FALL.hip_height_m:
-                    return WalkResult(steps, True, f"step {index}: hip height {hip_z:.2f} m", stance_x)
+                    return WalkResult(steps, True, f"step {index}: hip height {hip_z:.2f} m", stance_x, clamped)
             if touchdown is None:
-                return WalkResult(steps, True, f"step {index}: no touchdown within {self.max_step_time} s", stance_x)
+                return WalkResult(steps, True, f"step {index}: no touchdown within {self.max_step_time} s", stance_x, clamped)
             q, dq, duration = touchdown
             _, _, toe_x = self._swing_height(q, dq)
             q, dq, impulse, old_stance_velocity = self.model.impact(q, dq)
             if impulse[1] <= 0.0:
-                return WalkResult(steps, True, f"step {index}: impact impulse pulls the toe ({impulse[1]:.2f} N s)", stance_x)
+                return WalkResult(steps, True, f"step {index}: impact impulse pulls the toe ({impulse[1]:.2f} N s)",
+                                  stance_x, clamped)
             if old_stance_velocity[1] < 0.0:
-                return WalkResult(steps, True, f"step {index}: trailing toe does not lift off after impact", stance_x)
+                return WalkResult(steps, True, f"step {index}: trailing toe does not lift off after impact", stance_x, clamped)
             controller.record_touchdown(toe_x)
             steps.append(StepRecord(
                 index=index, desired_step_length=true_next, commanded_step_length=controller.commanded_step_length,
@@ -162,4 +165,4 @@ class ReferenceSimulator:
                 saturated_ticks=saturated))
             stance_x += toe_x
             previous = toe_x
-        return WalkResult(steps, False, "", stance_x)
+        return WalkResult(steps, False, "", stance_x, clamped)

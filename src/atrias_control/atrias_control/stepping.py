@@ -3,9 +3,9 @@ loop all call it.
 
 A step starts from (the step just taken, the step length wanted next, the pre-impact state):
 the rigid impact map gives the post-impact state, the next gait is blended into it, and the
-library's clamping is counted. Without a usable step length the robot never steps on a guess:
-the step's picture is taken again (`RETAKE`, at most `max_retakes` times), then the walk ends
-before the step (`HALT`) with the reason.
+step lengths the gait lookup clamped are counted. Without a usable step length the robot never
+steps on a guess: the step's picture is taken again (`RETAKE`, at most `max_retakes` times),
+then the walk ends before the step (`HALT`) with the reason.
 """
 
 from __future__ import annotations
@@ -70,9 +70,7 @@ class StepStarter:
         self._start(lambda: self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus))
 
     def _start(self, start_step):
-        before = self.library.clamp_count
-        start_step()
-        self.counters["clamped"] += self.library.clamp_count - before
+        self.counters["clamped"] += start_step().clamped
         self.counters["steps"] += 1
         self.retakes_this_step = 0
 

@@ -29,8 +29,9 @@ class Gait:
     theta_start: float
     theta_end: float
     duration: float
-    previous_step_length: float
+    previous_step_length: float  # as looked up: clamped into the library range
     step_length: float
+    clamped: int = 0  # how many of the two step lengths asked for lay outside the range and were clamped
 
 
 class StepLengthOutOfRange(UserWarning):
@@ -46,7 +47,6 @@ class GaitLibrary:
         self.theta_end = np.asarray(theta_end, dtype=float)
         self.duration = np.asarray(duration, dtype=float)
         self.metadata = metadata or {}
-        self.clamp_count = 0
         n = len(self.grid)
         if n < 2 or np.any(np.diff(self.grid) <= 0):
             raise ValueError("gait library grid must hold at least two increasing step lengths")
@@ -72,13 +72,10 @@ class GaitLibrary:
                              f"{self.step_length_min}-{self.step_length_max} m")
 
     def clamp(self, step_length: float) -> float:
-        """Clamp into the library range, counting every clamp (never extrapolate silently)."""
+        """Clamp into the library range (never extrapolate; `gait` says how many it clamped)."""
         if not math.isfinite(step_length):
             raise ValueError(f"step length must be finite, got {step_length}")
-        clamped = min(max(step_length, self.step_length_min), self.step_length_max)
-        if clamped != step_length:
-            self.clamp_count += 1
-        return clamped
+        return min(max(step_length, self.step_length_min), self.step_length_max)
 
     def _cell(self, value: float):
         i = int(np.clip(np.searchsorted(self.grid, value, side="right") - 1, 0, len(self.grid) - 2))
@@ -86,7 +83,8 @@ class GaitLibrary:
         return i, float(t)
 
     def gait(self, previous_step_length: float, step_length: float) -> Gait:
-        """Bilinear interpolation of the gait for (previous, next) step lengths."""
+        """Bilinear interpolation of the gait for (previous, next) step lengths, each clamped into
+        the library range (the gait's `clamped` counts them)."""
         lp, ln = self.clamp(previous_step_length), self.clamp(step_length)
         i, ti = self._cell(lp)
         j, tj = self._cell(ln)
@@ -98,7 +96,8 @@ class GaitLibrary:
 
         return Gait(alpha=mix(self.alpha), theta_start=float(mix(self.theta_start)),
                     theta_end=float(mix(self.theta_end)), duration=float(mix(self.duration)),
-                    previous_step_length=lp, step_length=ln)
+                    previous_step_length=lp, step_length=ln,
+                    clamped=int(lp != previous_step_length) + int(ln != step_length))
 
     # ---- persistence ---------------------------------------------------------------------
     @classmethod
@@ -141,7 +140,6 @@ class GaitLibrary:
         from atrias_control.robot.model import H0, H_THETA
 
         gait = self.gait(previous_step_length, step_length)
-        self.clamp_count = 0
         rows = np.vstack([H0, H_THETA])
         q = np.linalg.solve(rows, np.concatenate([gait.alpha[:, 0], [gait.theta_start]]))
         theta_rate = float(H_THETA @ dq)
