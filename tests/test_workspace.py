@@ -1,6 +1,8 @@
 """Workspace foundation: package manifests, interfaces over real DDS, the project CLI and bags."""
 
+import ast
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -25,12 +27,32 @@ def test_package_xml_is_valid_format_3(name):
     assert build_type == ("ament_cmake" if name == "atrias_msgs" else "ament_python")
 
 
-@pytest.mark.parametrize("name", ["atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"])
-def test_python_packages_install_executables_where_ros2_run_looks(name):
+def _console_scripts(name):
+    """The executable names of a package's setup.py console_scripts."""
+    for node in ast.walk(ast.parse((ROOT / "src" / name / "setup.py").read_text(encoding="utf-8"))):
+        if isinstance(node, ast.keyword) and node.arg == "entry_points":
+            return [script.split("=")[0].strip() for script in ast.literal_eval(node.value).get("console_scripts", [])]
+    return []
+
+
+EXECUTABLES = [(path.parent.name, executable) for path in sorted((ROOT / "src").glob("*/setup.py"))
+               for executable in _console_scripts(path.parent.name)]
+
+
+def test_every_node_package_has_its_executables_listed():
+    assert {name for name, _ in EXECUTABLES} >= {"atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"}
+
+
+@pytest.mark.parametrize("name, executable", EXECUTABLES)
+def test_python_packages_install_executables_where_ros2_run_looks(name, executable):
+    """ros2 run looks in <prefix>/lib/<package>/ (the colcon workspace: ros2_ws/install/<package>)."""
     from ament_index_python.packages import get_package_prefix
 
     lib = Path(get_package_prefix(name)) / "lib" / name
     assert lib.is_dir(), f"{lib} missing: setup.cfg must set install_scripts=$base/lib/{name}"
+    path = lib / executable
+    assert path.is_file(), f"{path} missing: rebuild the workspace (make setup)"
+    assert os.access(path, os.X_OK), f"{path} is not executable"
 
 
 def _spin_until(executor, predicate, timeout_s=10.0):
@@ -90,6 +112,7 @@ class _Publisher:
         self.node = rclpy.create_node("test_cli_publisher")
         self.publisher = self.node.create_publisher(msg_type, topic, 10)
         self.sent = []
+        self.sent_at = []  # time.monotonic() of each publish
         self.make_message = make_message
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
@@ -101,6 +124,7 @@ class _Publisher:
             message = self.make_message(len(self.sent))
             self.publisher.publish(message)
             self.sent.append(message)
+            self.sent_at.append(time.monotonic())
             self.executor.spin_once(timeout_sec=period)
 
     def __enter__(self):
@@ -163,11 +187,16 @@ def test_cli_topic_echo_prints_yaml(rclpy_context, unique_topic):
 def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     from atrias_msgs.msg import JointTorqueCommand
 
-    with _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand, period=0.02):
+    with _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand, period=0.02) as publisher:
         listing = _cli("topic", "list", "-t", "--wait", "2")
+        started = time.monotonic()
         rate = _cli("topic", "hz", unique_topic, "--duration", "2")
+        during = [t for t in publisher.sent_at if t >= started]
     assert f"{unique_topic} [atrias_msgs/msg/JointTorqueCommand]" in listing.stdout
-    assert rate.returncode == 0 and "average rate" in rate.stdout
+    assert rate.returncode == 0, rate.stdout + rate.stderr
+    measured = float(re.search(r"average rate ([0-9.]+) Hz", rate.stdout).group(1))
+    published = (len(during) - 1) / (during[-1] - during[0])  # what the publisher kept meanwhile (<= 50 Hz)
+    assert 10 < measured < 55 and measured == pytest.approx(published, rel=0.15), (rate.stdout, published)
 
 
 def test_cli_run_reports_unknown_executable():
