@@ -130,20 +130,31 @@ def test_controller_never_steps_on_an_invalid_estimate_it_retakes_then_halts(gra
 
 
 def test_controller_retakes_a_late_estimate_and_walks_on_the_answer(graph):
+    """The retake's answer (0.7 m, not the 0.6 m orbit the robot stands on) is the step walked:
+    the first torque is the library call's for it."""
+    from atrias_control.controller import IOLinearizingController
+    from atrias_control.gaits.library import GaitLibrary
+
     executor, helper, controller, commands, pub_state = controller_under_test(
         graph, mode="perception", estimate_timeout_s=0.3)
     requests = []
     helper.create_subscription(ControllerRequest, "/atrias/controller_request", requests.append, RELIABLE)
     pub_est = helper.create_publisher(StepLengthEstimate, "/atrias/step_length_estimate", interface.ESTIMATES)
     assert spin_until(executor, lambda: pub_state.get_subscription_count() > 0 and pub_est.get_subscription_count() > 0)
-    pub_state.publish(start_state_joint_message()[0])
+    state, q5, dq5 = start_state_joint_message()
+    pub_state.publish(state)
     assert spin_until(executor, lambda: requests, timeout_s=5)
     assert requests[0].request == ControllerRequest.RETAKE and not commands
-    pub_est.publish(StepLengthEstimate(step_index=0, valid=True, step_length_m=0.6, status="ok"))
+    pub_est.publish(StepLengthEstimate(step_index=0, valid=True, step_length_m=0.7, status="ok"))
     assert spin_until(executor, lambda: commands, timeout_s=5)
-    assert commands[0].step_index == 0 and all(math.isfinite(u) for u in commands[0].motor_torque)
+    assert commands[0].step_index == 0
     assert controller.counters["late_estimates"] == 1 and controller.counters["retakes"] == 1
-    assert controller.counters["halts"] == 0 and controller.controller.commanded_step_length == pytest.approx(0.6)
+    assert controller.counters["halts"] == 0 and controller.controller.commanded_step_length == pytest.approx(0.7)
+    reference = IOLinearizingController(GaitLibrary.load(), footstep_correction=True)
+    reference.start_step(0.7, 0.7)
+    assert np.allclose(commands[0].motor_torque, reference.compute(q5, dq5).torque, atol=1e-9)
+    reference.start_step(0.6, 0.6)
+    assert not np.allclose(commands[0].motor_torque, reference.compute(q5, dq5).torque, atol=1e-3)
 
 
 def test_controller_answers_a_new_steps_first_state_that_came_before_its_impact(graph):

@@ -211,6 +211,28 @@ def test_the_lowest_visible_point_follows_the_camera_mount():
     assert math.isnan(lowest_visible_ahead(model, JOINT_NAMES[:-1], list(q7[:-1])))
 
 
+def test_the_camera_offset_is_taken_to_the_leading_toe_on_either_stance():
+    """A picture is taken at an impact, the stance toe leading, on the left or the right leg; the
+    joint state does not say which. The offset is to the leading toe either way, in any order."""
+    from atrias_interfaces.joints import JOINT_NAMES, floating_order
+
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_control.robot.model import default_model
+    from atrias_perception.estimator import camera_offset_at_impact
+
+    model = default_model()
+    q7 = np.asarray(model.lift(*GaitLibrary.load().start_state(0.6, 0.6))[0]).ravel()  # stance leg first
+    expected = float(model.camera_offset(q7)[0])
+    trailing = float(model.camera_offset(q7[[0, 1, 2, 5, 6, 3, 4]])[0])  # the swing toe taken for the stance one
+    assert trailing > expected + 0.3  # about a step length apart: the mistake a wrong stance would make
+    for stance in ("left", "right"):
+        by_joint = dict(zip(floating_order(stance), q7))  # this leg's motors hold the stance joints
+        positions = [by_joint[name] for name in JOINT_NAMES]
+        assert camera_offset_at_impact(model, JOINT_NAMES, positions) == pytest.approx(expected, abs=1e-12), stance
+        assert camera_offset_at_impact(model, JOINT_NAMES[::-1], positions[::-1]) == pytest.approx(expected, abs=1e-12)
+    assert math.isnan(camera_offset_at_impact(model, JOINT_NAMES[:-1], positions[:-1]))
+
+
 def test_a_next_stone_cut_by_the_image_edge_is_redrawn():
     from atrias_perception.dataset import SceneRenderer
 
