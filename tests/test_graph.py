@@ -43,8 +43,9 @@ def graph(rclpy_context):
 
 def start_state_joint_message(stance="left"):
     """A JointState of the robot standing on the 0.6 m orbit's start (left stance)."""
+    from atrias_description.model import default_model
+
     from atrias_control.gaits.library import GaitLibrary
-    from atrias_control.robot.model import default_model
 
     q5, dq5 = GaitLibrary.load().start_state(0.6, 0.6)
     q7, dq7 = (np.asarray(v).ravel() for v in default_model().lift(q5, dq5))
@@ -210,7 +211,7 @@ def test_estimator_answers_a_published_image(graph):
     est = estimates[0]
     assert est.valid and est.status == "ok" and est.step_index == 0
     assert est.step_length_m == pytest.approx(est.camera_to_stone_m + est.camera_offset_m)
-    from atrias_control.robot.model import default_model
+    from atrias_description.model import default_model
 
     expected_offset = default_model().camera_offset(np.asarray(state.position))[0]
     assert est.camera_offset_m == pytest.approx(expected_offset)

@@ -3,17 +3,18 @@
 import mujoco
 import numpy as np
 import pytest
+from atrias_description.mjcf import ROBOT_MJCF, robot_mjcf
+from atrias_description.model import default_model
 
-from atrias_control.robot.model import default_model
-from atrias_sim.mjcf import ROBOT_MJCF, SCENE_MJCF, robot_mjcf
 from atrias_sim.robot_state import JointMap
+from atrias_sim.world import scene_spec
 
 RNG = np.random.default_rng(1)
 
 
 @pytest.fixture(scope="module")
 def mj():
-    model = mujoco.MjModel.from_xml_path(str(SCENE_MJCF))
+    model = scene_spec().compile()
     return model, mujoco.MjData(model), JointMap(model)
 
 
@@ -27,7 +28,7 @@ def random_q7():
 
 
 def test_committed_mjcf_is_generated_from_the_parameter_file():
-    assert ROBOT_MJCF.read_text() == robot_mjcf(), "run `python -m atrias_sim.mjcf` to regenerate"
+    assert ROBOT_MJCF.read_text() == robot_mjcf(), "run `python -m atrias_description.mjcf` to regenerate"
 
 
 def test_total_mass_matches(mj):

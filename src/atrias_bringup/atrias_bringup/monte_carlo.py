@@ -59,9 +59,10 @@ class WalkSettings:
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     """One vision-in-the-loop walk. Returns the outcome and one row per step walked."""
+    from atrias_description.model import PlanarAtriasModel
+    from atrias_description.params import load_robot_params
+
     from atrias_control.gaits.library import GaitLibrary
-    from atrias_control.robot.model import PlanarAtriasModel
-    from atrias_control.robot.params import load_robot_params
     from atrias_sim.camera import TorsoCamera
     from atrias_sim.simulator import AtriasSimulator, Fall, Impact
     from atrias_sim.terrain import generate

@@ -88,7 +88,7 @@ def main(argv=None) -> int:
 
 
 def library_limit() -> float:
-    from atrias_control.robot.model import default_model
+    from atrias_description.model import default_model
 
     return default_model().params.torque_limit
 

@@ -13,9 +13,9 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from atrias_description.model import PlanarAtriasModel, default_model
 
 from atrias_control.controller import IOLinearizingController
-from atrias_control.robot.model import PlanarAtriasModel, default_model
 from atrias_control.stepping import FALL
 
 

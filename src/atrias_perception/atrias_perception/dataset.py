@@ -30,8 +30,8 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from atrias_description.params import load_robot_params
 
-from atrias_control.robot.params import load_robot_params
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH
 from atrias_sim.camera import TorsoCamera, dome_light
 from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_stones

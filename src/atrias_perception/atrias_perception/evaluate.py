@@ -108,7 +108,7 @@ def main(argv=None) -> int:
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     args = parser.parse_args(argv)
-    from atrias_control.robot.params import load_robot_params
+    from atrias_description.params import load_robot_params
 
     data = SODataset(args.data)
     images, labels = data.split("test")

@@ -13,8 +13,7 @@ import os
 
 import mujoco
 import numpy as np
-
-from atrias_control.robot.params import CameraMount
+from atrias_description.params import CameraMount
 
 
 def ensure_gl_backend():

@@ -13,8 +13,7 @@ import mujoco
 import numpy as np
 
 from atrias_sim.camera import dome_light
-from atrias_sim.mjcf import ASSETS
-from atrias_sim.world import stone_geoms
+from atrias_sim.world import ASSETS, stone_geoms
 
 TEXTURE_DIR = ASSETS / "textures"
 MANIFEST = TEXTURE_DIR / "manifest.json"

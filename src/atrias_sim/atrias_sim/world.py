@@ -9,12 +9,18 @@ whatever the walk's length.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
+from atrias_description.mjcf import CONTACT_BITS, ROBOT_MJCF
 
-from atrias_sim.mjcf import CONTACT_BITS, SCENE_MJCF
 from atrias_sim.terrain import Stone, Terrain
+
+ASSETS = Path(__file__).with_name("assets")
+SCENE_MJCF = ASSETS / "scene.xml"
+# scene.xml names the robot by this include; the file itself lives in atrias_description.
+ROBOT_INCLUDE = 'file="atrias_planar.xml"'
 
 DATASET_CAMERA = "dataset_camera"
 DATASET_RIG = "dataset_rig"
@@ -33,12 +39,21 @@ def slot_count(terrain: Terrain) -> int:
     return SLOTS_BEHIND + 1 + math.ceil(VIEW_AHEAD_M / shortest)
 
 
+def scene_spec() -> mujoco.MjSpec:
+    """scene.xml with the robot MJCF of atrias_description included (menagerie layout: the robot
+    and the scene are separate files; the robot is generated from the parameter YAML)."""
+    xml = SCENE_MJCF.read_text()
+    if ROBOT_INCLUDE not in xml:
+        raise RuntimeError(f"{SCENE_MJCF} does not include the robot as {ROBOT_INCLUDE}")
+    return mujoco.MjSpec.from_string(xml.replace(ROBOT_INCLUDE, f'file="{ROBOT_MJCF}"'))
+
+
 def build_spec(terrain: Terrain, textures=None, dataset_camera: bool = False, slots: int | None = None) -> mujoco.MjSpec:
     """slots: stone geoms to compile (default: one per terrain stone, placed on them).
 
     dataset_camera adds a free-floating (mocap) copy of the torso camera, for dataset scenes.
     """
-    spec = mujoco.MjSpec.from_file(str(SCENE_MJCF))
+    spec = scene_spec()
     if dataset_camera:
         torso_camera = spec.camera("torso_camera")
         rig = spec.worldbody.add_body()
@@ -122,3 +137,27 @@ class StoneWindow:
     def stone_index(self, geom: int) -> int:
         """The terrain index of the stone in that geom, -1 if it is not a stone."""
         return self.stone_of_geom.get(geom, -1)
+
+
+def main(argv=None) -> int:
+    """Open the walking world (robot, scene, a terrain) in MuJoCo's viewer, or print its size."""
+    import argparse
+
+    from atrias_sim.terrain import generate
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--view", action="store_true", help="open the interactive viewer (needs a display)")
+    args = parser.parse_args(argv)
+    model = build_model(generate(args.steps, args.seed))
+    print(f"{model.nbody} bodies, {model.njnt} joints, {model.ngeom} geoms, timestep {model.opt.timestep} s")
+    if args.view:
+        import mujoco.viewer
+
+        mujoco.viewer.launch(model)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,7 +1,8 @@
 <!-- Scene for the planar ATRIAS: physics options, ground, light, side camera.
      Stepping stones are added per terrain by atrias_sim.world (MjSpec), textures by materials. -->
 <mujoco model="atrias_stepping_stones">
-  <include file="robot/atrias_planar.xml"/>
+  <!-- The robot: atrias_description/mjcf/atrias_planar.xml (generated from the parameter YAML). -->
+  <include file="atrias_planar.xml"/>
 
   <!-- 0.5 ms steps with an elliptic friction cone, Newton solver and implicitfast integration:
        stiff, slip-resistant point-foot contact (docs/choices.md). -->

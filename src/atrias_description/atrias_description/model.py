@@ -21,7 +21,7 @@ import functools
 import casadi as ca
 import numpy as np
 
-from atrias_control.robot.params import RobotParams, load_robot_params
+from atrias_description.params import RobotParams, load_robot_params
 
 N_FLOATING = 7
 N_PINNED = 5
@@ -184,7 +184,7 @@ class PlanarAtriasModel:
         """Compiled (C via ctypes) versions of the functions used at control rate."""
         from types import SimpleNamespace
 
-        from atrias_control.robot.codegen import CompiledFunction
+        from atrias_description.codegen import CompiledFunction
 
         return SimpleNamespace(
             pinned_terms=CompiledFunction(self.pinned_terms),

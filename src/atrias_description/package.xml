@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>atrias_description</name>
+  <version>0.1.0</version>
+  <description>The planar ATRIAS robot: the single parameter file, the CasADi kinematics and dynamics, the camera mount, and the MJCF and URDF generated from them.</description>
+  <maintainer email="atrias-walking@example.org">ATRIAS walking maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-casadi</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
