@@ -47,7 +47,6 @@ class StepStarter:
     def __init__(self, library: GaitLibrary, footstep_correction: bool = True, max_retakes: int = 2):
         if max_retakes < 0:
             raise ValueError(f"max_retakes must be >= 0, got {max_retakes}")
-        self.library = library
         self.controller = IOLinearizingController(library, footstep_correction=footstep_correction)
         self.max_retakes = max_retakes
         self.retakes_this_step = 0
