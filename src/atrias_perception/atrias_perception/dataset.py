@@ -4,13 +4,19 @@ builder, materials, light and camera class.
 Each sample: a stance stone under the stance foot, 1-5 stones ahead at step lengths drawn from
 0.15-0.95 m (alternating sides, 0.30-0.35 m off the centre line, 0.10-0.20 m long, 0.60-0.90 m
 wide, 0.15 m high); the camera at an offset from the stance foot drawn from
-[-0.10, 0.20] x [-0.10, 0.10] x [0.80, 1.20] m with the torso camera's orientation (plus a
-+-2 deg torso pitch jitter); a light on a 6 m dome facing the stance stone; a random
-(background, stone) texture pair. Label: next stone centre minus camera, along +x [m].
+[-0.15, 0.30] x [-0.10, 0.10] x [0.80, 1.20] m (sod-4: [-0.10, 0.20] along) with the torso
+camera's orientation (plus a +-2 deg torso pitch jitter); a light on a 6 m dome facing the
+stance stone; a random (background, stone) texture pair; a random photometric look
+(`atrias_sim.look`: shadows, light colour and intensity, ambient, specular, texture scale,
+exposure, gamma, blur, sensor noise; sod-4: none). Label: next stone centre minus camera,
+along +x [m].
 
-Scenes whose next stone is not wholly inside the cropped image (near and far edge of its top
-face) are redrawn (and counted).
-Samples are seeded one by one (seed, index), so any worker renders any sample identically.
+The next stone's visibility: "whole" (near and far edge of its top face inside the cropped
+image), "cut" (only its far edge inside: a short step seen from a camera far ahead of the
+foot; kept as a labelled positive from sod-5 on, so the network learns a wide sigma there) or
+"out" (redrawn; the first such draw per index is kept as an out-of-view negative).
+Samples are seeded one by one (seed, index), so any worker renders any sample identically; the
+look has its own stream (seed, index, attempt), so the geometry draws do not depend on it.
 
 Storage: `shard_XXXX.npy` (uint8, N x 223 x 149 x 3) + `shard_XXXX.json` (labels and scene
 parameters) + `index.json` (version, seed, splits, shard sizes, checksums).
@@ -34,14 +40,16 @@ from atrias_description.params import load_robot_params
 
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH
 from atrias_sim.camera import TorsoCamera, dome_light
+from atrias_sim.look import Look, LookRanges, LookSetter, finish_image
 from atrias_sim.terrain import DATASET_STEP_RANGE, Stone, TerrainConfig, from_stones
 from atrias_sim.textures import TextureSet, apply_pair
 from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model, place_stone
 
-# sod-4: sod-3's images (the same draws, bit for bit) plus, per index, the first scene whose next
-# stone was out of view as a negative, and next-but-one labels; sod-3: camera pitched 50 deg down
-# (sod-2: 60); whole next stone in view (sod-1: its centre only)
-DATASET_VERSION = "sod-4"
+# sod-5: camera offsets to 0.30 m ahead of the foot (0.30 m steps), cut next stones as labelled
+# positives, photometric looks; sod-4: sod-3's images (the same draws, bit for bit) plus, per
+# index, the first scene whose next stone was out of view as a negative, and next-but-one labels;
+# sod-3: camera pitched 50 deg down (sod-2: 60); whole next stone in view (sod-1: its centre only)
+DATASET_VERSION = "sod-5"
 SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
 MAX_STONES = 7  # stance stone, one behind, up to five ahead
 SHARD_SIZE = 1000
@@ -50,13 +58,22 @@ IN_VIEW_MARGIN_PX = 2
 
 @dataclasses.dataclass(frozen=True)
 class Randomization:
-    camera_x: tuple[float, float] = (-0.10, 0.20)
+    # camera minus stance foot; at impact the walks measure -0.11 (after 0.90 m steps) to 0.24 m
+    # (after 0.25 m steps) along
+    camera_x: tuple[float, float] = (-0.15, 0.30)
     camera_y: tuple[float, float] = (-0.10, 0.10)
     camera_z: tuple[float, float] = (0.80, 1.20)
     pitch_jitter_deg: float = 2.0
     step_length: tuple[float, float] = DATASET_STEP_RANGE
     stones_ahead: tuple[int, int] = (1, 5)
     light_radius: float = 6.0
+    keep_cut: bool = True  # a cut next stone is a labelled positive (sod-4: redrawn)
+    look: LookRanges | None = LookRanges()  # None: the neutral look (sod-4)
+
+
+# The distribution of sod-4 (its images, given its seed and size): to score estimators on it.
+SOD4 = Randomization(camera_x=(-0.10, 0.20), keep_cut=False, look=None)
+PRESETS = {"sod-5": Randomization(), "sod-4": SOD4}
 
 
 class DatasetError(RuntimeError):
@@ -88,6 +105,7 @@ class SceneRenderer:
         self.background_ids, self.stone_ids = self.textures.material_ids(self.model)
         self.base_quat = self.model.cam_quat[self.model.camera(DATASET_CAMERA).id].copy()
         self.model.cam_quat[self.model.camera(DATASET_CAMERA).id] = self.base_quat
+        self.looks = LookSetter(self.model, self.light, self.background_ids, self.stone_ids)
 
     def draw(self, rng: np.random.Generator) -> dict:
         r, c = self.rand, self.terrain_config
@@ -120,30 +138,36 @@ class SceneRenderer:
             "light_seed": int(rng.integers(2**31)),
         }
 
-    def _in_view(self, scene, stone_index: int = 2) -> bool:
-        # The whole top face of the stone (near and far edge) must lie inside the cropped image:
-        # with an edge cut off, its centre (the label) is ambiguous by up to half the stone
-        # length (5-10 cm). Stone 2 is the next one, 3 the one after it.
+    def visibility(self, scene, stone_index: int = 2) -> str:
+        """"whole" when the stone's top face (near and far edge) lies inside the cropped image,
+        "cut" when only its far edge does, else "out". With an edge cut off, the centre (the
+        label) is ambiguous by up to half the stone length (5-10 cm). Stone 2 is the next one,
+        3 the one after it."""
         cam_id = self.model.camera(DATASET_CAMERA).id
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         rot = self.data.cam_xmat[cam_id].reshape(3, 3)
         if stone_index >= len(scene["stones"]):
-            return False
+            return "out"
         nxt = scene["stones"][stone_index]
         k = self.camera.intrinsics
+        inside = []
         for x in (nxt["x"] - nxt["length"] / 2, nxt["x"] + nxt["length"] / 2):
             # The stone is wide: test where its edges cross the camera's vertical plane.
             point = np.array([x, self.data.cam_xpos[cam_id][1], nxt["height"]])
             local = rot.T @ (point - self.data.cam_xpos[cam_id])
             if local[2] >= 0:  # behind the camera (MuJoCo cameras look along -z)
-                return False
+                inside.append(False)
+                continue
             u = k.cx + k.fx * local[0] / -local[2]
             v = k.cy - k.fy * local[1] / -local[2]
-            if not (IN_VIEW_MARGIN_PX <= u < k.width - IN_VIEW_MARGIN_PX
-                    and IN_VIEW_MARGIN_PX <= v < k.height - IN_VIEW_MARGIN_PX):
-                return False
-        return True
+            inside.append(IN_VIEW_MARGIN_PX <= u < k.width - IN_VIEW_MARGIN_PX
+                          and IN_VIEW_MARGIN_PX <= v < k.height - IN_VIEW_MARGIN_PX)
+        near, far = inside
+        return "whole" if near and far else "cut" if far else "out"
+
+    def _in_view(self, scene, stone_index: int = 2) -> bool:
+        return self.visibility(scene, stone_index) == "whole"
 
     def _label(self, scene):
         """Next-but-one label (camera -> the stone after the next, NaN if the scene has none) and
@@ -165,35 +189,45 @@ class SceneRenderer:
         light = dome_light(m, self.light, np.array([stance["x"], stance["y"], stance["height"]]),
                            np.random.default_rng(scene["light_seed"]), radius=self.rand.light_radius)
         scene["light"] = light.tolist()
+        self.looks.apply(Look(**scene["look"]))
+
+    def render(self, scene) -> np.ndarray:
+        return finish_image(self.camera.render(self.data), Look(**scene["look"]))
 
     def sample(self, seed: int, index: int, negatives: bool = False):
-        """(image, scene) for one dataset index; redraws scenes whose next stone is out of view.
+        """(image, scene) for one dataset index; redraws scenes whose next stone is out of view
+        (or cut, without keep_cut).
 
-        With negatives, also (image, scene) of the first out-of-view draw, or None: what the
-        in-view classifier learns to refuse. The draws, and so the positive, are the same."""
+        With negatives, also (image, scene) of the first redrawn draw, or None: what the in-view
+        classifier learns to refuse. The draws, and so the positive, are the same."""
         rng = np.random.default_rng([seed, index])
         negative = None
+        accepted = ("whole", "cut") if self.rand.keep_cut else ("whole",)
         for attempt in range(100):
             scene = self.draw(rng)
+            look = Look.neutral() if self.rand.look is None else Look.draw(
+                np.random.default_rng([seed, index, attempt, 0x100C]), self.rand.look)
+            scene["look"] = dataclasses.asdict(look)
             self.apply(scene)
-            in_view = self._in_view(scene)
-            if negatives and negative is None and not in_view:
+            scene["visibility"] = self.visibility(scene)
+            keep = scene["visibility"] in accepted
+            if negatives and negative is None and not keep:
                 scene["in_view"] = False
                 self._label(scene)
-                negative = (self.camera.render(self.data), scene)
-            if in_view:
+                negative = (self.render(scene), scene)
+            if keep:
                 scene["redraws"] = attempt
                 scene["in_view"] = True
                 self._label(scene)
-                image = self.camera.render(self.data)
+                image = self.render(scene)
                 return ((image, scene), negative) if negatives else (image, scene)
         raise DatasetError(f"sample {index}: next stone out of view in 100 draws")
 
 
 # ---- generation ------------------------------------------------------------------------------
 def _render_shard(job):
-    out_dir, seed, shard, start, count = job
-    renderer = SceneRenderer()
+    out_dir, seed, shard, start, count, preset = job
+    renderer = SceneRenderer(PRESETS[preset])
     shape = (renderer.params.camera.image_height, renderer.params.camera.image_width, 3)
     images = np.zeros((count, *shape), np.uint8)
     scenes, negative_images, negative_scenes = [], [], []
@@ -206,7 +240,8 @@ def _render_shard(job):
     np.save(out_dir / f"shard_{shard:04d}.npy", images)
     np.save(out_dir / f"neg_{shard:04d}.npy", np.array(negative_images, np.uint8).reshape(-1, *shape))
     (out_dir / f"neg_{shard:04d}.json").write_text(json.dumps({"scenes": negative_scenes}))
-    meta = {"start": start, "count": count, "labels": [s["label"] for s in scenes],
+    meta = {"version": DATASET_VERSION, "preset": preset, "start": start, "count": count,
+            "labels": [s["label"] for s in scenes], "visibility": [s["visibility"] for s in scenes],
             "step_lengths": [s["step_length"] for s in scenes],
             "camera_offsets": [s["camera_offset"] for s in scenes],
             "redraws": int(sum(s["redraws"] for s in scenes)), "negatives": len(negative_scenes), "scenes": scenes}
@@ -215,16 +250,21 @@ def _render_shard(job):
 
 
 def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int = SHARD_SIZE,
-             splits: dict | None = None) -> dict:
+             splits: dict | None = None, preset: str = "sod-5") -> dict:
     from tqdm import tqdm
 
+    if preset not in PRESETS:
+        raise DatasetError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
     out_dir.mkdir(parents=True, exist_ok=True)
     splits = splits or _scaled_splits(total)
-    jobs = [(out_dir, seed, k, start, min(shard_size, total - start))
+    if sum(splits.values()) != total:
+        raise DatasetError(f"splits {splits} do not add up to {total} images")
+    jobs = [(out_dir, seed, k, start, min(shard_size, total - start), preset)
             for k, start in enumerate(range(0, total, shard_size))]
     done = {}
     started = time.perf_counter()
-    todo = [j for j in jobs if not _shard_complete(out_dir, j[2], j[4])]  # resume: keep finished shards
+    # resume: keep finished shards of the same version and preset
+    todo = [j for j in jobs if not _shard_complete(out_dir, j[2], j[4], preset)]
     with mp.get_context("spawn").Pool(workers) as pool, tqdm(total=total, unit="img", desc="rendering") as bar:
         bar.update(total - sum(j[4] for j in todo))
         for shard, count, redraws in pool.imap_unordered(_render_shard, todo):
@@ -232,7 +272,7 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int
             bar.update(count)
     shards = []
     redraw_total = 0
-    for _, _, k, start, count in jobs:
+    for _, _, k, start, count, _ in jobs:
         path = out_dir / f"shard_{k:04d}.npy"
         meta = json.loads((out_dir / f"shard_{k:04d}.json").read_text())
         redraw_total += meta["redraws"]
@@ -241,10 +281,10 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int
                        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
                        "negatives": {"file": negatives.name, "count": meta["negatives"], "bytes": negatives.stat().st_size,
                                      "sha256": hashlib.sha256(negatives.read_bytes()).hexdigest()}})
-    index = {"version": DATASET_VERSION, "seed": seed, "total": total, "splits": splits, "shards": shards,
+    index = {"version": DATASET_VERSION, "preset": preset, "seed": seed, "total": total, "splits": splits, "shards": shards,
              "image_shape": [IMAGE_HEIGHT, IMAGE_WIDTH, 3], "out_of_view_redraws": redraw_total,
              "negatives": sum(s["negatives"]["count"] for s in shards),
-             "randomization": dataclasses.asdict(Randomization()),
+             "randomization": dataclasses.asdict(PRESETS[preset]),
              "generation_wall_time_s": time.perf_counter() - started, "workers": workers}
     (out_dir / "index.json").write_text(json.dumps(index, indent=1))
     return index
@@ -257,14 +297,15 @@ def _scaled_splits(total: int) -> dict:
     return {"train": train, "val": val, "test": total - train - val}
 
 
-def _shard_complete(out_dir: Path, shard: int, count: int) -> bool:
+def _shard_complete(out_dir: Path, shard: int, count: int, preset: str) -> bool:
     path, meta = out_dir / f"shard_{shard:04d}.npy", out_dir / f"shard_{shard:04d}.json"
     negatives = out_dir / f"neg_{shard:04d}.npy"
     if not (path.exists() and meta.exists() and negatives.exists()):
         return False
     try:
-        return (np.load(path, mmap_mode="r").shape[0] == count
-                and "negatives" in json.loads(meta.read_text()))  # not a shard of an older version
+        written = json.loads(meta.read_text())
+        return (np.load(path, mmap_mode="r").shape[0] == count and written.get("version") == DATASET_VERSION
+                and written.get("preset") == preset)
     except (ValueError, OSError):
         return False
 
@@ -361,8 +402,14 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=2017)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--shard-size", type=int, default=SHARD_SIZE)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="sod-5",
+                        help="the randomization: sod-5 (default) or sod-4's, to score estimators on it")
+    parser.add_argument("--test-only", action="store_true", help="every image in the test split")
     args = parser.parse_args(argv)
-    index = generate(args.out, args.total, args.seed, args.workers, args.shard_size)
+    if args.total < 1:
+        parser.error(f"--total must be at least 1, got {args.total}")
+    splits = {"train": 0, "val": 0, "test": args.total} if args.test_only else None
+    index = generate(args.out, args.total, args.seed, args.workers, args.shard_size, splits, args.preset)
     size = sum(s["bytes"] for s in index["shards"])
     print(json.dumps({"images": index["total"], "splits": index["splits"], "bytes": size,
                       "wall_time_s": round(index["generation_wall_time_s"], 1),
