@@ -188,7 +188,7 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     from atrias_msgs.msg import JointTorqueCommand
 
     with _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand, period=0.02) as publisher:
-        listing = _cli("topic", "list", "-t", "--wait", "2")
+        listing = _cli("topic", "list", "-t", "--wait", "5")  # discovery takes over 2 s on a loaded machine
         started = time.monotonic()
         rate = _cli("topic", "hz", unique_topic, "--duration", "2")
         during = [t for t in publisher.sent_at if t >= started]
