@@ -121,12 +121,15 @@ def test_dataset_labels_and_images(small_dataset):
 
 
 def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
-    """sod-4: the positives are the draws sod-3 kept; the first out-of-view draw of an index is kept
-    as a negative (what the in-view head learns to refuse), with the next-but-one labels."""
+    """sod-5: positives are scenes whose next stone is wholly in view or cut (only its far edge in
+    the picture); the first out-of-view draw of an index is kept as a negative (what the in-view
+    head learns to refuse), with the next-but-one labels."""
     from atrias_perception.dataset import SceneRenderer, SODataset
 
     data = SODataset(small_dataset)
-    assert data.index["version"] == "sod-4" and data.index["negatives"] == len(data.negative_images) > 0
+    assert data.index["version"] == "sod-5" and data.index["negatives"] == len(data.negative_images) > 0
+    assert {scene["visibility"] for scene in data.scenes} == {"whole", "cut"}
+    assert {scene["visibility"] for scene in data.negative_scenes} == {"out"}
     negative = data.negative_scenes[0]
     (image, scene), (negative_image, negative_scene) = SceneRenderer().sample(7, negative["index"], negatives=True)
     assert np.array_equal(image, data.images[negative["index"]]) and not negative_scene["in_view"]
@@ -136,6 +139,24 @@ def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
     known = np.isfinite(next_but_one)
     labels = np.concatenate([data.labels[data.split_slices["train"]], np.full((~in_view).sum(), np.nan)])
     assert np.all(next_but_one[known & in_view] > labels[known & in_view] + 0.1)  # the stone after the next is further
+
+
+def test_the_look_has_its_own_stream_and_the_sod4_preset_its_old_distribution():
+    """The photometric look changes the picture, not the scene's geometry or label; the sod-4
+    preset redraws cut stones and renders with the neutral look."""
+    import dataclasses
+
+    from atrias_perception.dataset import PRESETS, SceneRenderer
+    from atrias_sim.look import Look
+
+    with_look, plain = SceneRenderer(), SceneRenderer(dataclasses.replace(PRESETS["sod-5"], look=None))
+    for index in range(3):
+        (image, scene), (plain_image, plain_scene) = with_look.sample(11, index), plain.sample(11, index)
+        assert scene["stones"] == plain_scene["stones"] and scene["label"] == plain_scene["label"]
+        assert plain_scene["look"] == dataclasses.asdict(Look.neutral()) and not np.array_equal(image, plain_image)
+    old = SceneRenderer(PRESETS["sod-4"])
+    scenes = [old.sample(11, index)[1] for index in range(12)]
+    assert all(s["visibility"] == "whole" and -0.10 <= s["camera_offset"][0] <= 0.20 for s in scenes)
 
 
 def test_the_estimator_node_loads_neither_mujoco_nor_the_training_code():
@@ -233,19 +254,22 @@ def test_the_camera_offset_is_taken_to_the_leading_toe_on_either_stance():
     assert math.isnan(camera_offset_at_impact(model, JOINT_NAMES[:-1], positions[:-1]))
 
 
-def test_a_next_stone_cut_by_the_image_edge_is_redrawn():
-    from atrias_perception.dataset import SceneRenderer
+def test_a_next_stone_is_whole_cut_or_out_of_view():
+    from atrias_perception.dataset import PRESETS, SceneRenderer
 
     renderer = SceneRenderer()
     scene = renderer.draw(np.random.default_rng(1))
     camera_x = scene["camera"][0]
     nxt = scene["stones"][2]
-    nxt["x"], nxt["length"] = camera_x + 0.5, 0.15  # well ahead: whole in view
-    renderer.apply(scene)
-    assert renderer._in_view(scene)
-    nxt["x"] = camera_x + 0.02  # centre nearly under the camera: its near edge is out of view
-    renderer.apply(scene)
-    assert not renderer._in_view(scene)
+    nxt["length"] = 0.15
+    seen = []
+    for ahead in np.arange(-0.3, 0.5, 0.005):  # the stone slides out from under the camera
+        nxt["x"] = camera_x + ahead
+        renderer.apply(scene)
+        if not seen or seen[-1] != renderer.visibility(scene):
+            seen.append(renderer.visibility(scene))
+    assert seen == ["out", "cut", "whole"]
+    assert PRESETS["sod-5"].keep_cut and not PRESETS["sod-4"].keep_cut  # sod-4 redrew cut stones
 
 
 def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
@@ -267,15 +291,21 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
 SHIPPED = {"coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055}  # measured 0.84 / 3.6 cm
 
 
+def renderer_for(dataset_version: str):
+    """Scenes of the distribution a model was trained on (sod-3's images are sod-4's positives)."""
+    from atrias_perception.dataset import PRESETS, SceneRenderer
+
+    return SceneRenderer(PRESETS["sod-4" if dataset_version in ("sod-3", "sod-4") else dataset_version])
+
+
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     """The committed models on 32 scenes rendered now (seed not used for training)."""
-    from atrias_perception.dataset import SceneRenderer
     from atrias_perception.estimator import WEIGHTS_DIR, StepLengthEstimator
 
     estimator = StepLengthEstimator(WEIGHTS_DIR / f"{name}.pt")
     assert estimator.metadata["dataset_version"].startswith("sod-")
-    renderer = SceneRenderer()
+    renderer = renderer_for(estimator.metadata["dataset_version"])
     truth, predicted, sigma = [], [], []
     for index in range(32):
         image, scene = renderer.sample(seed=4242, index=index)
@@ -370,15 +400,15 @@ def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_datas
 
 
 def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(small_dataset, tmp_path):
-    """make train-seeing on a small sod-4; the estimator then says whether the next stone is in view
+    """make train-seeing on a small dataset; the estimator then says whether the next stone is in view
     and refuses to use an estimate it calls out of view; heads of another trunk are refused."""
-    from atrias_perception.dataset import SceneRenderer
+    from atrias_perception.dataset import DATASET_VERSION, SceneRenderer
     from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
     from atrias_perception.seeing import train_heads
 
     out = tmp_path / "heads.pt"
     metadata = train_heads(small_dataset, DEFAULT_WEIGHTS, out, epochs=2, batch_size=8)
-    assert metadata["dataset"] == "sod-4" and len(metadata["log"]) == 2 and out.exists()
+    assert metadata["dataset"] == DATASET_VERSION and len(metadata["log"]) == 2 and out.exists()
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, seeing=out)
     assert estimator.sees
     (image, scene), _ = SceneRenderer().sample(7, 5, negatives=True)
@@ -401,7 +431,7 @@ def test_the_second_look_reads_the_stone_after_the_next():
     from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
 
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
-    renderer = SceneRenderer()
+    renderer = renderer_for(estimator.second_look_metadata["dataset_version"])
     errors = []
     for index in range(12):
         image, scene = renderer.sample(41, index)

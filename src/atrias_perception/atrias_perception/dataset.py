@@ -189,7 +189,7 @@ class SceneRenderer:
         light = dome_light(m, self.light, np.array([stance["x"], stance["y"], stance["height"]]),
                            np.random.default_rng(scene["light_seed"]), radius=self.rand.light_radius)
         scene["light"] = light.tolist()
-        self.looks.apply(Look(**scene["look"]))
+        self.looks.apply(Look(**scene.setdefault("look", dataclasses.asdict(Look.neutral()))))
 
     def render(self, scene) -> np.ndarray:
         return finish_image(self.camera.render(self.data), Look(**scene["look"]))

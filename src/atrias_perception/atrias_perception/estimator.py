@@ -130,9 +130,10 @@ class StepLengthEstimator:
             if not Path(seeing).exists():
                 raise WeightsError(f"seeing heads {seeing} not found")
             self.heads = load_heads(Path(seeing), self.model)
-        self.second_look = None
+        self.second_look, self.second_look_metadata = None, {}
         if second_look is not None:
             self.second_look, meta = load_weights(second_look)
+            self.second_look_metadata = meta
             self.second_look = self.second_look.to(memory_format=torch.channels_last)
             if int(meta.get("downsample", 1)) != self.downsample:
                 raise WeightsError(f"{second_look} sees other images than {weights}: downsample {meta.get('downsample')}")

@@ -119,40 +119,52 @@ def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, flip: bool
     model.eval()
 
 
-def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, resume: bool,
-          weights_out: Path | None = None, limit: int | None = None) -> dict:
-    from tqdm import tqdm
+@dataclasses.dataclass
+class TrainingData:
+    """The images and labels one run trains and validates on (uint8 images, labels in m)."""
+    train_x: np.ndarray
+    train_y: np.ndarray
+    val_x: np.ndarray
+    val_y: np.ndarray
+    # coord_seeing only: in-view flags and next-but-one labels of train_x, the validation triple
+    train_in_view: np.ndarray | None = None
+    train_further: np.ndarray | None = None
+    negative_weight: float = 1.0
+    val_seeing: tuple | None = None
 
-    torch.set_num_threads(config.threads)
-    torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    data = SODataset(dataset_dir)
+
+def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) -> TrainingData:
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     if config.target == "next_but_one":
         (train_x, train_y), (val_x, val_y) = (data.next_but_one_split(name) for name in ("train", "val"))
     elif config.target != "next":
         raise ValueError(f"unknown target {config.target!r}")
-    seeing = config.architecture == "coord_seeing"
-    if seeing:
+    out = TrainingData(train_x, train_y, val_x, val_y)
+    if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
-        train_x, train_in_view, train_further = data.seeing_split("train")
-        train_y = np.concatenate([train_y, np.full(len(train_x) - len(train_y), np.nan, np.float32)])
-        negative_weight = float(train_in_view.sum() / max((~train_in_view).sum(), 1))
-        val_seeing = data.seeing_split("val")
+        out.train_x, out.train_in_view, out.train_further = data.seeing_split("train")
+        out.train_y = np.concatenate([train_y, np.full(len(out.train_x) - len(train_y), np.nan, np.float32)])
+        out.negative_weight = float(out.train_in_view.sum() / max((~out.train_in_view).sum(), 1))
+        out.val_seeing = data.seeing_split("val")
     if limit:
-        train_x, train_y = train_x[:limit], train_y[:limit]
-        if seeing:
-            train_in_view, train_further = train_in_view[:limit], train_further[:limit]
-    train_x = downsample_images(train_x, config.downsample)
-    val_x = downsample_images(val_x, config.downsample)
-    if seeing:
-        val_seeing = (downsample_images(val_seeing[0], config.downsample), *val_seeing[1:])
-    model = build_network(config.architecture, network, *train_x.shape[1:3]).to(memory_format=torch.channels_last)
+        out.train_x, out.train_y = out.train_x[:limit], out.train_y[:limit]
+        if out.train_in_view is not None:
+            out.train_in_view, out.train_further = out.train_in_view[:limit], out.train_further[:limit]
+    out.train_x = downsample_images(out.train_x, config.downsample)
+    out.val_x = downsample_images(out.val_x, config.downsample)
+    if out.val_seeing is not None:
+        out.val_seeing = (downsample_images(out.val_seeing[0], config.downsample), *out.val_seeing[1:])
+    return out
+
+
+def initial_model(config: TrainConfig, network: dict, data: SODataset, training: TrainingData) -> torch.nn.Module:
+    seeing = config.architecture == "coord_seeing"
+    model = build_network(config.architecture, network, *training.train_x.shape[1:3]).to(memory_format=torch.channels_last)
     with torch.no_grad():
         # Start the output at the mean label: Adam moves each weight by ~lr per step, so at
         # lr 1e-4 a zero-initialised bias would need ~5e5 steps to reach ~50 cm.
-        model.output.bias[0] = float(np.nanmean(train_y) * CM)
+        model.output.bias[0] = float(np.nanmean(training.train_y) * CM)
     if config.init_from:
         state = torch.load(config.init_from, map_location="cpu", weights_only=True)
         state = state.get("state_dict", state)  # a best_model.pt, or a shipped weights file
@@ -160,119 +172,179 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
         print(f"initialised from {config.init_from}" + (f" ({len(missing)} tensors of the seeing heads new)" if missing else ""))
         if config.target == "next_but_one":
             with torch.no_grad():  # a network that found the next stone, shifted by the mean step to the one after
-                model.output.bias[0] += float((np.mean(train_y) - np.mean(data.split("train")[1])) * CM)
+                model.output.bias[0] += float((np.mean(training.train_y) - np.mean(data.split("train")[1])) * CM)
     if seeing and config.init_heads_from:
         model.seeing.load_state_dict(torch.load(config.init_heads_from, map_location="cpu", weights_only=True)["state_dict"])
         print(f"seeing heads initialised from {config.init_heads_from}")
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    batches_per_epoch = len(train_x) // config.batch_size
-    if config.schedule == "cosine":
-        scheduler = torch.optim.lr_scheduler.LambdaLR(
+    return model
+
+
+def make_scheduler(optimizer, config: TrainConfig, batches_per_epoch: int):
+    if config.schedule == "cosine":  # stepped per batch
+        return torch.optim.lr_scheduler.LambdaLR(
             optimizer, lambda i: 0.5 * (1 + math.cos(math.pi * min(i / (config.epochs * batches_per_epoch), 1.0))))
-    else:
-        scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    log_path = out_dir / "train_log.jsonl"
-    start_epoch = 0
-    best = {f"val_{config.select_on}": math.inf}
-    checkpoints = sorted(out_dir.glob("checkpoint_epoch_*.pt"))
-    if resume and checkpoints:
+    return torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)  # stepped per epoch
+
+
+def train_epoch(model, optimizer, scheduler, training: TrainingData, config: TrainConfig, rng: np.random.Generator,
+                epoch: int) -> list[float]:
+    """One pass over the training images in a random order; returns the batch losses."""
+    from tqdm import tqdm
+
+    seeing = config.architecture == "coord_seeing"
+    model.train()
+    order = rng.permutation(len(training.train_x))
+    losses = []
+    bar = tqdm(range(0, len(order) - config.batch_size + 1, config.batch_size), desc=f"epoch {epoch + 1}/{config.epochs}",
+               unit="batch", file=sys.stdout, mininterval=5)
+    for start in bar:
+        idx = np.sort(order[start:start + config.batch_size])
+        batch = training.train_x[idx]
+        if config.flip:
+            mirror_half(batch, rng)
+        images = photometric_jitter(to_tensor(batch), config.photometric, rng)
+        target = torch.from_numpy(training.train_y[idx] * CM)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+            out = model(images).float()
+        if seeing:
+            from atrias_perception.seeing import head_losses
+
+            known = torch.isfinite(target)
+            classify, further = head_losses(out[:, 2:], torch.from_numpy(training.train_in_view[idx]),
+                                            torch.from_numpy(training.train_further[idx] * CM), training.negative_weight)
+            loss = loss_terms(out[known], target[known], config.loss) + classify + 0.01 * further
+        else:
+            loss = loss_terms(out, target, config.loss)
+        reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
+        optimizer.zero_grad(set_to_none=True)
+        (loss + reg).backward()
+        optimizer.step()
+        if config.schedule == "cosine":
+            scheduler.step()
+        losses.append(loss.item())
+        if len(losses) % 20 == 0:
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+    if config.schedule != "cosine":
+        scheduler.step()
+    return losses
+
+
+def validate(model, training: TrainingData, config: TrainConfig) -> tuple[dict, dict]:
+    """(Table II of the validation images, the log record's validation fields)."""
+    pred, sigma = predict(model, training.val_x, bf16=config.bf16)
+    val = error_table(pred, training.val_y)
+    record = {"val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"]}
+    if sigma is not None:
+        record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - training.val_y) / sigma) ** 2)))
+    if training.val_seeing is not None:
+        from atrias_perception.seeing import output_figures
+
+        images = training.val_seeing[0]
+        with torch.no_grad():
+            out = torch.cat([model.eval()(to_tensor(images[k:k + 250:]))[:, 2:].float() for k in range(0, len(images), 250)])
+        record["val_seeing"] = output_figures(out, *training.val_seeing[1:])
+    val["residual_std_m"] = float(np.std(pred - training.val_y))
+    return val, record
+
+
+class Checkpoints:
+    """Per-epoch checkpoints in the run folder (the last two kept), resume, and the JSON-lines log."""
+
+    def __init__(self, out_dir: Path):
+        self.out_dir = out_dir
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.log_path = out_dir / "train_log.jsonl"
+
+    def resume(self, model, optimizer, scheduler):
+        """(next epoch, best, rng, resumed file name) from the newest checkpoint, or None."""
+        checkpoints = sorted(self.out_dir.glob("checkpoint_epoch_*.pt"))
+        if not checkpoints:
+            return None
         state = torch.load(checkpoints[-1], map_location="cpu", weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
-        rng = state["rng"]
         torch.set_rng_state(state["torch_rng"])
-        start_epoch, best = state["epoch"] + 1, state["best"]
-        print(f"resumed from {checkpoints[-1].name}")
-    elif not resume and log_path.exists():
-        log_path.unlink()
-    print(f"{count_parameters(model):,} trainable parameters; {len(train_x)} train / {len(val_x)} val images")
-    for epoch in range(start_epoch, config.epochs):
-        model.train()
-        order = rng.permutation(len(train_x))
-        started = time.perf_counter()
-        losses = []
-        bar = tqdm(range(0, len(order) - config.batch_size + 1, config.batch_size), desc=f"epoch {epoch + 1}/{config.epochs}",
-                   unit="batch", file=sys.stdout, mininterval=5)
-        for start in bar:
-            idx = np.sort(order[start:start + config.batch_size])
-            batch = train_x[idx]
-            if config.flip:
-                mirror_half(batch, rng)
-            images = photometric_jitter(to_tensor(batch), config.photometric, rng)
-            target = torch.from_numpy(train_y[idx] * CM)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
-                out = model(images).float()
-            if seeing:
-                from atrias_perception.seeing import head_losses
+        return state["epoch"] + 1, state["best"], state["rng"], checkpoints[-1].name
 
-                known = torch.isfinite(target)
-                classify, further = head_losses(out[:, 2:], torch.from_numpy(train_in_view[idx]),
-                                                torch.from_numpy(train_further[idx] * CM), negative_weight)
-                loss = loss_terms(out[known], target[known], config.loss) + classify + 0.01 * further
-            else:
-                loss = loss_terms(out, target, config.loss)
-            reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
-            optimizer.zero_grad(set_to_none=True)
-            (loss + reg).backward()
-            optimizer.step()
-            if config.schedule == "cosine":
-                scheduler.step()
-            losses.append(loss.item())
-            if len(losses) % 20 == 0:
-                bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        if config.schedule != "cosine":
-            scheduler.step()
-        pred, sigma = predict(model, val_x, bf16=config.bf16)
-        val = error_table(pred, val_y)
-        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": optimizer.param_groups[0]["lr"],
-                  "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"],
-                  "epoch_time_s": time.perf_counter() - started,
-                  "images_per_s": len(order) / (time.perf_counter() - started)}
-        if sigma is not None:
-            record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - val_y) / sigma) ** 2)))
-        if seeing:
-            from atrias_perception.seeing import output_figures
+    def start_fresh(self):
+        if self.log_path.exists():
+            self.log_path.unlink()
 
-            with torch.no_grad():
-                out = torch.cat([model.eval()(to_tensor(val_seeing[0][k:k + 250:]))[:, 2:].float()
-                                 for k in range(0, len(val_seeing[0]), 250)])
-            record["val_seeing"] = output_figures(out, val_seeing[1], val_seeing[2])
+    def log(self, record: dict):
         print(json.dumps(record), flush=True)
-        with open(log_path, "a", encoding="utf-8") as log:
+        with open(self.log_path, "a", encoding="utf-8") as log:
             log.write(json.dumps(record) + "\n")
+
+    def save(self, model, optimizer, scheduler, epoch: int, best: dict, rng):
+        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                    "epoch": epoch, "best": best, "rng": rng, "torch_rng": torch.get_rng_state()},
+                   self.out_dir / f"checkpoint_epoch_{epoch + 1:03d}.pt")
+        for old in sorted(self.out_dir.glob("checkpoint_epoch_*.pt"))[:-2]:
+            old.unlink()
+
+
+def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, resume: bool,
+          weights_out: Path | None = None, limit: int | None = None) -> dict:
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    data = SODataset(dataset_dir)
+    training = load_training_data(data, config, limit)
+    model = initial_model(config, network, data, training)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    scheduler = make_scheduler(optimizer, config, len(training.train_x) // config.batch_size)
+    checkpoints = Checkpoints(out_dir)
+    start_epoch = 0
+    best = {f"val_{config.select_on}": math.inf}
+    resumed = checkpoints.resume(model, optimizer, scheduler) if resume else None
+    if resumed is not None:
+        start_epoch, best, rng, name = resumed
+        print(f"resumed from {name}")
+    elif not resume:
+        checkpoints.start_fresh()
+    print(f"{count_parameters(model):,} trainable parameters; {len(training.train_x)} train / {len(training.val_x)} val images")
+    for epoch in range(start_epoch, config.epochs):
+        started = time.perf_counter()
+        losses = train_epoch(model, optimizer, scheduler, training, config, rng, epoch)
+        val, val_record = validate(model, training, config)
+        elapsed = time.perf_counter() - started
+        checkpoints.log({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": optimizer.param_groups[0]["lr"],
+                         **{k: v for k, v in val_record.items() if k != "val_sigma_ratio_rms" and k != "val_seeing"},
+                         "epoch_time_s": elapsed, "images_per_s": len(training.train_x) / elapsed,
+                         **{k: v for k, v in val_record.items() if k in ("val_sigma_ratio_rms", "val_seeing")}})
         # The paper tunes for the worst-case error (select_on="max_cm"); the max is noisy, so
         # the coordinate network is picked on the mean.
         if val[config.select_on] < best[f"val_{config.select_on}"]:
             best = {"val_max_cm": val["max_cm"], "val_mean_cm": val["mean_cm"], "epoch": epoch + 1,
-                    "val_residual_std_m": float(np.std(pred - val_y))}
+                    "val_residual_std_m": val["residual_std_m"]}
             torch.save(model.state_dict(), out_dir / "best_model.pt")
             if weights_out is not None:
                 export(out_dir / "best_model.pt", weights_out, network, config, data.index, best, dataset_dir,
-                       train_x.shape[1:3])
-        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                    "epoch": epoch, "best": best, "rng": rng, "torch_rng": torch.get_rng_state()},
-                   out_dir / f"checkpoint_epoch_{epoch + 1:03d}.pt")
-        for old in sorted(out_dir.glob("checkpoint_epoch_*.pt"))[:-2]:
-            old.unlink()
+                       training.train_x.shape[1:3])
+        checkpoints.save(model, optimizer, scheduler, epoch, best, rng)
     kept = out_dir / "best_model.pt"
     if config.bn_recalibrate:
-        model.load_state_dict(torch.load(kept, map_location="cpu", weights_only=True))
-        recalibrate_batchnorm(model, train_x, config.flip, config.seed)
-        pred, _ = predict(model, val_x, bf16=config.bf16)
-        val = error_table(pred, val_y)
-        best = {**best, "val_mean_cm_before_bn_recalibration": best["val_mean_cm"],
-                "val_max_cm_before_bn_recalibration": best["val_max_cm"],
-                "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"],
-                "val_residual_std_m": float(np.std(pred - val_y)), "bn_recalibrated": True}
-        kept = out_dir / "best_model_bn_recalibrated.pt"
-        torch.save(model.state_dict(), kept)
-        print(f"BatchNorm statistics re-estimated on {len(train_x)} training images: validation mean "
-              f"{best['val_mean_cm_before_bn_recalibration']:.3f} -> {val['mean_cm']:.3f} cm")
+        best, kept = recalibrated(model, kept, training, config, best)
     if weights_out is not None:
-        export(kept, weights_out, network, config, data.index, best, dataset_dir, train_x.shape[1:3])
+        export(kept, weights_out, network, config, data.index, best, dataset_dir, training.train_x.shape[1:3])
     return best
+
+
+def recalibrated(model, kept: Path, training: TrainingData, config: TrainConfig, best: dict) -> tuple[dict, Path]:
+    """The kept epoch with its BatchNorm statistics re-estimated over the training set."""
+    model.load_state_dict(torch.load(kept, map_location="cpu", weights_only=True))
+    recalibrate_batchnorm(model, training.train_x, config.flip, config.seed)
+    val, _ = validate(model, training, config)
+    best = {**best, "val_mean_cm_before_bn_recalibration": best["val_mean_cm"],
+            "val_max_cm_before_bn_recalibration": best["val_max_cm"],
+            "val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"],
+            "val_residual_std_m": val["residual_std_m"], "bn_recalibrated": True}
+    kept = kept.with_name("best_model_bn_recalibrated.pt")
+    torch.save(model.state_dict(), kept)
+    print(f"BatchNorm statistics re-estimated on {len(training.train_x)} training images: validation mean "
+          f"{best['val_mean_cm_before_bn_recalibration']:.3f} -> {val['mean_cm']:.3f} cm")
+    return best, kept
 
 
 def export(state_path: Path, weights_out: Path, network: dict, config: TrainConfig, index: dict, best: dict,

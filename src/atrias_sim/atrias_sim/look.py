@@ -47,12 +47,12 @@ class Look:
     noise_seed: int
 
     @staticmethod
-    def neutral() -> "Look":
+    def neutral() -> Look:
         # scene.xml's light and headlight, the textures' own repeats, an untouched image
         return Look(False, (0.75, 0.75, 0.72), 0.35, 0.1, (1.0, 1.0), (1.0, 1.0), 1.0, 1.0, 0.0, 0.0, 0)
 
     @staticmethod
-    def draw(rng: np.random.Generator, ranges: LookRanges) -> "Look":
+    def draw(rng: np.random.Generator, ranges: LookRanges) -> Look:
         level = rng.uniform(*ranges.diffuse)
         tint = 1.0 + rng.uniform(-ranges.tint, ranges.tint, 3)
         blur = rng.uniform(*ranges.blur_sigma_px) if rng.random() < ranges.blur_probability else 0.0
