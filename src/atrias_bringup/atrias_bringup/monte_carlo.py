@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 
-from atrias_control.stepping import HALT, StepStarter
+from atrias_control.stepping import HALT, StepStarter, initial_state
 from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
@@ -76,7 +76,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     scenery = Scenery(sim.model, textures, seed, settings.background, settings.stone)
     library = GaitLibrary.load()
     first = terrain.stones[1].x - terrain.stones[0].x
-    sim.reset(*library.start_state(first, first), stance=terrain.stones[0].side)
+    sim.reset(*initial_state(library, first), stance=terrain.stones[0].side)
     params = load_robot_params()
     if settings.camera_shift_m != (0.0, 0.0):  # the simulator's camera and the estimator's kinematics alike
         forward, up = settings.camera_shift_m

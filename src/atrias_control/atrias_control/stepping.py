@@ -30,6 +30,19 @@ class FallLimits:
 
 FALL = FallLimits()
 
+# Step 0 starts on the orbit of a long step, whatever the first stone's distance: the torso
+# camera then sits behind the stance toe and sees a first stone as near as 0.2 m. Started on
+# the orbit of a short step (the first one, as before), the camera sits up to 0.24 m ahead of
+# the toe and a short first step's stone lies below the picture, with no earlier look to fall
+# back on.
+START_PREVIOUS_STEP_M = 0.80
+
+
+def initial_state(library: GaitLibrary, first_step_length: float) -> tuple[np.ndarray, np.ndarray]:
+    """(q5, dq5) a walk starts from: just after the touchdown of a START_PREVIOUS_STEP_M step, on
+    the way to the first stone (the simulators reset to it; the controller's step 0 matches it)."""
+    return library.start_state(START_PREVIOUS_STEP_M, first_step_length)
+
 
 @dataclasses.dataclass(frozen=True)
 class StepLength:
@@ -54,8 +67,8 @@ class StepStarter:
                          "halts": 0}
 
     def first_step(self, step_length: float):
-        """Step 0: the robot starts on the orbit of a step equal to the first one."""
-        self._start(lambda: self.controller.start_step(step_length, step_length))
+        """Step 0, from `initial_state`: after a START_PREVIOUS_STEP_M step, towards step_length."""
+        self._start(lambda: self.controller.start_step(START_PREVIOUS_STEP_M, step_length))
 
     def touchdown(self, actual_step_length: float):
         """A step ended (footstep-error feedback for the next command)."""

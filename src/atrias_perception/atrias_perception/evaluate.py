@@ -1,4 +1,5 @@
-"""`make eval-cnn`: the paper's Table II on the 6,000 test images, and its figures
+"""`make eval-cnn`: the paper's Table II on the 6,000 test images (those whose next stone is wholly in
+view; the cut ones apart), on each test set given, and its figures
 (predicted vs true, error histogram, best-8 and worst-8 images annotated with the true (red) and
 predicted (blue) step lines and the foot placement point (yellow)). Last line: JSON."""
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from atrias_perception.dataset import SODataset
 from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, SEEING_WEIGHTS, load_weights
-from atrias_perception.inference import downsample_images, predict
+from atrias_perception.inference import PREVIOUS_SECOND_LOOK_WEIGHTS, PREVIOUS_WEIGHTS, downsample_images, predict
 from atrias_perception.train import error_table
 
 
@@ -100,45 +101,79 @@ def test_scenes(data: SODataset, directory: Path) -> list[dict]:
     return scenes
 
 
+def _visibility(data: SODataset, scenes: list[dict]) -> np.ndarray:
+    # sod-4 and older kept only wholly visible next stones
+    return np.array([scene.get("visibility", "whole") for scene in scenes])
+
+
+def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dict:
+    """Table II per model on one dataset's test split: on the images whose next stone is wholly in
+    view (the paper's table), and apart on those whose stone is cut by the picture's edge."""
+    data = SODataset(data_dir)
+    images, labels = data.split("test")
+    scenes = test_scenes(data, data_dir)
+    visibility = _visibility(data, scenes)
+    out = {"dataset": str(data_dir), "dataset_version": data.index["version"], "preset": data.index.get("preset"),
+           "images": int(len(labels)), "models": {}}
+    for weights, mirror in runs:
+        model, meta = load_weights(weights)
+        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror)
+        name = Path(weights).stem + (" + mirror average" if mirror else "")
+        row = {"weights": str(weights), "mirror_average": mirror, "trained_on": meta.get("dataset_version")}
+        for subset in ("whole", "cut"):
+            keep = visibility == subset
+            if not keep.any():
+                continue
+            row[subset] = error_table(pred[keep], labels[keep])
+            if sigma is not None:
+                row[subset]["uncertainty"] = calibration(pred[keep], sigma[keep], labels[keep])
+            print(f"  {name:40s} {subset:5s} mean |error| {row[subset]['mean_cm']:.3f} cm, std {row[subset]['std_cm']:.3f} cm, "
+                  f"{row[subset]['pct_above_5cm']:.3f} % above 5 cm, max {row[subset]['max_cm']:.2f} cm "
+                  f"({row[subset]['n']} images)", flush=True)
+        if figures_dir is not None:
+            keep = np.flatnonzero(visibility == "whole")
+            figures(figures_dir / name.replace(" + ", "_").replace(" ", "_"), pred[keep], labels[keep], images[keep],
+                    [scenes[i] for i in keep], mount)
+        out["models"][name] = row
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--also", type=Path, nargs="*", default=None,
+                        help="further test sets, e.g. one of sod-4's distribution (default: data/sod4_test if present)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
-    parser.add_argument("--baseline", type=Path, nargs="*", default=[BASELINE_WEIGHTS],
+    parser.add_argument("--baseline", type=Path, nargs="*", default=[PREVIOUS_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     args = parser.parse_args(argv)
     from atrias_description.params import load_robot_params
 
-    data = SODataset(args.data)
-    images, labels = data.split("test")
-    scenes = test_scenes(data, args.data)
-    rows = {}
+    mount = load_robot_params().camera
     # The estimator as the graph runs it (mirror averaging on), then each model's single pass.
-    others = [b for b in args.baseline if Path(b) != Path(args.weights)]
+    others = [b for b in args.baseline if Path(b) != Path(args.weights) and Path(b).exists()]
     runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
-    for weights, mirror in runs:
-        model, meta = load_weights(weights)
-        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror)
-        row = {**error_table(pred, labels), "weights": str(weights), "mirror_average": mirror,
-               "trained_on": meta.get("dataset_version")}
-        if sigma is not None:
-            row["uncertainty"] = calibration(pred, sigma, labels)
-        name = Path(weights).stem + (" + mirror average" if mirror else "")
-        figures(args.figures / name.replace(" + ", "_").replace(" ", "_"), pred, labels, images, scenes,
-                load_robot_params().camera)
-        rows[name] = row
-        print(f"{name:38s} mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
-              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm ({row['n']} test images)", flush=True)
+    also = args.also if args.also is not None else [d for d in [Path("data/sod4_test")] if (d / "index.json").exists()]
+    test_sets = {}
+    for directory in [args.data, *also]:
+        print(f"test split of {directory}:")
+        scored = score_test_set(directory, runs, args.figures if directory == args.data else None, mount)
+        test_sets[f"{scored['dataset_version']} ({directory.name})"] = scored
     print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
+    data = SODataset(args.data)
     seeing = None
     if len(data.negative_images):
         from atrias_perception.estimator import StepLengthEstimator
+        from atrias_perception.inference import WeightsError
         from atrias_perception.seeing import evaluate_heads
 
         estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True)
         if not estimator.sees and SEEING_WEIGHTS.exists():  # the heads on the frozen trunk
-            estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
+            try:
+                estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
+            except WeightsError as error:
+                print(f"seeing heads not scored: {error}")
         seeing = evaluate_heads(estimator, *data.seeing_split("test")) if estimator.sees else None
     if seeing:
         view, further = seeing["in_view"], seeing["next_but_one"]
@@ -147,20 +182,25 @@ def main(argv=None) -> int:
         print(f"next but one ({further['n']} test images with it wholly in view): mean |error| {further['mean_cm']:.3f} cm, "
               f"std {further['std_cm']:.3f} cm, {further['pct_above_5cm']:.3f} % above 5 cm, max {further['max_cm']:.2f} cm; "
               f"{further['pct_within_1_sigma']:.1f} % within 1 sigma, {further['pct_within_2_sigma']:.1f} % within 2")
-    second_look = None
-    if SECOND_LOOK_WEIGHTS.exists() and len(data.negative_images):
-        images2, labels2 = data.next_but_one_split("test")
-        model2, meta2 = load_weights(SECOND_LOOK_WEIGHTS)
+    second_look = {}
+    images2, labels2 = data.next_but_one_split("test")
+    for weights in (SECOND_LOOK_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS):
+        if not weights.exists() or not len(labels2) or weights.stem in second_look:
+            continue
+        model2, meta2 = load_weights(weights)
         pred2, sigma2 = predict(model2, downsample_images(images2, int(meta2.get("downsample", 1))), mirror_average=True)
-        second_look = {**error_table(pred2, labels2), "uncertainty": calibration(pred2, sigma2, labels2)}
-        print(f"second look (camera -> the stone after the next, {second_look['n']} test images with it in view): "
-              f"mean |error| {second_look['mean_cm']:.3f} cm, std {second_look['std_cm']:.3f} cm, "
-              f"{second_look['pct_above_5cm']:.3f} % above 5 cm, max {second_look['max_cm']:.2f} cm; "
-              f"{second_look['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
-              f"{second_look['uncertainty']['pct_within_2_sigma']:.1f} % within 2")
-    top = rows[Path(args.weights).stem + " + mirror average"]
-    table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n", "weights")},
-             "mirror_average": True, "dataset_version": data.index["version"], "models": rows,
+        row = {**error_table(pred2, labels2), "uncertainty": calibration(pred2, sigma2, labels2)}
+        second_look[weights.stem] = row
+        print(f"second look {weights.stem} (camera -> the stone after the next, {row['n']} test images with it in view): "
+              f"mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
+              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm; "
+              f"{row['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
+              f"{row['uncertainty']['pct_within_2_sigma']:.1f} % within 2")
+    main_set = next(iter(test_sets.values()))
+    top = main_set["models"][Path(args.weights).stem + " + mirror average"]["whole"]
+    table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n")}, "weights": str(args.weights),
+             "mirror_average": True, "dataset_version": main_set["dataset_version"], "subset": "next stone wholly in view",
+             "test_sets": test_sets,
              "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing,
              "second_look": second_look}
     print(json.dumps(table))

@@ -27,6 +27,10 @@ SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # The second look: camera -> the stone after the next (`make train PRESET=second_look`).
 SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
+# The estimators trained on sod-4 (camera offsets to 0.20 m, no cut stones, one look), kept to
+# score beside the shipped ones.
+PREVIOUS_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
+PREVIOUS_SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from atrias_interfaces.joints import stance_swing_to_motors
 
 from atrias_control.gaits.library import GaitLibrary
-from atrias_control.stepping import StepStarter
+from atrias_control.stepping import StepStarter, initial_state
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 
@@ -51,7 +51,7 @@ def walk(terrain, library: GaitLibrary, steps: int, footstep_correction: bool = 
     starter = StepStarter(library, footstep_correction=footstep_correction)
     stones = terrain.stones
     first = stones[1].x - stones[0].x
-    sim.reset(*library.start_state(first, first), stance=stones[0].side)
+    sim.reset(*initial_state(library, first), stance=stones[0].side)
     starter.first_step(first)
     impacts: list[Impact] = []
     fall = None

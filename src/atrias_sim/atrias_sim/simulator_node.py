@@ -25,6 +25,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 
 from atrias_control.gaits.library import GaitLibrary
+from atrias_control.stepping import initial_state
 from atrias_interfaces import graph
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady
 from atrias_sim.camera import TorsoCamera
@@ -78,7 +79,7 @@ class SimulatorNode(Node):
         self.get_logger().info(f"scenery: {self.scenery.background} ground, {self.scenery.stone} stones")
         library = GaitLibrary.load()
         first = terrain.stones[1].x - terrain.stones[0].x
-        self.sim.reset(*library.start_state(first, first), stance=p["initial_stance_leg"])
+        self.sim.reset(*initial_state(library, first), stance=p["initial_stance_leg"])
         self.camera = TorsoCamera(self.sim.model, self.sim.robot.params.camera)
         self.required_nodes = [name.strip().lstrip("/") for name in str(p["wait_for_nodes"]).split(",") if name.strip()]
         self.pub_clock = self.create_publisher(Clock, graph.CLOCK, graph.STREAM)
