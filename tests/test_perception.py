@@ -427,7 +427,6 @@ def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(smal
 
 def test_the_second_look_reads_the_stone_after_the_next():
     """The shipped second-look network (camera -> the stone after the next), as LookFusion uses it."""
-    from atrias_perception.dataset import SceneRenderer
     from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
 
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
