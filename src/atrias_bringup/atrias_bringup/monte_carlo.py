@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 
-from atrias_control.stepping import HALT, StepStarter, initial_state
+from atrias_control.stepping import HALT, START_PREVIOUS_STEP_M, StepStarter, initial_state
 from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
@@ -55,6 +55,7 @@ class WalkSettings:
     # what the estimator says (the sensitivity study: the walk outlives the estimator's errors)
     control: str = "perception"
     camera_shift_m: tuple[float, float] = (0.0, 0.0)  # the torso camera moved forward / up on its mount
+    start_previous_step_m: float = START_PREVIOUS_STEP_M  # stepping.initial_state; 0: the first step's own
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
@@ -76,7 +77,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     scenery = Scenery(sim.model, textures, seed, settings.background, settings.stone)
     library = GaitLibrary.load()
     first = terrain.stones[1].x - terrain.stones[0].x
-    sim.reset(*initial_state(library, first), stance=terrain.stones[0].side)
+    sim.reset(*initial_state(library, first, settings.start_previous_step_m), stance=terrain.stones[0].side)
     params = load_robot_params()
     if settings.camera_shift_m != (0.0, 0.0):  # the simulator's camera and the estimator's kinematics alike
         forward, up = settings.camera_shift_m
@@ -89,7 +90,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
                                     seeing=settings.seeing or None, second_look=settings.second_look or None)
     fusion = LookFusion() if settings.fuse_looks else None
     model = PlanarAtriasModel(params)
-    starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes)
+    starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes,
+                          start_previous_step_m=settings.start_previous_step_m)
     rows: list[dict] = []
     outcome = {"state": "finished", "reason": ""}
 
@@ -278,6 +280,8 @@ def parse_args(argv=None):
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--control", choices=["perception", "truth"], default="perception",
                         help="truth: walk on the true step lengths, still recording every estimate")
+    parser.add_argument("--start-previous-step", type=float, default=START_PREVIOUS_STEP_M,
+                        help="the step the walk starts after [m] (stepping.initial_state); 0: the first step's own length")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -291,6 +295,10 @@ def parse_args(argv=None):
     try:
         GaitLibrary.load().check_range(args.low, args.high, names=("--low", "--high"))
         TerrainConfig(step_length_range=(args.low, args.high)).validate()
+        library = GaitLibrary.load()
+        if args.start_previous_step and not library.step_length_min <= args.start_previous_step <= library.step_length_max:
+            raise ValueError(f"--start-previous-step {args.start_previous_step} m lies outside the gait library's "
+                             f"{library.step_length_min}-{library.step_length_max} m")
     except ValueError as error:
         parser.error(str(error))
     return args
@@ -299,7 +307,8 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
-                            second_look=args.second_look, control=args.control)
+                            second_look=args.second_look, control=args.control,
+                            start_previous_step_m=args.start_previous_step)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -38,10 +38,12 @@ FALL = FallLimits()
 START_PREVIOUS_STEP_M = 0.80
 
 
-def initial_state(library: GaitLibrary, first_step_length: float) -> tuple[np.ndarray, np.ndarray]:
-    """(q5, dq5) a walk starts from: just after the touchdown of a START_PREVIOUS_STEP_M step, on
-    the way to the first stone (the simulators reset to it; the controller's step 0 matches it)."""
-    return library.start_state(START_PREVIOUS_STEP_M, first_step_length)
+def initial_state(library: GaitLibrary, first_step_length: float,
+                  previous_step_m: float = START_PREVIOUS_STEP_M) -> tuple[np.ndarray, np.ndarray]:
+    """(q5, dq5) a walk starts from: just after the touchdown of a previous_step_m step, on the
+    way to the first stone (the simulators reset to it; the controller's step 0 matches it).
+    previous_step_m = 0: the first step's own length (the start before START_PREVIOUS_STEP_M)."""
+    return library.start_state(previous_step_m or first_step_length, first_step_length)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,9 +59,14 @@ class StepLength:
 
 
 class StepStarter:
-    def __init__(self, library: GaitLibrary, footstep_correction: bool = True, max_retakes: int = 2):
+    def __init__(self, library: GaitLibrary, footstep_correction: bool = True, max_retakes: int = 2,
+                 start_previous_step_m: float = START_PREVIOUS_STEP_M):
         if max_retakes < 0:
             raise ValueError(f"max_retakes must be >= 0, got {max_retakes}")
+        if start_previous_step_m and not library.step_length_min <= start_previous_step_m <= library.step_length_max:
+            raise ValueError(f"start_previous_step_m {start_previous_step_m} is outside the gait library's "
+                             f"{library.step_length_min}-{library.step_length_max} m")
+        self.start_previous_step_m = start_previous_step_m
         self.controller = IOLinearizingController(library, footstep_correction=footstep_correction)
         self.max_retakes = max_retakes
         self.retakes_this_step = 0
@@ -67,8 +74,8 @@ class StepStarter:
                          "halts": 0}
 
     def first_step(self, step_length: float):
-        """Step 0, from `initial_state`: after a START_PREVIOUS_STEP_M step, towards step_length."""
-        self._start(lambda: self.controller.start_step(START_PREVIOUS_STEP_M, step_length))
+        """Step 0, from `initial_state` with the same previous step, towards step_length."""
+        self._start(lambda: self.controller.start_step(self.start_previous_step_m or step_length, step_length))
 
     def touchdown(self, actual_step_length: float):
         """A step ended (footstep-error feedback for the next command)."""
