@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset train train-seeing eval-cnn bench-cnn hparam-study
+.PHONY: setup test walk eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -55,6 +55,16 @@ bench-sim: setup
 TUNE := GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736
 dataset: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod --workers 2
+
+# The same scenes under random looks (shadows, light, texture scale, exposure...): a test set of
+# renderer robustness, and training data for it
+dataset-looks: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_looks --preset sod-5-looks --workers 2
+
+# 6,000 test images of sod-4's distribution (camera offsets to 0.20 m, no cut stones): old and new
+# estimators on the same images
+dataset-sod4-test: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod4_test --preset sod-4 --test-only --total 6000 --seed 2018 --workers 2
 
 # PRESET=coord (the shipped estimator; first runs, or resumes, its earlier cycles coord_stage1-3),
 # paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);

@@ -4,13 +4,13 @@ import json
 
 import numpy as np
 import pytest
-from atrias_description.model import H0, H_THETA, default_model
-from atrias_description.params import DEFAULT_PARAMS_FILE, dynamics_fingerprint, load_robot_params
 
 from atrias_control.controller import IOLinearizingController, NonFiniteInput
 from atrias_control.gaits import bezier
 from atrias_control.gaits.library import DEFAULT_LIBRARY_FILE, GaitLibrary
 from atrias_control.reference_sim import ReferenceSimulator
+from atrias_description.model import H0, H_THETA, default_model
+from atrias_description.params import DEFAULT_PARAMS_FILE, dynamics_fingerprint, load_robot_params
 
 RNG = np.random.default_rng(0)
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF, robot_urdf
 
+from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF, robot_urdf
 from atrias_sim.world import scene_spec
 
 SRC = Path(__file__).resolve().parents[1] / "src"

@@ -43,9 +43,8 @@ def graph(rclpy_context):
 
 def start_state_joint_message(stance="left"):
     """A JointState of the robot standing on the 0.6 m orbit's start (left stance)."""
-    from atrias_description.model import default_model
-
     from atrias_control.gaits.library import GaitLibrary
+    from atrias_description.model import default_model
 
     q5, dq5 = GaitLibrary.load().start_state(0.6, 0.6)
     q7, dq7 = (np.asarray(v).ravel() for v in default_model().lift(q5, dq5))

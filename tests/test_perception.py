@@ -149,7 +149,7 @@ def test_the_look_has_its_own_stream_and_the_sod4_preset_its_old_distribution():
     from atrias_perception.dataset import PRESETS, SceneRenderer
     from atrias_sim.look import Look
 
-    with_look, plain = SceneRenderer(), SceneRenderer(dataclasses.replace(PRESETS["sod-5"], look=None))
+    with_look, plain = SceneRenderer(PRESETS["sod-5-looks"]), SceneRenderer(PRESETS["sod-5"])
     for index in range(3):
         (image, scene), (plain_image, plain_scene) = with_look.sample(11, index), plain.sample(11, index)
         assert scene["stones"] == plain_scene["stones"] and scene["label"] == plain_scene["label"]
@@ -218,10 +218,9 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
 def test_the_lowest_visible_point_follows_the_camera_mount():
     """At the 0.6 m orbit's start the camera is ~1.14 m above the stones, the lowest row looks
     80 deg below the horizon (50 deg pitch + half the 60 deg field of view): ~0.20 m ahead."""
+    from atrias_control.gaits.library import GaitLibrary
     from atrias_description.model import default_model
     from atrias_interfaces.joints import JOINT_NAMES
-
-    from atrias_control.gaits.library import GaitLibrary
     from atrias_perception.estimator import lowest_visible_ahead
 
     model = default_model()
@@ -235,10 +234,9 @@ def test_the_lowest_visible_point_follows_the_camera_mount():
 def test_the_camera_offset_is_taken_to_the_leading_toe_on_either_stance():
     """A picture is taken at an impact, the stance toe leading, on the left or the right leg; the
     joint state does not say which. The offset is to the leading toe either way, in any order."""
+    from atrias_control.gaits.library import GaitLibrary
     from atrias_description.model import default_model
     from atrias_interfaces.joints import JOINT_NAMES, floating_order
-
-    from atrias_control.gaits.library import GaitLibrary
     from atrias_perception.estimator import camera_offset_at_impact
 
     model = default_model()

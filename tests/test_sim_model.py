@@ -3,9 +3,9 @@
 import mujoco
 import numpy as np
 import pytest
+
 from atrias_description.mjcf import ROBOT_MJCF, robot_mjcf
 from atrias_description.model import default_model
-
 from atrias_sim.robot_state import JointMap
 from atrias_sim.world import scene_spec
 

@@ -23,9 +23,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 
 from atrias_control.stepping import HALT, START_PREVIOUS_STEP_M, StepStarter, initial_state
+from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
@@ -60,10 +60,9 @@ class WalkSettings:
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     """One vision-in-the-loop walk. Returns the outcome and one row per step walked."""
+    from atrias_control.gaits.library import GaitLibrary
     from atrias_description.model import PlanarAtriasModel
     from atrias_description.params import load_robot_params
-
-    from atrias_control.gaits.library import GaitLibrary
     from atrias_sim.camera import TorsoCamera
     from atrias_sim.simulator import AtriasSimulator, Fall, Impact
     from atrias_sim.terrain import generate

@@ -15,11 +15,11 @@ import math
 
 import casadi as ca
 import numpy as np
-from atrias_description.codegen import CompiledFunction
-from atrias_description.model import H0, H_THETA, PlanarAtriasModel, default_model
 
 from atrias_control.gaits import bezier
 from atrias_control.gaits.library import Gait, GaitLibrary
+from atrias_description.codegen import CompiledFunction
+from atrias_description.model import H0, H_THETA, PlanarAtriasModel, default_model
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,7 +21,6 @@ import time
 from collections import OrderedDict
 
 import numpy as np
-from atrias_interfaces.joints import stance_swing_to_motors
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -32,6 +31,7 @@ from atrias_control.gaits.library import GaitLibrary
 from atrias_control.node_main import spin_node
 from atrias_control.stepping import HALT, StepStarter
 from atrias_interfaces import graph
+from atrias_interfaces.joints import stance_swing_to_motors
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------

@@ -13,10 +13,10 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from atrias_description.model import PlanarAtriasModel, default_model
 
 from atrias_control.controller import IOLinearizingController
 from atrias_control.stepping import FALL
+from atrias_description.model import PlanarAtriasModel, default_model
 
 
 @dataclasses.dataclass

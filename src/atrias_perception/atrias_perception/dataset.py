@@ -6,10 +6,10 @@ Each sample: a stance stone under the stance foot, 1-5 stones ahead at step leng
 wide, 0.15 m high); the camera at an offset from the stance foot drawn from
 [-0.15, 0.30] x [-0.10, 0.10] x [0.80, 1.20] m (sod-4: [-0.10, 0.20] along) with the torso
 camera's orientation (plus a +-2 deg torso pitch jitter); a light on a 6 m dome facing the
-stance stone; a random (background, stone) texture pair; a random photometric look
-(`atrias_sim.look`: shadows, light colour and intensity, ambient, specular, texture scale,
-exposure, gamma, blur, sensor noise; sod-4: none). Label: next stone centre minus camera,
-along +x [m].
+stance stone; a random (background, stone) texture pair; the walks' (neutral) look, or with
+preset sod-5-looks a random photometric look of the same scenes (`atrias_sim.look`: shadows,
+light colour and intensity, ambient, specular, texture scale, exposure, gamma, blur, sensor
+noise). Label: next stone centre minus camera, along +x [m].
 
 The next stone's visibility: "whole" (near and far edge of its top face inside the cropped
 image), "cut" (only its far edge inside: a short step seen from a camera far ahead of the
@@ -36,8 +36,8 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from atrias_description.params import load_robot_params
 
+from atrias_description.params import load_robot_params
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH
 from atrias_sim.camera import TorsoCamera, dome_light
 from atrias_sim.look import Look, LookRanges, LookSetter, finish_image
@@ -68,12 +68,14 @@ class Randomization:
     stones_ahead: tuple[int, int] = (1, 5)
     light_radius: float = 6.0
     keep_cut: bool = True  # a cut next stone is a labelled positive (sod-4: redrawn)
-    look: LookRanges | None = LookRanges()  # None: the neutral look (sod-4)
+    look: LookRanges | None = None  # None: the neutral look, the walks' (sod-4, sod-5)
 
 
-# The distribution of sod-4 (its images, given its seed and size): to score estimators on it.
-SOD4 = Randomization(camera_x=(-0.10, 0.20), keep_cut=False, look=None)
-PRESETS = {"sod-5": Randomization(), "sod-4": SOD4}
+# sod-5: the walks' look; sod-5-looks: the same scenes (geometry, labels, splits) under random
+# looks, for renderer robustness; sod-4: the old distribution (its images, given its seed and
+# size), to score estimators on it.
+SOD4 = Randomization(camera_x=(-0.10, 0.20), keep_cut=False)
+PRESETS = {"sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 
 
 class DatasetError(RuntimeError):
@@ -403,7 +405,7 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--shard-size", type=int, default=SHARD_SIZE)
     parser.add_argument("--preset", choices=sorted(PRESETS), default="sod-5",
-                        help="the randomization: sod-5 (default) or sod-4's, to score estimators on it")
+                        help="sod-5 (default), sod-5-looks (the same scenes, random looks) or sod-4's distribution")
     parser.add_argument("--test-only", action="store_true", help="every image in the test split")
     args = parser.parse_args(argv)
     if args.total < 1:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from atrias_interfaces.joints import by_name, floating_order
 
+from atrias_interfaces.joints import by_name, floating_order
 from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported: the estimator's API)
     BASELINE_WEIGHTS,
     CM,

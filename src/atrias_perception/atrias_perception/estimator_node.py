@@ -14,12 +14,12 @@ import time
 from collections import OrderedDict
 
 import numpy as np
-from atrias_description.model import default_model
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
 from atrias_control.node_main import spin_node
+from atrias_description.model import default_model
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (

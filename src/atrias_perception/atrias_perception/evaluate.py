@@ -142,7 +142,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--also", type=Path, nargs="*", default=None,
-                        help="further test sets, e.g. one of sod-4's distribution (default: data/sod4_test if present)")
+                        help="further test sets (default: data/sod_looks, `make dataset-looks`, and data/sod4_test, "
+                             "`make dataset-sod4-test`, where present)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
     parser.add_argument("--baseline", type=Path, nargs="*", default=[PREVIOUS_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
@@ -154,7 +155,8 @@ def main(argv=None) -> int:
     # The estimator as the graph runs it (mirror averaging on), then each model's single pass.
     others = [b for b in args.baseline if Path(b) != Path(args.weights) and Path(b).exists()]
     runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
-    also = args.also if args.also is not None else [d for d in [Path("data/sod4_test")] if (d / "index.json").exists()]
+    also = args.also if args.also is not None else [
+        d for d in (Path("data/sod_looks"), Path("data/sod4_test")) if (d / "index.json").exists()]
     test_sets = {}
     for directory in [args.data, *also]:
         print(f"test split of {directory}:")

@@ -11,8 +11,9 @@ from __future__ import annotations
 import dataclasses
 
 import torch
-from atrias_description.params import load_robot_params
 from torch import nn
+
+from atrias_description.params import load_robot_params
 
 _CAMERA = load_robot_params().camera
 IMAGE_HEIGHT, IMAGE_WIDTH = _CAMERA.image_height, _CAMERA.image_width  # the torso camera's cropped image

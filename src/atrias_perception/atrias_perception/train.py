@@ -388,13 +388,12 @@ PRESETS = {
     # after the next (what the next picture fuses with its own look, estimator.LookFusion)
     "second_look": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 12, "photometric": 0.2,
                     "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
-    # sod-5 (camera offsets to 0.30 m, cut next stones, photometric looks): the shipped networks
+    # sod-5 (camera offsets to 0.30 m, cut next stones as positives): the shipped networks
     # fine-tuned on it. "coord_wide": the step-length network from coord; "second_look_wide":
-    # the second look from second_look. The dataset's looks carry the photometric variety, so
-    # the jitter is halved.
-    "coord_wide": {**_COORD, "lr": 3e-4, "epochs": 8, "photometric": 0.1, "bn_recalibrate": True,
+    # the second look from second_look.
+    "coord_wide": {**_COORD, "lr": 3e-4, "epochs": 8, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
-    "second_look_wide": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 6, "photometric": 0.1,
+    "second_look_wide": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 6, "photometric": 0.2,
                          "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),

@@ -10,10 +10,10 @@ import sys
 import time
 
 import numpy as np
-from atrias_interfaces.joints import stance_swing_to_motors
 
 from atrias_control.gaits.library import GaitLibrary
 from atrias_control.stepping import StepStarter, initial_state
+from atrias_interfaces.joints import stance_swing_to_motors
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 

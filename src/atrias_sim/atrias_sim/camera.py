@@ -13,6 +13,7 @@ import os
 
 import mujoco
 import numpy as np
+
 from atrias_description.params import CameraMount
 
 

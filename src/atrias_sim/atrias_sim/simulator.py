@@ -13,10 +13,10 @@ import math
 
 import mujoco
 import numpy as np
-from atrias_description.mjcf import FOOT_RADIUS
-from atrias_description.model import default_model
 
 from atrias_control.stepping import FALL
+from atrias_description.mjcf import FOOT_RADIUS
+from atrias_description.model import default_model
 from atrias_sim.robot_state import JointMap
 from atrias_sim.terrain import Terrain
 from atrias_sim.world import StoneWindow, build_model, slot_count

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from atrias_description.mjcf import CONTACT_BITS, ROBOT_MJCF
 
+from atrias_description.mjcf import CONTACT_BITS, ROBOT_MJCF
 from atrias_sim.terrain import Stone, Terrain
 
 ASSETS = Path(__file__).with_name("assets")

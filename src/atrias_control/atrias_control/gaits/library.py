@@ -136,9 +136,8 @@ class GaitLibrary:
         dq = sum(wk * self._start_dq[a, b] for a, b, wk in w)
         # Put the interpolated state on the interpolated gait's zero dynamics (y = 0, dy = 0),
         # keeping its phase rate: H0 q = alpha[:, 0], theta(q) = theta_start.
-        from atrias_description.model import H0, H_THETA
-
         from atrias_control.gaits import bezier
+        from atrias_description.model import H0, H_THETA
 
         gait = self.gait(previous_step_length, step_length)
         rows = np.vstack([H0, H_THETA])
@@ -150,11 +149,11 @@ class GaitLibrary:
 
 
 def build(grid: list[float], out: Path, nodes: int) -> dict:
-    from atrias_description.model import PlanarAtriasModel
-    from atrias_description.params import DEFAULT_PARAMS_FILE, dynamics_fingerprint
     from tqdm import tqdm
 
     from atrias_control.gaits.optimize import GaitOptimizer, OptimizerSettings
+    from atrias_description.model import PlanarAtriasModel
+    from atrias_description.params import DEFAULT_PARAMS_FILE, dynamics_fingerprint
 
     model = PlanarAtriasModel()
     settings = OptimizerSettings(nodes=nodes)

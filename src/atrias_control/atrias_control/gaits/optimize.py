@@ -14,9 +14,9 @@ import time
 
 import casadi as ca
 import numpy as np
-from atrias_description.model import H0, H_THETA, N_MOTORS, N_PINNED, RELABEL, PlanarAtriasModel
 
 from atrias_control.gaits import bezier
+from atrias_description.model import H0, H_THETA, N_MOTORS, N_PINNED, RELABEL, PlanarAtriasModel
 
 
 @dataclasses.dataclass
