@@ -264,6 +264,16 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert result["state"] == "finished", result
     assert len(impacts) == 4 and all(i.on_stone for i in impacts)
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
+    # the URDF is latched on /robot_description for viewers that join late
+    from std_msgs.msg import String
+
+    from atrias_description.urdf import ROBOT_URDF
+
+    descriptions = []
+    helper.create_subscription(String, interface.ROBOT_DESCRIPTION, descriptions.append,
+                               interface.TOPIC_QOS[interface.ROBOT_DESCRIPTION])
+    assert spin_until(executor, lambda: descriptions, timeout_s=5)
+    assert descriptions[0].data == ROBOT_URDF.read_text()
 
 
 def test_simulator_starts_when_the_named_nodes_are_ready_not_when_anyone_listens(graph, rclpy_context):

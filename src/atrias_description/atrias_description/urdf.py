@@ -24,7 +24,7 @@ HINGE_AXIS = "0 -1 0"  # as in the MJCF: a positive angle leans the link back
 # Camera frames (REP 103): camera_link x along the optical axis, y left, z up; the optical
 # frame z forward, x right, y down.
 CAMERA_LINK = "torso_camera_link"
-CAMERA_OPTICAL_FRAME = "torso_camera_optical_frame"
+CAMERA_OPTICAL_FRAME = "torso_camera_optical"  # the frame_id of /camera/image_raw
 LINK_RADIUS = 0.018
 
 

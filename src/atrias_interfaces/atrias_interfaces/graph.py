@@ -32,6 +32,7 @@ CONTROLLER_REPORT = "/atrias/controller_report"
 CONTROLLER_REQUEST = "/atrias/controller_request"
 SIM_STATUS = "/atrias/sim_status"
 READY = "/atrias/ready"
+ROBOT_DESCRIPTION = "/robot_description"  # the URDF (atrias_description), latched
 
 TOPIC_TYPES = {
     CLOCK: "rosgraph_msgs/msg/Clock",
@@ -47,6 +48,7 @@ TOPIC_TYPES = {
     CONTROLLER_REQUEST: "atrias_msgs/msg/ControllerRequest",
     SIM_STATUS: "std_msgs/msg/String",
     READY: "atrias_msgs/msg/NodeReady",
+    ROBOT_DESCRIPTION: "std_msgs/msg/String",
 }
 
 # ---- QoS --------------------------------------------------------------------------------------
@@ -75,6 +77,7 @@ TOPIC_QOS = {
     IMAGE: PICTURE, CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE,
     IMPACT: EVENTS, GROUND_TRUTH: EVENTS, ESTIMATE: ESTIMATES,
     CONTROLLER_REPORT: LATEST, SIM_STATUS: LATEST, READY: LATEST, CONTROLLER_REQUEST: REQUESTS,
+    ROBOT_DESCRIPTION: LATEST,
 }
 
 # ---- joint layout (the robot's; see atrias_interfaces.joints) -----------------------------

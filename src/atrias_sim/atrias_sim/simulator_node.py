@@ -26,6 +26,7 @@ from std_msgs.msg import String
 
 from atrias_control.gaits.library import GaitLibrary
 from atrias_control.stepping import initial_state
+from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
 from atrias_interfaces import graph
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady
 from atrias_sim.camera import TorsoCamera
@@ -90,6 +91,9 @@ class SimulatorNode(Node):
         self.pub_impact = self.create_publisher(ImpactEvent, graph.IMPACT, graph.EVENTS)
         self.pub_truth = self.create_publisher(GroundTruthStep, graph.GROUND_TRUTH, graph.EVENTS)
         self.pub_status = self.create_publisher(String, graph.SIM_STATUS, graph.LATEST)
+        # latched, as robot_state_publisher does: viewers (RViz, Foxglove) draw the robot from it
+        self.pub_description = self.create_publisher(String, graph.ROBOT_DESCRIPTION, graph.LATEST)
+        self.pub_description.publish(String(data=ROBOT_URDF.read_text()))
         self.published_topics = {pub.topic_name for pub in (self.pub_joints, self.pub_image, self.pub_camera_joints,
                                                             self.pub_info, self.pub_impact, self.pub_truth)}
         self.create_subscription(JointTorqueCommand, graph.TORQUE, self._on_command, graph.STREAM)
@@ -212,7 +216,7 @@ class SimulatorNode(Node):
         img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
                     step=image.shape[1] * 3, data=image.tobytes())
         img.header.stamp = now
-        img.header.frame_id = "torso_camera_optical"
+        img.header.frame_id = CAMERA_OPTICAL_FRAME
         k = self.camera.intrinsics
         info = CameraInfo(height=k.height, width=k.width, distortion_model="plumb_bob", d=[0.0] * 5,
                           k=[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],

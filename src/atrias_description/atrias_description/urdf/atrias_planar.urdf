@@ -185,10 +185,10 @@
     <child link="torso_camera_link"/>
     <origin xyz="0.35 0 0.2" rpy="0.0 0.8726646259971648 0.0"/>
   </joint>
-  <link name="torso_camera_optical_frame"/>
+  <link name="torso_camera_optical"/>
   <joint name="torso_camera_optical_joint" type="fixed">
     <parent link="torso_camera_link"/>
-    <child link="torso_camera_optical_frame"/>
+    <child link="torso_camera_optical"/>
     <origin xyz="0 0 0" rpy="-1.5707963267948966 0.0 -1.5707963267948966"/>
   </joint>
 </robot>
