@@ -150,11 +150,16 @@ def robot_mjcf(params: RobotParams | None = None) -> str:
 """
 
 
-def main(argv=None) -> int:
-    ROBOT_MJCF.parent.mkdir(parents=True, exist_ok=True)
-    ROBOT_MJCF.write_text(robot_mjcf(), encoding="utf-8")
-    print(f"wrote {ROBOT_MJCF}")
+def write_generated(path: Path, text: str) -> int:
+    """Write a generated description file (the committed copy a test compares against)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    print(f"wrote {path}")
     return 0
+
+
+def main(argv=None) -> int:
+    return write_generated(ROBOT_MJCF, robot_mjcf())
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import math
 import sys
 from pathlib import Path
 
-from atrias_description.mjcf import SIDES, body_inertial
+from atrias_description.mjcf import SIDES, body_inertial, write_generated
 from atrias_description.params import RobotParams, load_robot_params
 
 ROBOT_URDF = Path(__file__).with_name("urdf") / "atrias_planar.urdf"
@@ -98,10 +98,7 @@ def robot_urdf(params: RobotParams | None = None) -> str:
 
 
 def main(argv=None) -> int:
-    ROBOT_URDF.parent.mkdir(parents=True, exist_ok=True)
-    ROBOT_URDF.write_text(robot_urdf(), encoding="utf-8")
-    print(f"wrote {ROBOT_URDF}")
-    return 0
+    return write_generated(ROBOT_URDF, robot_urdf())
 
 
 if __name__ == "__main__":
