@@ -13,6 +13,9 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>atrias_msgs</exec_depend>
   <exec_depend>atrias_control</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -33,6 +33,11 @@ CONTROLLER_REQUEST = "/atrias/controller_request"
 SIM_STATUS = "/atrias/sim_status"
 READY = "/atrias/ready"
 ROBOT_DESCRIPTION = "/robot_description"  # the URDF (atrias_description), latched
+# REP 105 frames: odom -> torso and the leg hinges every 10 ms of sim time and at each impact;
+# the URDF's fixed frames (toes, camera link, camera optical frame) once, latched.
+TF = "/tf"
+TF_STATIC = "/tf_static"
+MARKERS = "/atrias/markers"  # the stones, the true and the predicted next step, for viewers
 
 TOPIC_TYPES = {
     CLOCK: "rosgraph_msgs/msg/Clock",
@@ -49,6 +54,9 @@ TOPIC_TYPES = {
     SIM_STATUS: "std_msgs/msg/String",
     READY: "atrias_msgs/msg/NodeReady",
     ROBOT_DESCRIPTION: "std_msgs/msg/String",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
+    MARKERS: "visualization_msgs/msg/MarkerArray",
 }
 
 # ---- QoS --------------------------------------------------------------------------------------
@@ -72,12 +80,18 @@ LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=
 LATEST_OF_MANY = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ESTIMATES = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 REQUESTS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# tf2_ros's own: /tf reliable and volatile (depth 100), /tf_static one latched message holding
+# every static transform. Standard tf listeners (RViz, Foxglove's bridge) match these.
+TF_DYNAMIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+TF_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A viewer that joins mid-walk still gets the last impact's scene and its prediction.
+SCENE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TOPIC_QOS = {
     CLOCK: STREAM, JOINT_STATES: STREAM, TORQUE: STREAM,
     IMAGE: PICTURE, CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE,
     IMPACT: EVENTS, GROUND_TRUTH: EVENTS, ESTIMATE: ESTIMATES,
     CONTROLLER_REPORT: LATEST, SIM_STATUS: LATEST, READY: LATEST, CONTROLLER_REQUEST: REQUESTS,
-    ROBOT_DESCRIPTION: LATEST,
+    ROBOT_DESCRIPTION: LATEST, TF: TF_DYNAMIC, TF_STATIC: TF_LATCHED, MARKERS: SCENE,
 }
 
 # ---- joint layout (the robot's; see atrias_interfaces.joints) -----------------------------

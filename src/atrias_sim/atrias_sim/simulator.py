@@ -121,6 +121,17 @@ class AtriasSimulator:
         efforts = [0.0, 0.0, 0.0] + [float(u) for u in data.ctrl[self._actuators]]
         return positions, velocities, efforts
 
+    def base_pose(self) -> tuple[float, float, float]:
+        """The planar base (x, z, pitch): the torso origin (hip) in the world, pitch leaning back."""
+        return tuple(float(self.data.qpos[adr]) for adr, _ in self.joints.base)
+
+    def hinge_angles(self) -> dict[str, float]:
+        """Every leg hinge's angle by MJCF joint name (= the URDF's revolute joints): the four
+        motors and the four-bar's passive hinges, as MuJoCo has them (the closure is a soft
+        constraint, so these are read, not derived from the motors)."""
+        return {f"{side}_{joint}": float(self.data.qpos[adr])
+                for side, leg in self.joints.legs.items() for joint, (adr, _) in leg.items()}
+
     def pinned_state(self):
         """(q5, dq5) for the controller: pitch and the four motor angles, stance leg first."""
         q7, dq7 = self.floating_state()

@@ -1,6 +1,8 @@
 """Simulator node: owns MuJoCo, publishes /clock, joint states every control tick and, at each
 impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the impact
-event and (on its own topic) the ground truth. In lockstep (default) a tick advances only once
+event and (on its own topic) the ground truth. For viewers: /robot_description and /tf_static
+(latched), /tf (every tf_period_s of sim time and at each impact) and the scene's markers (at
+each impact, and the prediction when the step's estimate comes). In lockstep (default) a tick advances only once
 that tick's torque command, computed for the current step, came.
 
 The walk starts once the nodes named in `wait_for_nodes` said they are ready and their
@@ -23,16 +25,21 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
+from visualization_msgs.msg import MarkerArray
 
 from atrias_control.gaits.library import GaitLibrary
 from atrias_control.stepping import initial_state
 from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
+from atrias_description.urdf_kinematics import UrdfKinematics
 from atrias_interfaces import graph
-from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady
+from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
+from atrias_sim import markers
 from atrias_sim.camera import TorsoCamera
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 from atrias_sim.textures import Scenery, TextureSet
+from atrias_sim.tf_frames import RobotFrames
 from atrias_sim.view import take_view
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
@@ -55,6 +62,9 @@ PARAMETERS = {
     # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
     "background_texture": "",
     "stone_texture": "",
+    # /tf of the moving frames every this much sim time (and at each impact, whatever it is);
+    # 0: at the impacts only. 10 ms is smooth in a viewer and ~1 % of the ticks.
+    "tf_period_s": 0.01,
 }
 FREE_RUN_SPINS = 8  # callbacks served per tick when free-running
 
@@ -93,12 +103,25 @@ class SimulatorNode(Node):
         self.pub_status = self.create_publisher(String, graph.SIM_STATUS, graph.LATEST)
         # latched, as robot_state_publisher does: viewers (RViz, Foxglove) draw the robot from it
         self.pub_description = self.create_publisher(String, graph.ROBOT_DESCRIPTION, graph.LATEST)
-        self.pub_description.publish(String(data=ROBOT_URDF.read_text()))
+        urdf_text = ROBOT_URDF.read_text()
+        self.pub_description.publish(String(data=urdf_text))
+        # The frames from the very URDF just published: one source for the model and its /tf.
+        self.frames = RobotFrames(UrdfKinematics(urdf_text))
+        self.pub_tf = self.create_publisher(TFMessage, graph.TF, graph.TF_DYNAMIC)
+        self.pub_tf_static = self.create_publisher(TFMessage, graph.TF_STATIC, graph.TF_LATCHED)
+        self.pub_tf_static.publish(self.frames.static_message(stamp_of(0.0)))
+        period = float(p["tf_period_s"])
+        self.tf_every_ticks = max(1, int(round(period / float(p["control_period"])))) if period > 0 else 0
+        self.pub_markers = self.create_publisher(MarkerArray, graph.MARKERS, graph.SCENE)
+        self.next_steps: dict[int, markers.NextStep] = {}  # by step index, for the estimates' markers
         self.published_topics = {pub.topic_name for pub in (self.pub_joints, self.pub_image, self.pub_camera_joints,
-                                                            self.pub_info, self.pub_impact, self.pub_truth)}
+                                                            self.pub_info, self.pub_impact, self.pub_truth, self.pub_tf,
+                                                            self.pub_markers)}
         self.create_subscription(JointTorqueCommand, graph.TORQUE, self._on_command, graph.STREAM)
         self.create_subscription(NodeReady, graph.READY, self._on_ready, graph.LATEST_OF_MANY)
         self.create_subscription(ControllerRequest, graph.CONTROLLER_REQUEST, self._on_request, graph.REQUESTS)
+        # Only to draw the prediction: the walk never reads it (lockstep stays bit for bit).
+        self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.READER)
         self.tick = 0
         self.command: JointTorqueCommand | None = None
         self.ready: dict[str, NodeReady] = {}
@@ -122,6 +145,25 @@ class SimulatorNode(Node):
             self.get_logger().warning(f"retake for step {msg.step_index}: {msg.reason}")
             self.retakes += 1
             self._publish_picture()
+
+    def _on_estimate(self, msg: StepLengthEstimate):
+        step = self.next_steps.get(msg.step_index)
+        if step is not None:  # an estimate of a step this walk drew (not a stale one of another graph)
+            self.pub_markers.publish(markers.prediction_markers(step, msg.valid, msg.step_length_m, msg.uncertainty_m,
+                                                                msg.header.stamp, msg.status))
+
+    def _publish_tf(self):
+        self.pub_tf.publish(self.frames.moving_message(self.sim.base_pose(), self.sim.hinge_angles(),
+                                                       stamp_of(self.sim.time)))
+
+    def _publish_scene(self):
+        """The stones, the true point of the step about to start (and the old prediction gone)."""
+        step = markers.next_step(self.sim)
+        if step is None:
+            return
+        self.next_steps = {step.step_index: step}
+        self.pub_markers.publish(markers.impact_markers(self.sim.window.slots(), step, stamp_of(self.sim.time),
+                                                        self.sim.next_stone))
 
     def _publish_state(self):
         now = stamp_of(self.sim.time)
@@ -148,8 +190,10 @@ class SimulatorNode(Node):
                                                   z=float(impact.camera_position[2])))
         event.header.stamp = now
         event.header.frame_id = "odom"
+        self._publish_tf()  # the pose the picture is taken at, whatever the tf period
         self.pub_impact.publish(event)
         if impact.on_stone:
+            self._publish_scene()
             self._publish_view()
 
     def _finish(self, state: str, reason: str = ""):
@@ -239,6 +283,8 @@ class SimulatorNode(Node):
             return self.result
         self._loop_started = time.monotonic()  # the real-time factor excludes start-up
         self._publish_state()
+        self._publish_tf()
+        self._publish_scene()
         self._publish_view()
         lockstep = bool(self.p["lockstep"])
         steps = int(self.p["steps"])
@@ -276,6 +322,8 @@ class SimulatorNode(Node):
                     break
             event = self.sim.step()
             self.tick += 1
+            if self.tf_every_ticks and self.tick % self.tf_every_ticks == 0 and not isinstance(event, Impact):
+                self._publish_tf()  # an impact publishes its own
             if isinstance(event, Fall):
                 self._finish("fell", event.reason)
                 break

@@ -134,6 +134,11 @@ class StoneWindow:
                 place_stone(self.model, geom, self.terrain.stones[stone] if stone >= 0 else None, data)
                 self.stone_of_geom[geom] = stone
 
+    def slots(self) -> list[tuple[int, Stone | None]]:
+        """(slot, the stone it holds or None if parked) for every slot: what the window shows."""
+        return [(slot, self.terrain.stones[index] if (index := self.stone_of_geom.get(geom, -1)) >= 0 else None)
+                for slot, geom in enumerate(self.geoms)]
+
     def stone_index(self, geom: int) -> int:
         """The terrain index of the stone in that geom, -1 if it is not a stone."""
         return self.stone_of_geom.get(geom, -1)

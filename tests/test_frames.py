@@ -1,0 +1,293 @@
+"""The walk as a viewer sees it: TF frames from the URDF, the scene's markers, and bags a viewer
+can decode. The kinematics and marker modules alone first, then a short walk through the graph."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from atrias_description.urdf import CAMERA_LINK, CAMERA_OPTICAL_FRAME
+from atrias_description.urdf_kinematics import ODOM_FRAME, UrdfKinematics, planar_base, rotation_matrix
+from atrias_sim.world import scene_spec
+
+RNG = np.random.default_rng(11)
+STATIC_CHILDREN = {"left_toe", "right_toe", CAMERA_LINK, CAMERA_OPTICAL_FRAME}
+
+
+@pytest.fixture(scope="module")
+def mj():
+    model = scene_spec().compile()
+    return model, mujoco.MjData(model)
+
+
+def _random_configuration(model, data):
+    """Random base pose and hinge angles in MuJoCo; (base (x, z, pitch), hinge angles by name)."""
+    data.qpos[:] = 0.0
+    base = (float(RNG.uniform(-3, 3)), float(RNG.uniform(0.5, 1.5)), float(RNG.uniform(-0.5, 0.5)))
+    for name, value in zip(("base_x", "base_z", "base_pitch"), base):
+        data.qpos[model.jnt_qposadr[model.joint(name).id]] = value
+    angles = {}
+    for j in range(model.njnt):
+        name = model.joint(j).name
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and name != "base_pitch":
+            angles[name] = data.qpos[model.jnt_qposadr[j]] = float(RNG.uniform(-math.pi, math.pi))
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+    return base, angles
+
+
+def test_tf_frames_pose_every_link_where_mujoco_has_it_in_odom(mj):
+    """odom -> torso (planar base) then the URDF's joints: every body, both toes and the camera
+    where MuJoCo puts them in the world, at random configurations."""
+    model, data = mj
+    kinematics = UrdfKinematics.load()
+    for _ in range(20):
+        base, angles = _random_configuration(model, data)
+        odom_torso = planar_base(*base)
+        for link in kinematics.links:
+            pose = kinematics.pose(link, angles, odom_torso)
+            if link in (f"{side}_toe" for side in ("left", "right")):
+                np.testing.assert_allclose(pose[:3, 3], data.site(link).xpos, atol=1e-9, err_msg=link)
+            elif link not in (CAMERA_LINK, CAMERA_OPTICAL_FRAME):
+                body = model.body(link)
+                np.testing.assert_allclose(pose[:3, 3], data.xpos[body.id], atol=1e-9, err_msg=link)
+                np.testing.assert_allclose(pose[:3, :3], data.xmat[body.id].reshape(3, 3), atol=1e-9, err_msg=link)
+        camera = model.camera("torso_camera").id
+        optical = kinematics.pose(CAMERA_OPTICAL_FRAME, angles, odom_torso)
+        np.testing.assert_allclose(optical[:3, 3], data.cam_xpos[camera], atol=1e-9)
+        # MuJoCo's camera looks along -z with y up; the optical frame looks along +z with y down
+        np.testing.assert_allclose(optical[:3, :3], data.cam_xmat[camera].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0]),
+                                   atol=1e-9)
+
+
+def test_static_and_moving_transforms_make_one_tree_from_odom():
+    kinematics = UrdfKinematics.load()
+    angles = {name: 0.1 for name in kinematics.moving_joint_names}
+    static = kinematics.static_transforms()
+    moving = [planar_base(0.0, 1.0, 0.0), *kinematics.moving_transforms(angles)]
+    assert {t.child for t in static} == STATIC_CHILDREN
+    assert sorted(kinematics.moving_joint_names) == sorted(f"{side}_{j}" for side in ("left", "right") for j in
+                                                           ("motor_a", "motor_b", "link3_hinge", "link4_hinge"))
+    children = [t.child for t in static + moving]
+    assert len(children) == len(set(children)) == len(kinematics.links), "each link has exactly one parent"
+    parents = {t.child: t.parent for t in static + moving}
+    for link in kinematics.links:  # every link reaches odom
+        frame, hops = link, 0
+        while frame != ODOM_FRAME and hops < 10:
+            frame, hops = parents[frame], hops + 1
+        assert frame == ODOM_FRAME, link
+    for transform in static + moving:
+        assert sum(v * v for v in transform.rotation) == pytest.approx(1.0)
+        np.testing.assert_allclose(rotation_matrix(transform.rotation) @ rotation_matrix(transform.rotation).T,
+                                   np.eye(3), atol=1e-12)
+    with pytest.raises(KeyError, match="left_motor_a"):
+        kinematics.moving_transforms({k: v for k, v in angles.items() if k != "left_motor_a"})
+
+
+def test_the_simulator_reads_every_urdf_hinge_and_its_base(mj):
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.terrain import generate
+
+    sim = AtriasSimulator(generate(4, 0))
+    kinematics = UrdfKinematics.load()
+    assert sorted(sim.hinge_angles()) == sorted(kinematics.moving_joint_names)
+    x, z, pitch = sim.base_pose()
+    torso = sim.model.body("torso").id
+    np.testing.assert_allclose(planar_base(x, z, pitch).matrix()[:3, 3], sim.data.xpos[torso], atol=1e-12)
+
+
+def test_markers_draw_the_window_the_truth_and_the_prediction():
+    from builtin_interfaces.msg import Time
+    from visualization_msgs.msg import Marker
+
+    from atrias_sim import markers
+    from atrias_sim.terrain import generate
+
+    terrain = generate(5, 3)
+    step = markers.NextStep(step_index=1, next_stone_index=2, stance_toe_x=terrain.stones[1].x, foot_y=-0.16,
+                            top_z=0.15, true_step_length_m=terrain.stones[2].x - terrain.stones[1].x)
+    stamp = Time(sec=1, nanosec=5)
+    scene = markers.impact_markers([(0, terrain.stones[0]), (1, terrain.stones[1]), (2, terrain.stones[2]), (3, None)],
+                                   step, stamp, terrain.stones[2])
+    by_ns = {}
+    for marker in scene.markers:
+        assert marker.header.frame_id == "odom" and marker.header.stamp == stamp
+        by_ns.setdefault(marker.ns, []).append(marker)
+    boxes = [m for m in by_ns[markers.NS_STONES] if m.action == Marker.ADD]
+    assert [m.id for m in boxes] == [0, 1, 2] and all(m.type == Marker.CUBE for m in boxes)
+    assert [m.action for m in by_ns[markers.NS_STONES] if m.id == 3] == [Marker.DELETE]  # a parked slot
+    assert boxes[2].pose.position.x == terrain.stones[2].x and boxes[2].scale.x == terrain.stones[2].length
+    truth = by_ns[markers.NS_TRUTH][0]
+    assert truth.pose.position.x == pytest.approx(terrain.stones[2].x) and truth.color.r > 0.5 > truth.color.b
+    assert by_ns[markers.NS_PREDICTION][0].action == Marker.DELETE  # the last step's prediction goes
+    predicted = markers.prediction_markers(step, True, step.true_step_length_m + 0.02, 0.015, stamp)
+    point = next(m for m in predicted.markers if m.ns == markers.NS_PREDICTION)
+    assert point.pose.position.x == pytest.approx(terrain.stones[2].x + 0.02) and point.color.b > 0.5 > point.color.r
+    bar = next(m for m in predicted.markers if m.ns == markers.NS_SIGMA)
+    assert bar.type == Marker.LINE_LIST and bar.points[1].x - bar.points[0].x == pytest.approx(0.03)
+    invalid = markers.prediction_markers(step, False, math.nan, math.nan, stamp, "out of view")
+    assert {m.ns: m.action for m in invalid.markers if m.ns != markers.NS_LABEL} == {
+        markers.NS_PREDICTION: Marker.DELETE, markers.NS_SIGMA: Marker.DELETE}
+    assert "out of view" in next(m for m in invalid.markers if m.ns == markers.NS_LABEL).text
+
+
+# ---- a short walk through the graph -----------------------------------------------------------
+def _spin_until(executor, predicate, timeout_s=10.0):
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    return predicate()
+
+
+def _matrix(transform_msg):
+    t, q = transform_msg.transform.translation, transform_msg.transform.rotation
+    m = np.eye(4)
+    m[:3, :3] = rotation_matrix((q.x, q.y, q.z, q.w))
+    m[:3, 3] = (t.x, t.y, t.z)
+    return m
+
+
+def _lookup(transforms, frame, target=ODOM_FRAME):
+    """Pose of `frame` in `target` from TransformStamped messages alone (what a tf listener does)."""
+    by_child = {t.child_frame_id: t for t in transforms}
+    pose = np.eye(4)
+    while frame != target:
+        transform = by_child[frame]
+        pose = _matrix(transform) @ pose
+        frame = transform.header.frame_id
+    return pose
+
+
+@pytest.fixture(scope="module")
+def framed_walk(rclpy_context):
+    """A 3-step truth-mode walk in one process, a helper recording what a viewer gets and
+    answering each picture with a made-up estimate (truth + 1 cm, sigma 2 cm) for the markers."""
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import CameraInfo, Image, JointState
+    from tf2_msgs.msg import TFMessage
+    from visualization_msgs.msg import MarkerArray
+
+    from atrias_control.controller_node import ControllerNode
+    from atrias_interfaces import graph
+    from atrias_msgs.msg import GroundTruthStep, NodeReady, StepLengthEstimate
+    from atrias_sim.simulator_node import SimulatorNode
+
+    rclpy = rclpy_context
+    helper = rclpy.create_node("test_frames_viewer")
+    got = {key: [] for key in ("tf", "tf_static", "info", "image", "camera_joints", "markers", "truth")}
+    pub_estimate = helper.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
+
+    def on_truth(msg):
+        got["truth"].append(msg)
+        estimate = StepLengthEstimate(step_index=msg.step_index, step_length_m=msg.step_length_m + 0.01,
+                                      uncertainty_m=0.02, valid=True, status="ok")
+        estimate.header.stamp = msg.header.stamp
+        pub_estimate.publish(estimate)
+
+    for key, kind, topic in (("tf", TFMessage, graph.TF), ("tf_static", TFMessage, graph.TF_STATIC),
+                             ("info", CameraInfo, graph.CAMERA_INFO), ("image", Image, graph.IMAGE),
+                             ("camera_joints", JointState, graph.CAMERA_JOINT_STATES),
+                             ("markers", MarkerArray, graph.MARKERS)):
+        helper.create_subscription(kind, topic, got[key].append, graph.TOPIC_QOS[topic])
+    helper.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, on_truth, graph.READER)
+    # the walk starts once this viewer is seen on /tf and the picture topics: it misses no frame
+    helper.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(NodeReady(
+        node_name="/test_frames_viewer", role="viewer",
+        subscribed_topics=[graph.TF, graph.MARKERS, graph.CAMERA_INFO, graph.GROUND_TRUTH]))
+    executor = SingleThreadedExecutor()
+    sim = SimulatorNode(steps=3, seed=3, wait_for_nodes="atrias_controller,test_frames_viewer")
+    controller = ControllerNode(mode="truth")
+    for node in (helper, sim, controller):
+        executor.add_node(node)
+    try:
+        result = sim.run(executor)
+        _spin_until(executor, lambda: len(got["markers"]) >= 8, timeout_s=5)
+        yield result, got, sim.sim.terrain, sim.tick
+    finally:
+        sim.camera.close()
+        executor.shutdown()
+        for node in (helper, sim, controller):
+            node.destroy_node()
+
+
+def test_tf_chain_and_camera_info_project_the_next_stone_where_the_simulators_camera_does(framed_walk):
+    """For each step's picture: the next stone's top centre through /tf (odom -> torso) and
+    /tf_static (torso -> camera link -> optical frame) and CameraInfo's K lands where MuJoCo's
+    camera pose at the exposure and atrias_sim.camera.intrinsics put it (the dataset's model)."""
+    from atrias_description.params import load_robot_params
+    from atrias_sim.camera import intrinsics
+
+    result, got, terrain, _ = framed_walk
+    assert result["state"] == "finished", result
+    assert len(got["tf_static"]) == 1 and {t.child_frame_id for t in got["tf_static"][0].transforms} == STATIC_CHILDREN
+    model = scene_spec().compile()
+    data = mujoco.MjData(model)
+    k_sim = intrinsics(load_robot_params().camera)
+    tf_at = {(m.transforms[0].header.stamp.sec, m.transforms[0].header.stamp.nanosec): m.transforms for m in got["tf"]}
+    truth_at = {(t.header.stamp.sec, t.header.stamp.nanosec): t for t in got["truth"]}
+    joints_at = {(j.header.stamp.sec, j.header.stamp.nanosec): j for j in got["camera_joints"]}
+    checked = 0
+    for info, image in zip(got["info"], got["image"]):
+        assert info.header.frame_id == image.header.frame_id == CAMERA_OPTICAL_FRAME
+        stamp = (info.header.stamp.sec, info.header.stamp.nanosec)
+        stone = terrain.stones[truth_at[stamp].next_stone_index]
+        point = np.array([stone.x, stone.y, stone.height, 1.0])
+        optical = _lookup(list(tf_at[stamp]) + list(got["tf_static"][0].transforms), CAMERA_OPTICAL_FRAME)
+        local = np.linalg.inv(optical) @ point
+        k = np.array(info.k).reshape(3, 3)
+        u_tf, v_tf, _ = k @ (local[:3] / local[2])
+        # the simulator's camera model: MuJoCo's camera at the exposure's base pose (x right, y up,
+        # looking along -z) and the cropped image's intrinsics
+        joints = joints_at[stamp]
+        data.qpos[:] = 0.0
+        for name, value in zip(joints.name, joints.position):
+            data.qpos[model.jnt_qposadr[model.joint(name).id]] = value
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
+        camera = model.camera("torso_camera").id
+        cam = data.cam_xmat[camera].reshape(3, 3).T @ (point[:3] - data.cam_xpos[camera])
+        u_sim, v_sim = k_sim.cx + k_sim.fx * cam[0] / -cam[2], k_sim.cy - k_sim.fy * cam[1] / -cam[2]
+        assert local[2] > 0 and math.hypot(u_tf - u_sim, v_tf - v_sim) < 1.0, (stamp, u_tf, v_tf, u_sim, v_sim)
+        assert 0 <= v_tf < info.height  # the next stone's centre row is in the picture
+        checked += 1
+    assert checked >= 4  # step 0's picture and the three impacts'
+
+
+def test_tf_comes_every_10_ms_of_sim_time_and_at_each_impact(framed_walk):
+    result, got, _, ticks = framed_walk
+    stamps = sorted(m.transforms[0].header.stamp.sec + 1e-9 * m.transforms[0].header.stamp.nanosec for m in got["tf"])
+    picture_stamps = {i.header.stamp.sec + 1e-9 * i.header.stamp.nanosec for i in got["info"]}
+    assert all(any(abs(s - p) < 1e-9 for s in stamps) for p in picture_stamps)
+    assert ticks // 10 <= len(stamps) <= ticks // 10 + len(picture_stamps) + 1
+    assert max(np.diff(stamps)) <= 0.010 + 1e-9
+    transforms = got["tf"][-1].transforms
+    assert len(transforms) == 9 and transforms[0].header.frame_id == ODOM_FRAME and transforms[0].child_frame_id == "torso"
+
+
+def test_markers_show_the_window_the_truth_and_the_estimate_of_each_step(framed_walk):
+    from visualization_msgs.msg import Marker
+
+    from atrias_sim import markers
+
+    _, got, terrain, _ = framed_walk
+    truths = {t.step_index: t for t in got["truth"]}
+    scenes = [m for m in got["markers"] if any(x.ns == markers.NS_TRUTH for x in m.markers)]
+    predictions = [m for m in got["markers"] if any(x.ns == markers.NS_PREDICTION and x.action == Marker.ADD
+                                                    for x in m.markers)]
+    assert len(scenes) == len(predictions) == 4  # step 0 and the three impacts
+    for scene, prediction in zip(scenes, predictions):
+        truth_marker = next(x for x in scene.markers if x.ns == markers.NS_TRUTH)
+        stamp = truth_marker.header.stamp
+        truth = next(t for t in truths.values() if t.header.stamp == stamp)
+        next_stone = terrain.stones[truth.next_stone_index]
+        assert truth_marker.pose.position.x == pytest.approx(next_stone.x, abs=1e-9)
+        boxes = [x for x in scene.markers if x.ns == markers.NS_STONES and x.action == Marker.ADD]
+        assert any(b.pose.position.x == next_stone.x and b.pose.position.y == next_stone.y for b in boxes)
+        point = next(x for x in prediction.markers if x.ns == markers.NS_PREDICTION)
+        assert point.header.stamp == stamp
+        assert point.pose.position.x == pytest.approx(next_stone.x + 0.01, abs=1e-9)
+        bar = next(x for x in prediction.markers if x.ns == markers.NS_SIGMA)
+        assert bar.points[1].x - bar.points[0].x == pytest.approx(0.04)
