@@ -28,21 +28,40 @@ def plain_walk(tmp_path_factory):
     return walk(tmp_path_factory.mktemp("plain"))
 
 
-def test_recording_changes_nothing_three_times_in_a_row(tmp_path, plain_walk):
+@pytest.fixture(scope="module")
+def recorded_walks(tmp_path_factory):
+    """The plain walk recorded three times: (run folder, summary, rows) each."""
+    out = tmp_path_factory.mktemp("recorded")
+    return [(out / f"recorded{attempt}", *walk(out / f"recorded{attempt}", "--record")) for attempt in range(3)]
+
+
+def test_recording_changes_nothing_three_times_in_a_row(recorded_walks, plain_walk):
     """A recorder is one more reader of every topic: the walk must not start on it, the estimator
     must not miss a picture, and lockstep makes the per-step numbers the same to the last digit."""
     from rosbags.rosbag2 import Reader
 
     plain_summary, plain = plain_walk
     assert plain_summary["completed"] and len(plain) == 3
-    for attempt in range(3):
-        summary, rows = walk(tmp_path / f"recorded{attempt}", "--record")
+    for attempt, (folder, summary, rows) in enumerate(recorded_walks):
         assert summary["completed"], summary
         assert rows == plain, f"recorded walk {attempt} differs"
         assert summary["controller"]["invalid_estimates"] == 0
-        with Reader(tmp_path / f"recorded{attempt}" / "bag_perception") as bag:
+        with Reader(folder / "bag_perception") as bag:
             images = [c for c in bag.connections if c.topic == "/camera/image_raw"]
             assert sum(1 for _ in bag.messages(connections=images)) >= 4  # steps 0-3, the first one included
+
+
+def test_a_recorded_walk_holds_what_a_viewer_needs_and_a_viewer_can_decode_it(recorded_walks):
+    """The robot (URDF), its frames (/tf every 10 ms of sim time, /tf_static) and the scene's
+    markers are in the bag, and every channel decodes from the file's own schemas."""
+    from atrias_bringup.bag import bag_info, check_bag
+
+    bag = recorded_walks[0][0] / "bag_perception"
+    counts = {t["topic"]: t["count"] for t in bag_info(bag)["topics"]}
+    assert counts["/robot_description"] == counts["/tf_static"] == 1, counts
+    assert counts["/tf"] >= counts["/joint_states"] // 10, counts  # a 1 kHz tick, /tf every 10 ticks
+    assert counts["/atrias/markers"] >= 7, counts  # 4 scenes (step 0 and 3 impacts), 3+ predictions
+    assert check_bag(bag)["problems"] == []
 
 
 def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):

@@ -1,10 +1,14 @@
 """Record live topics into an MCAP rosbag2 with `rosbags` (the format `ros2 bag record -s mcap`
-writes). Messages are stored as received (serialized CDR), stamped with the receive time."""
+writes). Messages are stored as received (serialized CDR), stamped with the receive time.
+
+Read one back: `bag_info` (what `ros2 bag info` says) and `check_bag` (can a viewer such as
+Foxglove decode every channel from the schemas in the file alone?)."""
 
 from __future__ import annotations
 
 import glob
 import os
+import re
 from pathlib import Path
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -89,3 +93,159 @@ class BagRecorder:
             self._node.destroy_subscription(subscription)
         self._subscriptions.clear()
         self.writer.close()
+
+
+# ---- reading a recorded bag back: `atrias bag info` and `atrias bag check` ------------------------
+class BagError(Exception):
+    """A path that is not a readable bag, said in words for the CLI."""
+
+
+def open_bag(path: str | os.PathLike):
+    """An open rosbags Reader of a rosbag2 folder (metadata.yaml) or a single .mcap/.db3 file."""
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"no such file or folder: {path}")
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        raise BagError(f"{path} is not a rosbag2 bag: the folder has no metadata.yaml")
+    if path.is_file() and path.suffix not in (".mcap", ".db3"):
+        raise BagError(f"{path} is not a bag: expected a rosbag2 folder or an .mcap or .db3 file")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, OSError, ValueError, KeyError) as error:  # bad magic, bad metadata, truncated file
+        raise BagError(f"{path} is not a readable bag: {error}") from None
+    return reader
+
+
+def bag_info(path: str | os.PathLike) -> dict:
+    """What `ros2 bag info` reports: topics with their types and message counts, the duration."""
+    reader = open_bag(path)
+    try:
+        count = reader.message_count
+        # rosbags' end_time is one past the last message's stamp
+        start, end = (reader.start_time, reader.end_time - 1) if count else (0, 0)
+        topics = [{"topic": topic, "type": info.msgtype, "count": info.msgcount}
+                  for topic, info in sorted(reader.topics.items())]
+        return {"path": str(path), "message_count": count, "duration_s": (end - start) / 1e9,
+                "start_s": start / 1e9, "end_s": end / 1e9, "topics": topics}
+    finally:
+        reader.close()
+
+
+def format_bag_info(info: dict) -> str:
+    width = max([len(t["topic"]) for t in info["topics"]] + [5])
+    type_width = max([len(t["type"] or "?") for t in info["topics"]] + [4])
+    lines = [f"bag:       {info['path']}",
+             f"duration:  {info['duration_s']:.3f} s (stamps {info['start_s']:.3f} .. {info['end_s']:.3f} s)",
+             f"messages:  {info['message_count']}",
+             f"topics:    {len(info['topics'])}",
+             ""]
+    lines += [f"  {t['topic']:<{width}}  {t['type'] or '?':<{type_width}}  {t['count']:>8}" for t in info["topics"]]
+    return "\n".join(lines)
+
+
+# A viewer's ros2msg rules (Foxglove's parser; RViz reads the live types): these are built in,
+# every other field type must be defined in the schema text itself, after a "MSG: pkg/Type" line.
+ROS2MSG_BUILTINS = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
+                    "uint32", "int64", "uint64", "string", "wstring", "time", "duration",
+                    "builtin_interfaces/Time", "builtin_interfaces/Duration",
+                    "builtin_interfaces/msg/Time", "builtin_interfaces/msg/Duration"}
+_FIELD = re.compile(r"^(?P<type>[a-zA-Z0-9_/]+)(?:<=\d+)?(?:\[\]|\[\d+\]|\[<=\d+\])?\s+(?P<name>[a-zA-Z0-9_]+)"
+                    r"(?P<rest>.*)$")
+_FIELD_NAME = re.compile(r"^[a-z](?:_?[a-z0-9]+)*$")
+_CONSTANT_NAME = re.compile(r"^[A-Z](?:_?[A-Z0-9]+)*$")
+
+
+def ros2msg_problems(name: str, text: str) -> list[str]:
+    """Why a viewer could not parse `text` as the ros2msg schema of `name` (empty: it can)."""
+    if not re.fullmatch(r"[A-Za-z0-9_]+/msg/[A-Za-z0-9_]+", name):
+        return [f"schema name {name!r} is not pkg/msg/Type"]
+    sections, defined, problems = [[]], [name], []
+    for raw in text.split("\n"):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("=="):
+            sections.append([])
+        elif line.startswith("MSG:"):
+            defined.append(line[4:].split("#")[0].strip())
+        else:
+            sections[-1].append(line)
+    for section in sections:
+        for line in section:
+            match = _FIELD.match(line)
+            if not match:
+                problems.append(f"cannot parse line {line!r}")
+                continue
+            field, rest = match["name"], match["rest"].strip()
+            constant = rest.startswith("=")
+            if not (_CONSTANT_NAME if constant else _FIELD_NAME).match(field):
+                problems.append(f"bad {'constant' if constant else 'field'} name {field!r}")
+            kind = match["type"]
+            if kind in ROS2MSG_BUILTINS:
+                continue
+            wanted = kind if "/" in kind else f"/{kind}"
+            if not any(d.endswith(wanted) or d.replace("/msg/", "/").endswith(wanted) for d in defined):
+                problems.append(f"type {kind} is used but not defined in the schema")
+    return problems
+
+
+def _decode_with_schema_only(name: str, text: str, data: bytes) -> None:
+    """Deserialize one message with nothing but its schema text, as a viewer must (raises if it cannot)."""
+    from rosbags.typesys import Stores, get_types_from_msg
+
+    typestore = get_typestore(Stores.EMPTY)  # builtin_interfaces Time/Duration only: the ros2msg builtins
+    typestore.register(get_types_from_msg(text, name))
+    typestore.deserialize_cdr(data, name)
+
+
+def check_bag(path: str | os.PathLike) -> dict:
+    """Whether a viewer (Foxglove, the mcap tools) can decode every channel of the bag's MCAP
+    files: each channel CDR-encoded with a schema, each schema a ros2msg definition that holds
+    every type it uses, and the channel's first message deserialized with that schema alone.
+    Returns {"files": [...], "schemas": {name: [problems]}, "problems": [...]} (no problems: fine)."""
+    from rosbags.rosbag2.storage_mcap import McapReader
+
+    reader = open_bag(path)  # the same words for a missing or non-bag path as `bag info`
+    reader.close()
+    path = Path(path)
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    if not files:
+        raise BagError(f"{path} holds no MCAP file (storage sqlite3?): only MCAP carries schemas for viewers")
+    problems, schemas = [], {}
+    for file in files:
+        mcap = McapReader(file)
+        try:
+            mcap.open()
+        except Exception as error:  # rosbags raises its ReaderError or a struct/assert error on a bad file
+            raise BagError(f"{file} is not a readable MCAP file: {error}") from None
+        try:
+            by_name = {schema.name: schema for schema in mcap.schemas.values()}
+            for schema in by_name.values():
+                found = ([f"encoding {schema.encoding!r}, not 'ros2msg'"] if schema.encoding != "ros2msg" else
+                         ros2msg_problems(schema.name, schema.data))
+                schemas[schema.name] = found
+                problems += [f"{file.name}: schema {schema.name}: {p}" for p in found]
+            for channel in mcap.channels.values():
+                where = f"{file.name}: {channel.topic}"
+                if channel.message_encoding != "cdr":
+                    problems.append(f"{where}: message encoding {channel.message_encoding!r}, not 'cdr'")
+                schema = by_name.get(channel.schema)
+                if schema is None:
+                    problems.append(f"{where}: no schema")
+                    continue
+                if schema.encoding != "ros2msg" or schemas[schema.name]:
+                    continue  # said above
+                connection = next(c for c in mcap.connections if c.id == channel.id)
+                first = next(mcap.messages([connection]), None)
+                if first is None:
+                    continue  # nothing recorded on it: the schema check above is all there is
+                try:
+                    _decode_with_schema_only(schema.name, schema.data, first[2])
+                except Exception as error:  # any parse or decode failure is the finding
+                    problems.append(f"{where}: its first message does not decode with its schema alone: {error}")
+        finally:
+            mcap.close()
+    return {"files": [str(f) for f in files], "schemas": schemas, "problems": problems}

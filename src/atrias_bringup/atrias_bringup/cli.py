@@ -6,6 +6,8 @@ install, for this pip-only one (ros2cli is not on PyPI).
   atrias topic echo <topic> [-n N] [--full]
   atrias topic hz <topic> [--duration S]
   atrias bag record -o <bag_dir> (-a | <topic> ...) [--duration S]
+  atrias bag info <bag>      topics, types, message counts, duration
+  atrias bag check <bag>     can a viewer decode every channel from the file's own schemas?
 """
 
 from __future__ import annotations
@@ -164,6 +166,34 @@ def cmd_bag_record(args) -> int:
     return 0
 
 
+def cmd_bag_info(args) -> int:
+    import json
+
+    from atrias_bringup.bag import BagError, bag_info, format_bag_info
+
+    try:
+        info = bag_info(args.bag)
+    except BagError as error:
+        raise SystemExit(f"atrias bag info: {error}") from None
+    print(json.dumps(info, indent=2) if args.json else format_bag_info(info))
+    return 0
+
+
+def cmd_bag_check(args) -> int:
+    from atrias_bringup.bag import BagError, check_bag
+
+    try:
+        report = check_bag(args.bag)
+    except BagError as error:
+        raise SystemExit(f"atrias bag check: {error}") from None
+    for problem in report["problems"]:
+        print(problem)
+    verdict = "FAIL" if report["problems"] else "ok"
+    print(f"{verdict}: {len(report['schemas'])} schemas in {len(report['files'])} MCAP file(s), "
+          f"{len(report['problems'])} problem(s)")
+    return 1 if report["problems"] else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="atrias", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -191,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     t_hz.add_argument("--wait", type=float, default=5.0)
     t_hz.set_defaults(func=cmd_topic_hz)
 
-    bag = sub.add_parser("bag", help="record topics").add_subparsers(dest="verb", required=True)
+    bag = sub.add_parser("bag", help="record and inspect bags").add_subparsers(dest="verb", required=True)
     record = bag.add_parser("record", help="record to an MCAP rosbag2 (like `ros2 bag record -s mcap`)")
     record.add_argument("topics", nargs="*")
     record.add_argument("-a", "--all", action="store_true")
@@ -199,6 +229,13 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: on Ctrl-C)")
     record.add_argument("--wait", type=float, default=2.0)
     record.set_defaults(func=cmd_bag_record)
+    info = bag.add_parser("info", help="topics, types, message counts and duration (like `ros2 bag info`)")
+    info.add_argument("bag", help="a rosbag2 folder or an .mcap/.db3 file")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(func=cmd_bag_info)
+    check = bag.add_parser("check", help="every schema a ros2msg definition a viewer can decode (exit 1 if not)")
+    check.add_argument("bag", help="a rosbag2 folder or an .mcap file")
+    check.set_defaults(func=cmd_bag_check)
     return parser
 
 

@@ -291,3 +291,91 @@ def test_markers_show_the_window_the_truth_and_the_estimate_of_each_step(framed_
         assert point.pose.position.x == pytest.approx(next_stone.x + 0.01, abs=1e-9)
         bar = next(x for x in prediction.markers if x.ns == markers.NS_SIGMA)
         assert bar.points[1].x - bar.points[0].x == pytest.approx(0.04)
+
+
+# ---- bags: what `atrias bag info` and `atrias bag check` say ------------------------------------
+def _write_bag(path, connections):
+    """A rosbag2 MCAP bag: connections = [(topic, type, msgdef or None (the typestore's), [raw CDR, ...])]."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from atrias_bringup.bag import project_typestore
+
+    typestore = project_typestore()
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic, kind, msgdef, messages in connections:
+            extra = {"msgdef": msgdef, "rihs01": typestore.hash_rihs01(kind)} if msgdef is not None else {}
+            connection = writer.add_connection(topic, kind, typestore=typestore, **extra)
+            for i, data in enumerate(messages):
+                writer.write(connection, 1_000_000_000 + i * 500_000_000, data)
+    return typestore
+
+
+def _tf_cdr(typestore, x):
+    t = typestore.types
+    stamped = t["geometry_msgs/msg/TransformStamped"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="odom"),
+        child_frame_id="torso",
+        transform=t["geometry_msgs/msg/Transform"](translation=t["geometry_msgs/msg/Vector3"](x=x, y=0.0, z=1.0),
+                                                   rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+    return bytes(typestore.serialize_cdr(t["tf2_msgs/msg/TFMessage"](transforms=[stamped]), "tf2_msgs/msg/TFMessage"))
+
+
+def _cli(*args):
+    import os
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "atrias_bringup.cli", *args], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ))
+
+
+def test_bag_info_and_check_of_a_good_bag(tmp_path):
+    from atrias_bringup.bag import bag_info, check_bag, project_typestore
+
+    typestore = project_typestore()
+    _write_bag(tmp_path / "bag", [("/tf", "tf2_msgs/msg/TFMessage", None, [_tf_cdr(typestore, x) for x in (0.0, 0.1, 0.2)]),
+                                  ("/empty", "std_msgs/msg/String", None, [])])
+    info = bag_info(tmp_path / "bag")
+    assert info["message_count"] == 3 and info["duration_s"] == pytest.approx(1.0)
+    assert info["topics"] == [{"topic": "/empty", "type": "std_msgs/msg/String", "count": 0},
+                              {"topic": "/tf", "type": "tf2_msgs/msg/TFMessage", "count": 3}]
+    report = check_bag(tmp_path / "bag")
+    assert report["problems"] == [] and set(report["schemas"]) == {"tf2_msgs/msg/TFMessage", "std_msgs/msg/String"}
+    assert check_bag(next((tmp_path / "bag").glob("*.mcap")))["problems"] == []  # the MCAP file alone too
+    shown = _cli("bag", "info", str(tmp_path / "bag"))
+    assert shown.returncode == 0, shown.stderr
+    assert "/tf" in shown.stdout and "tf2_msgs/msg/TFMessage" in shown.stdout and "duration:  1.000 s" in shown.stdout
+    checked = _cli("bag", "check", str(tmp_path / "bag"))
+    assert checked.returncode == 0 and checked.stdout.startswith("ok: 2 schemas"), checked.stdout + checked.stderr
+
+
+def test_bag_check_finds_what_a_viewer_could_not_decode(tmp_path):
+    """A schema without its nested definitions (a viewer cannot resolve the types), one with a
+    field name ROS 2 forbids, and a message its own schema does not decode."""
+    from atrias_bringup.bag import check_bag, project_typestore
+
+    typestore = project_typestore()
+    good = _tf_cdr(typestore, 0.0)
+    _write_bag(tmp_path / "bag", [
+        ("/tf", "tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n", [good]),
+        ("/odd", "std_msgs/msg/String", "string Data\n", [b"\x00\x01\x00\x00\x01\x00\x00\x00\x00"]),
+        ("/short", "std_msgs/msg/Header", None, [good[:6]]),
+    ])
+    problems = "\n".join(check_bag(tmp_path / "bag")["problems"])
+    assert "geometry_msgs/TransformStamped is used but not defined" in problems
+    assert "bad field name 'Data'" in problems
+    assert "/short: its first message does not decode with its schema alone" in problems
+    checked = _cli("bag", "check", str(tmp_path / "bag"))
+    assert checked.returncode == 1 and "FAIL: 3 schemas" in checked.stdout
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda tmp: tmp / "absent", "no such file or folder"),
+    (lambda tmp: (tmp / "plain").mkdir() or tmp / "plain", "has no metadata.yaml"),
+    (lambda tmp: (tmp / "notes.txt").write_text("hello") and tmp / "notes.txt", "is not a bag"),
+    (lambda tmp: (tmp / "fake.mcap").write_bytes(b"not an mcap file at all") and tmp / "fake.mcap", "not a readable bag"),
+])
+@pytest.mark.parametrize("verb", ["info", "check"])
+def test_bag_commands_refuse_what_is_not_a_bag_in_words(tmp_path, make, message, verb):
+    result = _cli("bag", verb, str(make(tmp_path)))
+    assert result.returncode != 0 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
