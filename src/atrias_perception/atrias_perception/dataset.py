@@ -366,13 +366,20 @@ class SODataset:
             raise DatasetError(f"shard {path} holds {array.shape} {array.dtype}, index says {count} uint8")
         return array
 
-    def next_but_one_split(self, name: str):
+    def poses(self, name: str) -> np.ndarray:
+        """(N, 2) camera minus stance toe, forward and up [m], of the split's positives: what a
+        network with pose inputs reads beside each image (walks get it from the encoders)."""
+        return np.ascontiguousarray(self.camera_offsets[self.split_slices[name]][:, [0, 2]])
+
+    def next_but_one_split(self, name: str, with_poses: bool = False):
         """(images, camera -> the stone after the next [m]) of the split's positives where that
-        stone is wholly in view: what the second look trains on."""
+        stone is wholly in view: what the second look trains on (and their poses)."""
         s = self.split_slices[name]
         labels = np.array([sc["next_but_one_label"] if sc.get("next_but_one_in_view") else np.nan
                            for sc in self.scenes[s]], dtype=np.float32)
         keep = np.isfinite(labels)
+        if with_poses:
+            return self.images[s][keep], labels[keep], self.poses(name)[keep]
         return self.images[s][keep], labels[keep]
 
     def seeing_split(self, name: str):

@@ -103,19 +103,36 @@ def to_tensor(images_uint8: np.ndarray) -> torch.Tensor:
     return tensor.contiguous(memory_format=torch.channels_last)
 
 
+def pose_inputs(model: torch.nn.Module) -> int:
+    """How many camera-pose numbers the network reads beside the image (network.CoordNetConfig)."""
+    return int(getattr(getattr(model, "config", None), "pose_inputs", 0) or 0)
+
+
+def forward(model: torch.nn.Module, images: torch.Tensor, poses: np.ndarray | None) -> torch.Tensor:
+    """model(images), with the camera poses (N, 2: forward, up [m]) for a network that reads them."""
+    n = pose_inputs(model)
+    if not n:
+        return model(images)
+    if poses is None:
+        raise WeightsError("this network reads the camera pose beside the image: pass poses (forward, up [m])")
+    return model(images, torch.from_numpy(np.ascontiguousarray(poses[:, :n], dtype=np.float32)))
+
+
 def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None,
-            mirror_average: bool = False):
+            mirror_average: bool = False, poses: np.ndarray | None = None):
     """Predictions in metres (and sigma in metres when the model predicts uncertainty).
 
+    poses: (N, 2) camera minus stance toe, forward and up [m], for networks with pose inputs.
     mirror_average: also predict on the left-right mirrored image and average the two. The
-    scenes are symmetric about the walking line and the label does not change under the mirror,
-    so this is a second, nearly independent look at the same distance (sigma: the RMS of the
-    two, since their errors are correlated).
+    scenes are symmetric about the walking line and the label does not change under the mirror
+    (nor does the pose: forward and up), so this is a second, nearly independent look at the
+    same distance (sigma: the RMS of the two, since their errors are correlated).
     """
     if mirror_average:
         # One forward pass over image and mirror together (batch-1 calls in the graph pay once).
         n = len(images)
-        both, sigma = predict(model, np.concatenate([images, images[:, :, ::-1]]), batch_size, bf16)
+        both, sigma = predict(model, np.concatenate([images, images[:, :, ::-1]]), batch_size, bf16,
+                              poses=None if poses is None else np.concatenate([poses, poses]))
         combined = None if sigma is None else np.sqrt((sigma[:n] ** 2 + sigma[n:] ** 2) / 2)
         return (both[:n] + both[n:]) / 2, combined
     model.eval()
@@ -123,7 +140,8 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, b
     means, sigmas = [], []
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         for start in range(0, len(images), batch_size):
-            out = model(to_tensor(images[start:start + batch_size])).float()
+            batch_poses = None if poses is None else poses[start:start + batch_size]
+            out = forward(model, to_tensor(images[start:start + batch_size]), batch_poses).float()
             means.append(out[:, 0].numpy() / CM)
             if out.shape[1] > 1:
                 sigmas.append(np.exp(0.5 * out[:, 1].numpy()) / CM)

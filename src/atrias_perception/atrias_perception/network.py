@@ -95,6 +95,16 @@ class CoordNetConfig:
     dense: int = 256
     dropout: float = 0.0
     predict_uncertainty: bool = True
+    # The camera pose relative to the stance toe (forward, up [m], from the encoders) joins the
+    # conv features before the dense layers: which visible stone is the next one depends on where
+    # the toe is (a stone cut by the lower edge is the next one after a short step, the stance
+    # stone after a long one). 0: images alone (the paper's input).
+    pose_inputs: int = 0
+
+
+# Centre and scale of the pose inputs (camera minus stance toe, forward and up [m]): sod-5's ranges.
+POSE_CENTRE_M = (0.075, 1.0)
+POSE_SCALE_M = (0.15, 0.2)
 
 
 def _conv_bn(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
@@ -117,7 +127,8 @@ class CoordStepLengthCNN(nn.Module):
                 layers.append(nn.MaxPool2d(2))
         self.features = nn.Sequential(*layers)
         flat = flat_size(self.features, 5, in_height, in_width, config)
-        head: list[nn.Module] = [nn.Flatten(), nn.Linear(flat, config.dense), nn.BatchNorm1d(config.dense), nn.ReLU(inplace=True)]
+        head: list[nn.Module] = [nn.Flatten(), nn.Linear(flat + config.pose_inputs, config.dense),
+                                 nn.BatchNorm1d(config.dense), nn.ReLU(inplace=True)]
         if config.dropout > 0:
             head.append(nn.Dropout(config.dropout))
         head += [nn.Linear(config.dense, config.dense), nn.BatchNorm1d(config.dense), nn.ReLU(inplace=True)]
@@ -127,10 +138,30 @@ class CoordStepLengthCNN(nn.Module):
 
     dense_weights = StepLengthCNN.dense_weights
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """images: float (N, 3, H, W) in [0, 1]. Returns (N, 2): distance [cm], log-variance [cm^2]."""
+    def forward(self, images: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
+        """images: float (N, 3, H, W) in [0, 1]; pose: (N, pose_inputs) camera minus stance toe
+        [m] (forward, up), for a network with pose inputs. Returns (N, 2): distance [cm],
+        log-variance [cm^2]."""
         coords = self.coords.expand(images.shape[0], -1, -1, -1).to(images.dtype)
-        return self.output(self.head(self.features(torch.cat([images, coords], 1))))
+        flat = self.head[0](self.features(torch.cat([images, coords], 1)))
+        if self.config.pose_inputs:
+            if pose is None or pose.shape != (images.shape[0], self.config.pose_inputs):
+                raise ValueError(f"this network needs the camera pose, (N, {self.config.pose_inputs}) [m]")
+            centre = torch.tensor(POSE_CENTRE_M[:self.config.pose_inputs], dtype=flat.dtype)
+            scale = torch.tensor(POSE_SCALE_M[:self.config.pose_inputs], dtype=flat.dtype)
+            flat = torch.cat([flat, (pose.to(flat.dtype) - centre) / scale], 1)
+        return self.output(self.head[1:](flat))
+
+    def widen_for_pose(self, state: dict) -> dict:
+        """A state dict of the same network without pose inputs, made loadable into this one: the
+        pose columns of the first dense layer start at zero, so it computes what the old one did."""
+        key = "head.1.weight"
+        old = state[key]
+        if old.shape[1] + self.config.pose_inputs != self.head[1].weight.shape[1]:
+            return state
+        widened = torch.zeros_like(self.head[1].weight)
+        widened[:, :old.shape[1]] = old
+        return {**state, key: widened}
 
 
 class SeeingHeads(nn.Module):

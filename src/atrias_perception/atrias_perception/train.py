@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.inference import CM, bf16_is_fast, downsample_images, predict, to_tensor
+from atrias_perception.inference import CM, bf16_is_fast, downsample_images, forward, predict, to_tensor
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, build_network, count_parameters
 
 
@@ -58,6 +58,8 @@ class TrainConfig:
     # "next": camera -> the next stone (the step length); "next_but_one": camera -> the stone
     # after it, trained on the images where that stone is wholly in view (sod-4): the second look
     target: str = "next"
+    # camera pose numbers (forward, up) beside the image (network.CoordNetConfig.pose_inputs)
+    pose_inputs: int = 0
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
@@ -100,9 +102,11 @@ def photometric_jitter(images: torch.Tensor, strength: float, rng: np.random.Gen
     return ((images - mean) * contrast + mean).mul_(gain * balance).clamp_(0.0, 1.0)
 
 
-def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, flip: bool, seed: int, batch_size: int = 256):
+def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, flip: bool, seed: int, batch_size: int = 256,
+                          poses: np.ndarray | None = None):
     """Replace every BatchNorm's running mean and variance by their average over `images` (uint8
-    N, H, W, 3), mirrored like in training. No weight changes; deterministic for a seed."""
+    N, H, W, 3; their camera poses for a network that reads them), mirrored like in training.
+    No weight changes; deterministic for a seed."""
     norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     momenta = [m.momentum for m in norms]
     for norm in norms:
@@ -113,7 +117,8 @@ def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, flip: bool
     with torch.no_grad():
         for start in range(0, len(images), batch_size):
             batch = images[start:start + batch_size].copy()
-            model(to_tensor(mirror_half(batch, rng) if flip else batch))
+            forward(model, to_tensor(mirror_half(batch, rng) if flip else batch),
+                    None if poses is None else poses[start:start + batch_size])
     for norm, momentum in zip(norms, momenta):
         norm.momentum = momentum
     model.eval()
@@ -126,6 +131,9 @@ class TrainingData:
     train_y: np.ndarray
     val_x: np.ndarray
     val_y: np.ndarray
+    # camera minus stance toe (forward, up [m]) of train_x and val_x
+    train_pose: np.ndarray | None = None
+    val_pose: np.ndarray | None = None
     # coord_seeing only: in-view flags and next-but-one labels of train_x, the validation triple
     train_in_view: np.ndarray | None = None
     train_further: np.ndarray | None = None
@@ -136,19 +144,23 @@ class TrainingData:
 def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) -> TrainingData:
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
+    train_pose, val_pose = data.poses("train"), data.poses("val")
     if config.target == "next_but_one":
-        (train_x, train_y), (val_x, val_y) = (data.next_but_one_split(name) for name in ("train", "val"))
+        (train_x, train_y, train_pose), (val_x, val_y, val_pose) = (data.next_but_one_split(name, with_poses=True)
+                                                                    for name in ("train", "val"))
     elif config.target != "next":
         raise ValueError(f"unknown target {config.target!r}")
-    out = TrainingData(train_x, train_y, val_x, val_y)
+    out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose)
     if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
         out.train_x, out.train_in_view, out.train_further = data.seeing_split("train")
         out.train_y = np.concatenate([train_y, np.full(len(out.train_x) - len(train_y), np.nan, np.float32)])
         out.negative_weight = float(out.train_in_view.sum() / max((~out.train_in_view).sum(), 1))
         out.val_seeing = data.seeing_split("val")
+        out.train_pose = out.val_pose = None  # the negatives carry none; this network reads none
     if limit:
         out.train_x, out.train_y = out.train_x[:limit], out.train_y[:limit]
+        out.train_pose = None if out.train_pose is None else out.train_pose[:limit]
         if out.train_in_view is not None:
             out.train_in_view, out.train_further = out.train_in_view[:limit], out.train_further[:limit]
     out.train_x = downsample_images(out.train_x, config.downsample)
@@ -168,6 +180,8 @@ def initial_model(config: TrainConfig, network: dict, data: SODataset, training:
     if config.init_from:
         state = torch.load(config.init_from, map_location="cpu", weights_only=True)
         state = state.get("state_dict", state)  # a best_model.pt, or a shipped weights file
+        if config.pose_inputs:
+            state = model.widen_for_pose(state)  # a network without pose inputs starts this one
         missing, _ = model.load_state_dict(state, strict=not seeing)
         print(f"initialised from {config.init_from}" + (f" ({len(missing)} tensors of the seeing heads new)" if missing else ""))
         if config.target == "next_but_one":
@@ -205,7 +219,7 @@ def train_epoch(model, optimizer, scheduler, training: TrainingData, config: Tra
         images = photometric_jitter(to_tensor(batch), config.photometric, rng)
         target = torch.from_numpy(training.train_y[idx] * CM)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
-            out = model(images).float()
+            out = forward(model, images, None if training.train_pose is None else training.train_pose[idx]).float()
         if seeing:
             from atrias_perception.seeing import head_losses
 
@@ -231,7 +245,7 @@ def train_epoch(model, optimizer, scheduler, training: TrainingData, config: Tra
 
 def validate(model, training: TrainingData, config: TrainConfig) -> tuple[dict, dict]:
     """(Table II of the validation images, the log record's validation fields)."""
-    pred, sigma = predict(model, training.val_x, bf16=config.bf16)
+    pred, sigma = predict(model, training.val_x, bf16=config.bf16, poses=training.val_pose)
     val = error_table(pred, training.val_y)
     record = {"val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"]}
     if sigma is not None:
@@ -291,6 +305,10 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
     rng = np.random.default_rng(config.seed)
     data = SODataset(dataset_dir)
     training = load_training_data(data, config, limit)
+    if config.pose_inputs:
+        if config.architecture != "coord":
+            raise ValueError("pose inputs exist for the coordinate network only")
+        network = {**network, "pose_inputs": config.pose_inputs}
     model = initial_model(config, network, data, training)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     scheduler = make_scheduler(optimizer, config, len(training.train_x) // config.batch_size)
@@ -334,7 +352,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
 def recalibrated(model, kept: Path, training: TrainingData, config: TrainConfig, best: dict) -> tuple[dict, Path]:
     """The kept epoch with its BatchNorm statistics re-estimated over the training set."""
     model.load_state_dict(torch.load(kept, map_location="cpu", weights_only=True))
-    recalibrate_batchnorm(model, training.train_x, config.flip, config.seed)
+    recalibrate_batchnorm(model, training.train_x, config.flip, config.seed, poses=training.train_pose)
     val, _ = validate(model, training, config)
     best = {**best, "val_mean_cm_before_bn_recalibration": best["val_mean_cm"],
             "val_max_cm_before_bn_recalibration": best["val_max_cm"],
@@ -392,6 +410,10 @@ PRESETS = {
     # fine-tuned on it. "coord_wide": the step-length network from coord; "second_look_wide":
     # the second look from second_look.
     "coord_wide": {**_COORD, "lr": 3e-4, "epochs": 8, "photometric": 0.2, "bn_recalibrate": True,
+                   "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
+    # the same with the camera pose (forward, up) beside the image: a cut stone at the lower edge
+    # is the next stone after a short step and the stance stone after a long one
+    "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 8, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     "second_look_wide": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 6, "photometric": 0.2,
                          "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
