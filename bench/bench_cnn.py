@@ -16,12 +16,12 @@ def latency(weights, mirror_average: bool) -> dict:
     rng = np.random.default_rng(0)
     images = rng.integers(0, 256, (50, 223, 149, 3), dtype=np.uint8)
     for image in images[:10]:
-        estimator.estimate(image, 0.0)
+        estimator.estimate(image, 0.0, 1.0)
     times = []
     for _ in range(4):
         for image in images:
             start = time.perf_counter()
-            estimator.estimate(image, 0.0)
+            estimator.estimate(image, 0.0, 1.0)
             times.append(time.perf_counter() - start)
     ms = 1e3 * np.array(times)
     return {"latency_ms_median": round(float(np.median(ms)), 2), "latency_ms_p99": round(float(np.percentile(ms, 99)), 2),

@@ -307,7 +307,7 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     truth, predicted, sigma = [], [], []
     for index in range(32):
         image, scene = renderer.sample(seed=4242, index=index)
-        estimate = estimator.estimate(image, camera_offset_m=scene["camera_offset"][0])
+        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
         assert estimate.valid
         assert estimate.step_length_m == pytest.approx(estimate.camera_to_stone_m + scene["camera_offset"][0])
         truth.append(scene["label"])
@@ -401,26 +401,56 @@ def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(smal
     """make train-seeing on a small dataset; the estimator then says whether the next stone is in view
     and refuses to use an estimate it calls out of view; heads of another trunk are refused."""
     from atrias_perception.dataset import DATASET_VERSION, SceneRenderer
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+    from atrias_perception.estimator import PREVIOUS_WEIGHTS, StepLengthEstimator
     from atrias_perception.seeing import train_heads
 
     out = tmp_path / "heads.pt"
-    metadata = train_heads(small_dataset, DEFAULT_WEIGHTS, out, epochs=2, batch_size=8)
+    metadata = train_heads(small_dataset, PREVIOUS_WEIGHTS, out, epochs=2, batch_size=8)
     assert metadata["dataset"] == DATASET_VERSION and len(metadata["log"]) == 2 and out.exists()
-    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, seeing=out)
+    estimator = StepLengthEstimator(PREVIOUS_WEIGHTS, seeing=out)
     assert estimator.sees
     (image, scene), _ = SceneRenderer().sample(7, 5, negatives=True)
     estimate = estimator.estimate(image, scene["camera_offset"][0])
     assert 0.0 <= estimate.in_view_probability <= 1.0 and math.isfinite(estimate.next_but_one_camera_to_stone_m)
     assert estimate.valid == (estimate.in_view_probability > 0.5)
     assert estimate.valid or "out of view" in estimate.status
-    plain = StepLengthEstimator(DEFAULT_WEIGHTS)  # the heads change nothing of the step length
+    plain = StepLengthEstimator(PREVIOUS_WEIGHTS)  # the heads change nothing of the step length
     assert plain.estimate(image, scene["camera_offset"][0]).camera_to_stone_m == pytest.approx(estimate.camera_to_stone_m,
                                                                                                abs=1e-6)
     other = CoordStepLengthCNN(CoordNetConfig(), 112, 75)
     save_weights(other, tmp_path / "other.pt", {"downsample": 2})
     with pytest.raises(WeightsError, match="another trunk"):
         StepLengthEstimator(tmp_path / "other.pt", seeing=out)
+    posed = CoordStepLengthCNN(CoordNetConfig(pose_inputs=2), 112, 75)
+    save_weights(posed, tmp_path / "posed.pt", {"downsample": 2})
+    with pytest.raises(WeightsError, match="pose"):
+        StepLengthEstimator(tmp_path / "posed.pt", seeing=out)
+
+
+def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose(tmp_path):
+    """widen_for_pose: the pose columns start at zero, so the widened network computes what the
+    old one did; the estimator refuses to guess without the camera height."""
+    import dataclasses
+
+    from atrias_perception.estimator import PREVIOUS_WEIGHTS, StepLengthEstimator
+    from atrias_perception.inference import load_weights, predict
+
+    old, _ = load_weights(PREVIOUS_WEIGHTS)
+    posed = CoordStepLengthCNN(dataclasses.replace(old.config, pose_inputs=2), *old.input_shape[1:])
+    posed.load_state_dict(posed.widen_for_pose(old.state_dict()))
+    images = (np.random.default_rng(0).random((3, *old.input_shape[1:], 3)) * 255).astype(np.uint8)
+    poses = np.array([[0.1, 1.0], [0.3, 0.8], [-0.15, 1.2]])
+    assert np.array_equal(predict(posed, images, poses=poses)[0], predict(old, images)[0])
+    with pytest.raises(WeightsError, match="pose"):
+        predict(posed, images)
+    save_weights(posed, tmp_path / "posed.pt", {"downsample": 2})
+    estimator = StepLengthEstimator(tmp_path / "posed.pt")
+    image = np.zeros((223, 149, 3), np.uint8)
+    assert estimator.estimate(image, 0.1, 1.0).valid
+    refused = estimator.estimate(image, 0.1)
+    assert not refused.valid and "height" in refused.status
+
+
 
 
 def test_the_second_look_reads_the_stone_after_the_next():
@@ -434,7 +464,7 @@ def test_the_second_look_reads_the_stone_after_the_next():
         image, scene = renderer.sample(41, index)
         if not scene["next_but_one_in_view"]:
             continue
-        estimate = estimator.estimate(image, scene["camera_offset"][0])
+        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
         assert estimate.valid and estimate.next_but_one_uncertainty_m > 0
         errors.append(abs(estimate.next_but_one_camera_to_stone_m - scene["next_but_one_label"]))
     assert len(errors) >= 6 and np.median(errors) < 0.05  # validation: mean 2.3 cm

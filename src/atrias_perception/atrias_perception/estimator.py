@@ -19,6 +19,8 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     BASELINE_WEIGHTS,
     CM,
     DEFAULT_WEIGHTS,
+    PREVIOUS_SECOND_LOOK_WEIGHTS,
+    PREVIOUS_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
     WEIGHTS_DIR,
@@ -27,6 +29,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     bf16_is_fast,
     downsample_images,
     load_weights,
+    pose_inputs,
     predict,
     save_weights,
     to_tensor,
@@ -50,18 +53,26 @@ def check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def camera_offset_at_impact(model, joint_names, joint_positions) -> float:
-    """Camera minus stance toe along +x (m), from the encoders read at the exposure.
+def camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[float, float]:
+    """Camera minus stance toe (forward, up) [m], from the encoders read at the exposure.
 
-    Pictures are taken at impacts, when the stance foot is the leading one: the offset is taken
+    Pictures are taken at impacts, when the stance foot is the leading one: the pose is taken
     to the leading toe, so no word of which leg is stance is needed (nor its message order).
     NaN if the joint state lacks a joint or holds a non-finite value."""
     try:
-        offsets = [float(model.camera_offset(by_name(joint_names, joint_positions, floating_order(stance)))[0])
-                   for stance in ("left", "right")]
+        offsets = [np.asarray(model.camera_offset(by_name(joint_names, joint_positions, floating_order(stance))),
+                              dtype=float).ravel() for stance in ("left", "right")]
     except ValueError:
-        return math.nan
-    return min(offsets) if all(math.isfinite(o) for o in offsets) else math.nan
+        return math.nan, math.nan
+    if not all(np.all(np.isfinite(o)) for o in offsets):
+        return math.nan, math.nan
+    leading = min(offsets, key=lambda o: o[0])
+    return float(leading[0]), float(leading[1])
+
+
+def camera_offset_at_impact(model, joint_names, joint_positions) -> float:
+    """Camera minus stance toe along +x [m] (camera_pose_at_impact's forward part)."""
+    return camera_pose_at_impact(model, joint_names, joint_positions)[0]
 
 
 def camera_x(model, joint_names, joint_positions) -> float:
@@ -124,9 +135,12 @@ class StepLengthEstimator:
         self.downsample = int(self.metadata.get("downsample", 1))
         self.mirror_average = mirror_average  # see inference.predict
         self.heads = None
+        self.pose_inputs = pose_inputs(self.model)
         if seeing is not None:
             if architecture_of(self.model) != "coord":  # coord_seeing has its own
                 raise WeightsError("seeing heads need the coordinate network's trunk")
+            if self.pose_inputs:
+                raise WeightsError("seeing heads read a trunk without pose inputs; this network reads the camera pose")
             if not Path(seeing).exists():
                 raise WeightsError(f"seeing heads {seeing} not found")
             self.heads = load_heads(Path(seeing), self.model)
@@ -142,17 +156,17 @@ class StepLengthEstimator:
     def warm_up(self, n: int = 5):
         blank = np.zeros((1, *self.model.input_shape[1:], 3), np.uint8)
         for _ in range(n):
-            self._forward(blank)
+            self._forward(blank, np.array([[0.0, 1.0]]))
 
     @property
     def sees(self) -> bool:
         """Does this estimator say whether the next stone is in view (and see the one after)?"""
         return self.heads is not None or architecture_of(self.model) == "coord_seeing"
 
-    def _forward(self, batch: np.ndarray):
+    def _forward(self, batch: np.ndarray, poses: np.ndarray):
         """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None."""
         if not self.sees:
-            mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average)
+            mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
             return mean, sigma, None
         n = len(batch)
         both = np.concatenate([batch, batch[:, :, ::-1]]) if self.mirror_average else batch
@@ -178,16 +192,20 @@ class StepLengthEstimator:
             further, further_sigma = average(further), rms(further_sigma)
         return mean, sigma, (probability, further, further_sigma)
 
-    def estimate(self, image: np.ndarray, camera_offset_m: float) -> Estimate:
+    def estimate(self, image: np.ndarray, camera_offset_m: float, camera_height_m: float = math.nan) -> Estimate:
+        """camera_offset_m, camera_height_m: camera minus stance toe, forward and up [m] (the
+        height only matters to a network with pose inputs, which refuses to guess without it)."""
         start = time.perf_counter()
         if not math.isfinite(camera_offset_m):
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera offset is not finite")
+        if self.pose_inputs > 1 and not math.isfinite(camera_height_m):
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera height is not finite")
         try:
             check_image(image)
         except ImageError as error:
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
         small = downsample_images(image[None], self.downsample)
-        mean, sigma, seen = self._forward(small)
+        mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m]]))
         if self.second_look is not None:
             further, further_sigma = predict(self.second_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
             seen = (seen[0] if seen is not None else np.array([math.nan]), further, further_sigma)
@@ -270,8 +288,8 @@ def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | None, mod
                   joint_names, joint_positions) -> Estimate:
     """One step's estimate from its picture and the encoders at the exposure: what the estimator
     node publishes and the Monte Carlo loop walks on."""
-    offset = camera_offset_at_impact(model, joint_names, joint_positions)
-    estimate = estimator.estimate(image, offset)
+    offset, height = camera_pose_at_impact(model, joint_names, joint_positions)
+    estimate = estimator.estimate(image, offset, height)
     if fusion is not None and math.isfinite(offset):
         estimate = fusion.fuse(step_index, estimate, camera_x(model, joint_names, joint_positions),
                                lowest_visible_ahead(model, joint_names, joint_positions))

@@ -117,7 +117,8 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
            "images": int(len(labels)), "models": {}}
     for weights, mirror in runs:
         model, meta = load_weights(weights)
-        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror)
+        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror,
+                              poses=data.poses("test"))
         name = Path(weights).stem + (" + mirror average" if mirror else "")
         row = {"weights": str(weights), "mirror_average": mirror, "trained_on": meta.get("dataset_version")}
         for subset in ("whole", "cut"):
