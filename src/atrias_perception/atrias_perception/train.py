@@ -413,8 +413,11 @@ PRESETS = {
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     # the same with the camera pose (forward, up) beside the image: a cut stone at the lower edge
     # is the next stone after a short step and the stance stone after a long one
-    "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 8, "photometric": 0.2, "bn_recalibrate": True,
+    "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
+    "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,
+                         "photometric": 0.2, "bn_recalibrate": True,
+                         "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
     "second_look_wide": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 6, "photometric": 0.2,
                          "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
