@@ -40,13 +40,14 @@ class WalkConfig:
     in_process: bool = False
     timeout: float = 1800.0
     progress: bool = True
+    tf_period_s: float = 0.01  # the simulator's /tf period (0: at the impacts only; bench/bench_tf.py)
 
 
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     # The walk starts when these nodes say they are ready: nobody misses step 0.
     wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
-                  "wait_for_nodes": ",".join(wait_for)}
+                  "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s}
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
     processes = []
     bag = None
