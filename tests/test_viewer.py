@@ -37,6 +37,27 @@ def _random_configuration(model, data):
     return base, angles
 
 
+def test_tf2_msgs_is_the_standard_message_a_ros_install_has():
+    """The workspace's tf2_msgs (no wheel ships it) must be Jazzy's: same fields, same type hash,
+    so real tf2 nodes and viewers take our /tf."""
+    import json
+    from pathlib import Path
+
+    from ament_index_python.packages import get_package_share_directory
+    from catkin_pkg.package import parse_package
+    from rosbags.typesys import Stores, get_typestore
+    from tf2_msgs.msg import TFMessage
+
+    share = Path(get_package_share_directory("tf2_msgs"))
+    description = json.loads((share / "msg" / "TFMessage.json").read_text())
+    jazzy = get_typestore(Stores.ROS2_JAZZY)
+    assert description["type_hashes"][0]["hash_string"] == jazzy.hash_rihs01("tf2_msgs/msg/TFMessage")
+    assert TFMessage.get_fields_and_field_types() == {"transforms": "sequence<geometry_msgs/TransformStamped>"}
+    package = parse_package(str(Path(__file__).resolve().parents[1] / "src" / "tf2_msgs" / "package.xml"))
+    package.validate()
+    assert package.get_build_type() == "ament_cmake"
+
+
 def test_tf_frames_pose_every_link_where_mujoco_has_it_in_odom(mj):
     """odom -> torso (planar base) then the URDF's joints: every body, both toes and the camera
     where MuJoCo puts them in the world, at random configurations."""
