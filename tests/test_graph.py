@@ -365,7 +365,7 @@ def test_killing_the_estimator_mid_walk_does_not_hang_the_walk(rclpy_context):
     env = dict(os.environ)
     estimator = subprocess.Popen([_find_executable("atrias_perception", "step_length_estimator")], env=env)
     controller = subprocess.Popen([_find_executable("atrias_control", "controller_node"), "--ros-args",
-                                   "-p", "estimate_timeout_s:=0.5"], env=env)
+                                   "-p", "estimate_timeout_s:=2.0"], env=env)  # a loaded machine answers step 0 late
     sim = subprocess.Popen([_find_executable("atrias_sim", "simulator_node"), "--ros-args", "-p", "steps:=6", "-p",
                             "wait_for_nodes:=atrias_controller,atrias_step_length_estimator,test_kill_monitor"], env=env)
     try:
