@@ -415,6 +415,7 @@ PRESETS = {
     # is the next stone after a short step and the stance stone after a long one
     "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
+    # not trained yet (the session's CPU went to coord_pose): the second look with the pose inputs
     "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,
                          "photometric": 0.2, "bn_recalibrate": True,
                          "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
