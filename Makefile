@@ -75,10 +75,8 @@ WEIGHTS_paper_112x75 := paper_cnn_112x75
 WEIGHTS_paper := paper_cnn_223x149
 WEIGHTS_coord_seeing := coord_seeing_cnn_112x75
 WEIGHTS_second_look := second_look_cnn_112x75
-WEIGHTS_coord_wide := coord_wide_cnn_112x75
 WEIGHTS_coord_pose := coord_pose_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
-WEIGHTS_second_look_wide := second_look_wide_cnn_112x75
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

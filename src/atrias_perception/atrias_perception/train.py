@@ -406,21 +406,19 @@ PRESETS = {
     # after the next (what the next picture fuses with its own look, estimator.LookFusion)
     "second_look": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 12, "photometric": 0.2,
                     "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
-    # sod-5 (camera offsets to 0.30 m, cut next stones as positives): the shipped networks
-    # fine-tuned on it. "coord_wide": the step-length network from coord; "second_look_wide":
-    # the second look from second_look.
+    # sod-5 (camera offsets to 0.30 m, cut next stones as positives): the shipped network
+    # fine-tuned on it with the camera pose (forward, up) beside the image, since a stone cut by
+    # the lower edge is the next stone after a short step and the stance stone after a long one.
+    # "coord_wide", the same without the pose, was stopped after one epoch (3.0 cm on sod-5's
+    # wholly visible validation stones, against 1.4 for the network it started from).
     "coord_wide": {**_COORD, "lr": 3e-4, "epochs": 8, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
-    # the same with the camera pose (forward, up) beside the image: a cut stone at the lower edge
-    # is the next stone after a short step and the stance stone after a long one
     "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
-    # not trained yet (the session's CPU went to coord_pose): the second look with the pose inputs
+    # not trained yet (this session's CPU went to coord_pose): the second look with the pose inputs
     "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,
                          "photometric": 0.2, "bn_recalibrate": True,
                          "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
-    "second_look_wide": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 6, "photometric": 0.2,
-                         "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},
