@@ -75,6 +75,7 @@ WEIGHTS_paper_112x75 := paper_cnn_112x75
 WEIGHTS_paper := paper_cnn_223x149
 WEIGHTS_coord_seeing := coord_seeing_cnn_112x75
 WEIGHTS_second_look := second_look_cnn_112x75
+WEIGHTS_coord_wide := coord_wide_cnn_112x75
 WEIGHTS_coord_pose := coord_pose_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 train: setup
