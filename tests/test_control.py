@@ -142,26 +142,28 @@ def test_the_step_starter_counts_the_step_lengths_the_lookup_clamped(library):
     starter.first_step(0.6)
     assert starter.counters["clamped"] == 2 and starter.controller.commanded_step_length == 0.6
     assert starter.counters["steps"] == 2
-    starter = StepStarter(library, footstep_correction=False)  # after a START_PREVIOUS_STEP_M step
+    starter = StepStarter(library, footstep_correction=False, start_previous_step_m=0.8)  # after a long step
     starter.first_step(g[-1] + 0.3)
     assert starter.counters["clamped"] == 1 and starter.controller.commanded_step_length == g[-1]
     with pytest.raises(ValueError, match="start_previous_step_m"):
         StepStarter(library, start_previous_step_m=g[-1] + 0.1)
 
 
-def test_a_walk_starts_after_a_long_step_whatever_the_first_one(library):
-    """The initial state is the orbit of (START_PREVIOUS_STEP_M, first step): its camera sits
-    behind the stance toe, so a short first step's stone is in the first picture."""
-    from atrias_control.stepping import START_PREVIOUS_STEP_M, initial_state
+def test_a_walk_can_start_after_a_long_step_whatever_the_first_one(library):
+    """initial_state(previous_step_m=0.8) is the orbit of (0.8, first step): its camera sits
+    behind the stance toe, so a short first step's stone is in the first picture; the default
+    (0) starts on the orbit of the first step, where after a short one it sits far ahead."""
+    from atrias_control.stepping import initial_state
     from atrias_description.model import default_model
 
     model = default_model()
     for first in (0.3, 0.6, 0.9):
-        q, dq = initial_state(library, first)
-        np.testing.assert_allclose(q, library.start_state(START_PREVIOUS_STEP_M, first)[0])
+        q, dq = initial_state(library, first, previous_step_m=0.8)
+        np.testing.assert_allclose(q, library.start_state(0.8, first)[0])
         q7 = np.asarray(model.lift(q, dq)[0]).ravel()
         assert model.camera_offset(q7)[0] < 0.0  # the camera behind the stance toe
-    q_short, dq_short = initial_state(library, 0.3, previous_step_m=0)  # the start before: after a 0.3 m step
+        np.testing.assert_allclose(initial_state(library, first)[0], library.start_state(first, first)[0])
+    q_short, dq_short = initial_state(library, 0.3)
     assert model.camera_offset(np.asarray(model.lift(q_short, dq_short)[0]).ravel())[0] > 0.15
 
 

@@ -94,7 +94,7 @@ def test_controller_torque_for_a_recorded_state_matches_the_library_call(graph):
     from atrias_control.stepping import START_PREVIOUS_STEP_M
 
     reference = IOLinearizingController(GaitLibrary.load(), footstep_correction=True)
-    reference.start_step(START_PREVIOUS_STEP_M, 0.6)  # step 0 starts after a long step
+    reference.start_step(START_PREVIOUS_STEP_M or 0.6, 0.6)  # step 0's previous step (0: as long as the first)
     expected = reference.compute(q5, dq5).torque  # stance = left: [left a, left b, right a, right b]
     assert commands[0].tick == 0
     assert list(commands[0].joint_names) == ["left_motor_a", "left_motor_b", "right_motor_a", "right_motor_b"]
@@ -155,9 +155,9 @@ def test_controller_retakes_a_late_estimate_and_walks_on_the_answer(graph):
     from atrias_control.stepping import START_PREVIOUS_STEP_M
 
     reference = IOLinearizingController(GaitLibrary.load(), footstep_correction=True)
-    reference.start_step(START_PREVIOUS_STEP_M, 0.7)
+    reference.start_step(START_PREVIOUS_STEP_M or 0.7, 0.7)
     assert np.allclose(commands[0].motor_torque, reference.compute(q5, dq5).torque, atol=1e-9)
-    reference.start_step(START_PREVIOUS_STEP_M, 0.6)
+    reference.start_step(START_PREVIOUS_STEP_M or 0.6, 0.6)
     assert not np.allclose(commands[0].motor_torque, reference.compute(q5, dq5).torque, atol=1e-3)
 
 

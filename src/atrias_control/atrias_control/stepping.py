@@ -30,19 +30,18 @@ class FallLimits:
 
 FALL = FallLimits()
 
-# Step 0 starts on the orbit of a long step, whatever the first stone's distance: the torso
-# camera then sits behind the stance toe and sees a first stone as near as 0.2 m. Started on
-# the orbit of a short step (the first one, as before), the camera sits up to 0.24 m ahead of
-# the toe and a short first step's stone lies below the picture, with no earlier look to fall
-# back on.
-START_PREVIOUS_STEP_M = 0.80
+# The step a walk starts after [m]; 0: a step as long as the first (the orbit of the first step).
+# A long previous step (e.g. 0.80 m) puts the camera behind the stance toe, so a short first
+# step's stone is in the first picture; on the tuning seeds it changed no fall (docs/choices.md,
+# First step), so by the rule for defaults it is an option (`eval-mc --start-previous-step 0.8`).
+START_PREVIOUS_STEP_M = 0.0
 
 
 def initial_state(library: GaitLibrary, first_step_length: float,
                   previous_step_m: float = START_PREVIOUS_STEP_M) -> tuple[np.ndarray, np.ndarray]:
     """(q5, dq5) a walk starts from: just after the touchdown of a previous_step_m step, on the
     way to the first stone (the simulators reset to it; the controller's step 0 matches it).
-    previous_step_m = 0: the first step's own length (the start before START_PREVIOUS_STEP_M)."""
+    previous_step_m = 0: the first step's own length."""
     return library.start_state(previous_step_m or first_step_length, first_step_length)
 
 
