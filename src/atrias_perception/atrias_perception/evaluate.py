@@ -15,7 +15,7 @@ import numpy as np
 
 from atrias_perception.dataset import SODataset
 from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, SEEING_WEIGHTS, load_weights
-from atrias_perception.inference import PREVIOUS_SECOND_LOOK_WEIGHTS, PREVIOUS_WEIGHTS, downsample_images, predict
+from atrias_perception.inference import POSE_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS, PREVIOUS_WEIGHTS, downsample_images, predict
 from atrias_perception.train import error_table
 
 
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
                         help="further test sets (default: data/sod_looks, `make dataset-looks`, and data/sod4_test, "
                              "`make dataset-sod4-test`, where present)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
-    parser.add_argument("--baseline", type=Path, nargs="*", default=[PREVIOUS_WEIGHTS, BASELINE_WEIGHTS],
+    parser.add_argument("--baseline", type=Path, nargs="*", default=[PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     args = parser.parse_args(argv)

@@ -31,6 +31,9 @@ SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
 # score beside the shipped ones.
 PREVIOUS_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
 PREVIOUS_SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
+# The coordinate network fine-tuned on sod-5 with the camera pose beside the image (`make train
+# PRESET=coord_pose`): measured beside the shipped one, not shipped (docs/perception.md).
+POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
