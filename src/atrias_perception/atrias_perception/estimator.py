@@ -163,7 +163,8 @@ class StepLengthEstimator:
         """Does this estimator say whether the next stone is in view (and see the one after)?"""
         return self.heads is not None or architecture_of(self.model) == "coord_seeing"
 
-    def _forward(self, batch: np.ndarray, poses: np.ndarray):
+    def _forward(self, batch: np.ndarray, poses: np.ndarray | None = None):
+        # poses: (N, 2) camera minus stance toe for a network with pose inputs (seeing heads need none)
         """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None."""
         if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
