@@ -164,8 +164,8 @@ class StepLengthEstimator:
         return self.heads is not None or architecture_of(self.model) == "coord_seeing"
 
     def _forward(self, batch: np.ndarray, poses: np.ndarray | None = None):
-        # poses: (N, 2) camera minus stance toe for a network with pose inputs (seeing heads need none)
-        """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None."""
+        """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None.
+        poses: (N, 2) camera minus stance toe, for a network with pose inputs (seeing heads need none)."""
         if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
             return mean, sigma, None
