@@ -8,15 +8,20 @@ import sys
 
 import pytest
 
-# Walks of one DDS domain share their topics: keep these apart from anything else on the machine.
-ENV = {**os.environ, "ROS_DOMAIN_ID": str(90 + os.getpid() % 11)}
+# Walks of one DDS domain share their topics: each walk here has a domain of its own.
+DOMAIN_BASE = 90 + 4 * (os.getpid() % 3)  # 90..101, four domains per test session
 
 
-def walk(out, *extra):
-    result = subprocess.run([sys.executable, "-m", "atrias_bringup.walk", "--steps", "3", "--seed", "4", "--mode",
+def start_walk(out, domain_offset, *extra):
+    env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_BASE + domain_offset)}
+    return subprocess.Popen([sys.executable, "-m", "atrias_bringup.walk", "--steps", "3", "--seed", "4", "--mode",
                              "perception", "--out", str(out), "--no-progress", *extra],
-                            capture_output=True, text=True, timeout=300, env=ENV)
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def finish_walk(process, out):
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stdout[-2000:] + stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())["perception"]
     with open(out / "steps_perception.csv", encoding="utf-8") as stream:
         rows = [{k: v for k, v in row.items() if k != "inference_latency_s"} for row in csv.DictReader(stream)]
@@ -24,15 +29,29 @@ def walk(out, *extra):
 
 
 @pytest.fixture(scope="module")
-def plain_walk(tmp_path_factory):
-    return walk(tmp_path_factory.mktemp("plain"))
+def walks(tmp_path_factory):
+    """The same 3-step walk four times at once, each in its own DDS domain: once plain, three
+    times recorded. Run together they also load the two cores, as a slow start would."""
+    out = tmp_path_factory.mktemp("walks")
+    folders = [out / "plain"] + [out / f"recorded{attempt}" for attempt in range(3)]
+    processes = [start_walk(folder, i, *(("--record",) if i else ())) for i, folder in enumerate(folders)]
+    try:
+        return [(folder, *finish_walk(process, folder)) for folder, process in zip(folders, processes)]
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
 
 
 @pytest.fixture(scope="module")
-def recorded_walks(tmp_path_factory):
-    """The plain walk recorded three times: (run folder, summary, rows) each."""
-    out = tmp_path_factory.mktemp("recorded")
-    return [(out / f"recorded{attempt}", *walk(out / f"recorded{attempt}", "--record")) for attempt in range(3)]
+def plain_walk(walks):
+    return walks[0][1:]
+
+
+@pytest.fixture(scope="module")
+def recorded_walks(walks):
+    """(run folder, summary, rows) of each recorded walk."""
+    return walks[1:]
 
 
 def test_recording_changes_nothing_three_times_in_a_row(recorded_walks, plain_walk):
