@@ -83,6 +83,44 @@ def test_a_recorded_walk_holds_what_a_viewer_needs_and_a_viewer_can_decode_it(re
     assert check_bag(bag)["problems"] == []
 
 
+def test_a_recorded_walk_is_stamped_with_sim_time(recorded_walks):
+    """Bag timestamps come from /clock: each impact is stamped within one control tick of its own
+    header stamp, each /clock message with its own time, and the bag lasts as long as the walk's
+    sim time (not the wall time it took)."""
+    from rosbags.rosbag2 import Reader
+
+    from atrias_bringup.bag import clock_nanoseconds, project_typestore
+
+    folder, summary, _ = recorded_walks[0]
+    typestore = project_typestore()
+    with Reader(folder / "bag_perception") as bag:
+        by_topic = {c.topic: c for c in bag.connections}
+        clocks = [(stamp, clock_nanoseconds(data)) for _, stamp, data in bag.messages([by_topic["/clock"]])]
+        impacts = [(stamp, typestore.deserialize_cdr(data, "atrias_msgs/msg/ImpactEvent"))
+                   for _, stamp, data in bag.messages([by_topic["/atrias/impact"]])]
+        stamps = [stamp for _, stamp, _ in bag.messages()]
+    assert len(clocks) > 100 and all(stamp == clock for stamp, clock in clocks)
+    assert len(impacts) == 3
+    for stamp, impact in impacts:
+        header_ns = impact.header.stamp.sec * 1_000_000_000 + impact.header.stamp.nanosec
+        assert 0 <= header_ns - stamp <= 1_000_000, (stamp, header_ns)  # the impact's tick, or the one before
+    assert stamps == sorted(stamps)
+    walked_s = clocks[-1][1] / 1e9
+    assert stamps[0] == 0 and abs(stamps[-1] / 1e9 - walked_s) < 0.01, (stamps[0], stamps[-1], walked_s)
+    assert summary["wall_time_s"] > 2 * walked_s  # so the check above does tell sim time from wall time
+
+
+def test_clock_nanoseconds_reads_both_byte_orders_and_refuses_a_short_message():
+    import struct
+
+    from atrias_bringup.bag import clock_nanoseconds
+
+    assert clock_nanoseconds(b"\x00\x01\x00\x00" + struct.pack("<iI", 3, 25)) == 3_000_000_025
+    assert clock_nanoseconds(b"\x00\x00\x00\x00" + struct.pack(">iI", 3, 25)) == 3_000_000_025
+    with pytest.raises(ValueError, match="12 bytes"):
+        clock_nanoseconds(b"\x00\x01\x00\x00")
+
+
 def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
     """`make eval-mc` walks without ROS; it must call what the nodes call, in their order."""
     from atrias_bringup.monte_carlo import WalkSettings, walk_vision

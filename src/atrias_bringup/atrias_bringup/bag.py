@@ -1,5 +1,7 @@
 """Record live topics into an MCAP rosbag2 with `rosbags` (the format `ros2 bag record -s mcap`
-writes). Messages are stored as received (serialized CDR), stamped with the receive time.
+writes). Messages are stored as received (serialized CDR), stamped with the receive time: the
+wall clock, or with `use_sim_time` the last /clock received (what `ros2 bag record
+--use-sim-time` does), so that a viewer's timeline is the walk's own time.
 
 Read one back: `bag_info` (what `ros2 bag info` says) and `check_bag` (can a viewer such as
 Foxglove decode every channel from the schemas in the file alone?)."""
@@ -9,6 +11,7 @@ from __future__ import annotations
 import glob
 import os
 import re
+import struct
 from pathlib import Path
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -38,11 +41,29 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
+CLOCK_TOPIC = "/clock"
+
+
+def clock_nanoseconds(data: bytes) -> int:
+    """The time in a serialized rosgraph_msgs/Clock: a 4-byte CDR header (byte 1: 1 = little
+    endian), then builtin_interfaces/Time {int32 sec, uint32 nanosec}."""
+    if len(data) < 12:
+        raise ValueError(f"a serialized Clock has 12 bytes, got {len(data)}")
+    sec, nanosec = struct.unpack("<iI" if data[1] & 1 else ">iI", data[4:12])
+    return sec * 1_000_000_000 + nanosec
+
+
 class BagRecorder:
-    def __init__(self, node, output: str | os.PathLike, topics=None, available=None, best_effort_topics=(), qos=None):
+    def __init__(self, node, output: str | os.PathLike, topics=None, available=None, best_effort_topics=(), qos=None,
+                 use_sim_time: bool = False):
         """qos: {topic: QoSProfile} to subscribe with (e.g. transient local where the publisher
-        keeps history); other topics are matched to their publishers' reliability."""
+        keeps history); other topics are matched to their publishers' reliability.
+        use_sim_time: stamp each message with the last /clock received instead of the wall
+        clock; messages that come before the first /clock wait for it and get its stamp."""
         self._node = node
+        self.use_sim_time = use_sim_time
+        self._sim_now: int | None = None
+        self._waiting: list = []  # (connection, data) received before the first /clock
         self._message_class = message_class
         self.typestore = project_typestore()
         self.writer = Writer(Path(output), version=9, storage_plugin=StoragePlugin.MCAP)
@@ -59,6 +80,11 @@ class BagRecorder:
             if topic not in available:
                 raise SystemExit(f"atrias bag record: topic '{topic}' is not published")
             self._add(topic, available[topic])
+        if use_sim_time and CLOCK_TOPIC not in self._connections:
+            # the time source only, not recorded
+            self._subscriptions.append(node.create_subscription(
+                message_class("rosgraph_msgs/msg/Clock"), CLOCK_TOPIC, lambda data: self._on_clock(data),
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True))  # matches any publisher
 
     @property
     def topics(self):
@@ -79,8 +105,16 @@ class BagRecorder:
         if topic in self._qos:
             qos = QoSProfile(depth=1000, reliability=self._qos[topic].reliability, durability=self._qos[topic].durability)
 
-        def on_message(data: bytes, connection=connection):
-            stamp = self._node.get_clock().now().nanoseconds
+        def on_message(data: bytes, connection=connection, is_clock=topic == CLOCK_TOPIC):
+            if self.use_sim_time:
+                if is_clock:
+                    self._on_clock(data)
+                if self._sim_now is None:
+                    self._waiting.append((connection, data))
+                    return
+                stamp = self._sim_now
+            else:
+                stamp = self._node.get_clock().now().nanoseconds
             self.writer.write(connection, stamp, data)
             self.message_count += 1
 
@@ -88,7 +122,19 @@ class BagRecorder:
             self._node.create_subscription(self._message_class(type_name), topic, on_message, qos, raw=True)
         )
 
+    def _on_clock(self, data: bytes):
+        # never backwards: a viewer's timeline and rosbag2's play order assume it
+        self._sim_now = max(clock_nanoseconds(data), self._sim_now or 0)
+        for connection, waiting in self._waiting:
+            self.writer.write(connection, self._sim_now, waiting)
+            self.message_count += 1
+        self._waiting.clear()
+
     def close(self):
+        for connection, waiting in self._waiting:  # no /clock ever came: stamped 0, not lost
+            self.writer.write(connection, 0, waiting)
+            self.message_count += 1
+        self._waiting.clear()
         for subscription in self._subscriptions:
             self._node.destroy_subscription(subscription)
         self._subscriptions.clear()

@@ -5,7 +5,7 @@ install, for this pip-only one (ros2cli is not on PyPI).
   atrias topic list [-t]
   atrias topic echo <topic> [-n N] [--full]
   atrias topic hz <topic> [--duration S]
-  atrias bag record -o <bag_dir> (-a | <topic> ...) [--duration S]
+  atrias bag record -o <bag_dir> (-a | <topic> ...) [--duration S] [--use-sim-time]
   atrias bag info <bag>      topics, types, message counts, duration
   atrias bag check <bag>     can a viewer decode every channel from the file's own schemas?
 """
@@ -150,7 +150,8 @@ def cmd_bag_record(args) -> int:
 
     node = _graph_node("atrias_bag_record")
     topics = _wait_for_topics(node, args.wait, None if args.all else args.topics[-1] if args.topics else None)
-    recorder = BagRecorder(node, args.output, topics=None if args.all else args.topics, available=topics)
+    recorder = BagRecorder(node, args.output, topics=None if args.all else args.topics, available=topics,
+                           use_sim_time=args.use_sim_time)
     print(f"recording {', '.join(recorder.topics)} -> {args.output}", flush=True)
     end = time.monotonic() + args.duration if args.duration > 0 else float("inf")
     try:
@@ -228,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("-o", "--output", required=True, help="bag folder to create")
     record.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: on Ctrl-C)")
     record.add_argument("--wait", type=float, default=2.0)
+    record.add_argument("--use-sim-time", action="store_true",
+                        help="stamp messages with the last /clock received (the walk's time), not the wall clock")
     record.set_defaults(func=cmd_bag_record)
     info = bag.add_parser("info", help="topics, types, message counts and duration (like `ros2 bag info`)")
     info.add_argument("bag", help="a rosbag2 folder or an .mcap/.db3 file")

@@ -41,6 +41,7 @@ class WalkConfig:
     timeout: float = 1800.0
     progress: bool = True
     tf_period_s: float = 0.01  # the simulator's /tf period (0: at the impacts only; bench/bench_tf.py)
+    bag_sim_time: bool = True  # bag timestamps from /clock (the walk's time), else the wall clock
 
 
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
@@ -62,7 +63,8 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
 
             topics = [t for t in graph.TOPIC_TYPES if t != graph.READY]
             bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=topics,
-                              available=[(t, [graph.TOPIC_TYPES[t]]) for t in topics], qos=graph.TOPIC_QOS)
+                              available=[(t, [graph.TOPIC_TYPES[t]]) for t in topics], qos=graph.TOPIC_QOS,
+                              use_sim_time=args.bag_sim_time)
         monitor.announce(sorted({graph.IMPACT, graph.GROUND_TRUTH, graph.ESTIMATE} | set(bag.topics if bag else ())))
         if args.in_process:
             from atrias_control.controller_node import ControllerNode

@@ -34,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="both: vision in the loop, then the same terrain with the true step lengths")
     parser.add_argument("--in-process", action="store_true", help="all nodes in this process")
     parser.add_argument("--record", action="store_true", help="record all topics to MCAP bags in the run folder")
+    parser.add_argument("--bag-wall-time", dest="bag_sim_time", action="store_false",
+                        help="stamp bag messages with the wall clock at receipt (default: the last /clock, sim time)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--estimate-timeout", type=float, default=2.0)
     parser.add_argument("--timeout", type=float, default=1800.0, help="abort a walk after this many wall seconds")
@@ -60,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--record: {', '.join(existing)} exists already; remove it or choose another --out")
     for seed in seeds:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
-                            record=args.record, in_process=args.in_process, timeout=args.timeout, progress=args.progress)
+                            record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process, timeout=args.timeout, progress=args.progress)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)
