@@ -8,10 +8,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,6 +19,7 @@ import rclpy
 import rclpy.executors
 
 from atrias_bringup.monitor import Monitor
+from atrias_bringup.progress import progress
 from atrias_interfaces import graph
 
 
@@ -57,6 +58,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(monitor)
     started = time.monotonic()
+    stack = contextlib.ExitStack()
     try:
         if args.record:
             from atrias_bringup.bag import BagRecorder
@@ -65,6 +67,9 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             bag = BagRecorder(monitor, out_dir / f"bag_{mode}", topics=topics,
                               available=[(t, [graph.TOPIC_TYPES[t]]) for t in topics], qos=graph.TOPIC_QOS,
                               use_sim_time=args.bag_sim_time)
+        bar = stack.enter_context(progress(args.steps, f"walk {mode}", enabled=args.progress))
+        # a wall-clock timer of the monitor's: it also fires inside the simulator's loop in one process
+        monitor.create_timer(0.5, lambda: monitor.impacts and bar.set(max(monitor.impacts) + 1))
         monitor.announce(sorted({graph.IMPACT, graph.GROUND_TRUTH, graph.ESTIMATE} | set(bag.topics if bag else ())))
         if args.in_process:
             from atrias_control.controller_node import ControllerNode
@@ -98,7 +103,6 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
             processes.append(sim_process)
             deadline = started + args.timeout
-            shown = 0
             while monitor.status is None or monitor.status.get("state") == "running":
                 executor.spin_once(timeout_sec=0.1)
                 if sim_process.poll() is not None:
@@ -108,15 +112,15 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                 if time.monotonic() > deadline:
                     monitor.status = {"state": "aborted", "reason": f"walk exceeded {args.timeout} s"}
                     break
-                if args.progress and monitor.impacts and max(monitor.impacts) + 1 != shown:
-                    shown = max(monitor.impacts) + 1
-                    sys.stderr.write(f"\r[{mode}] step {shown}/{args.steps}")
             drain = time.monotonic() + 0.5  # the last impact may arrive after the final status
             while time.monotonic() < drain:
                 executor.spin_once(timeout_sec=0.05)
             result = monitor.status or {"state": "aborted", "reason": "simulator exited without a status"}
+        if monitor.impacts:
+            bar.set(max(monitor.impacts) + 1)
         wall = time.monotonic() - started
     finally:
+        stack.close()
         for process in processes:
             process.terminate()
         for process in processes:
@@ -131,7 +135,5 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
         latencies = monitor.latencies()
         executor.shutdown()
         rclpy.try_shutdown()
-    if args.progress:
-        sys.stderr.write("\n")
     return {"mode": mode, "result": result, "rows": rows, "controller": report, "wall_time_s": wall,
             "image_to_estimate_latency_s": latencies}

@@ -212,7 +212,8 @@ def run_sweep(seeds: list[int], settings: WalkSettings | list[WalkSettings], wor
     order, each also appended to `journal` (JSON lines) as it comes."""
     jobs = list(zip(seeds, settings if isinstance(settings, list) else [settings] * len(seeds)))
     import ray
-    from tqdm import tqdm
+
+    from atrias_bringup.progress import progress as progress_bar
 
     env = {name: os.environ[name] for name in ("MUJOCO_GL", "OMP_NUM_THREADS") if name in os.environ}
     if address:
@@ -244,11 +245,11 @@ def run_sweep(seeds: list[int], settings: WalkSettings | list[WalkSettings], wor
 
         pending = {walk_task.remote(seed, job_settings): (k, job_settings) for k, (seed, job_settings) in enumerate(jobs)}
         results = {}
-        with tqdm(total=sum(job.steps for _, job in jobs), unit="step", desc="vision walks", disable=not progress,
-                  file=sys.stderr) as bar:
+        total = sum(job.steps for _, job in jobs)
+        with progress_bar(total, "vision walks", enabled=progress) as bar:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-                bar.n = ray.get(counter.get.remote())
+                bar.set(ray.get(counter.get.remote()))
                 for ref in done:
                     result = ray.get(ref)
                     k, job_settings = pending.pop(ref)
@@ -256,9 +257,9 @@ def run_sweep(seeds: list[int], settings: WalkSettings | list[WalkSettings], wor
                     if journal is not None:
                         with open(journal, "a", encoding="utf-8") as stream:
                             stream.write(json.dumps(result) + "\n")
-                    bar.total -= job_settings.steps - result["steps"]  # a fall ends a walk early
-                    tqdm.write(seed_line(result), file=sys.stdout)
-                bar.refresh()
+                    total -= job_settings.steps - result["steps"]  # a fall ends a walk early
+                    bar.set_total(total)
+                    bar.write(seed_line(result))
         return [results[k] for k in range(len(jobs))]
     finally:
         ray.shutdown()

@@ -62,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--record: {', '.join(existing)} exists already; remove it or choose another --out")
     for seed in seeds:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
-                            record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process, timeout=args.timeout, progress=args.progress)
+                            record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
+                            timeout=args.timeout, progress=args.progress)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)
