@@ -3,10 +3,18 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup test walk eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
+
+# The lock: every package of the venv with its exact version and sha256 hashes, resolved from
+# requirements/requirements.in for Linux x86_64 / CPython 3.11 (PyPI, and /opt/wheels where this
+# machine keeps the CPU build of torch). setup.sh installs it with --require-hashes.
+lock: setup
+	@$(ENV) uv pip compile requirements/requirements.in --generate-hashes --python-version 3.11 \
+	  --python-platform x86_64-manylinux_2_28 --find-links /opt/wheels --no-emit-find-links \
+	  --custom-compile-command "make lock" -o requirements/requirements.txt
 
 test: setup
 	@$(ENV) python -m pytest -q tests

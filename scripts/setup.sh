@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One-command setup, idempotent: .venv with the pinned requirements, photo textures, and the
+# One-command setup, idempotent: .venv from the requirements lock (hash-checked), photo textures, and the
 # colcon build of ros2_ws/. A second run skips every step whose inputs did not change.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -26,13 +26,14 @@ fi
 
 req_hash=$(sha256sum "$REQ" | cut -d' ' -f1)
 if [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
-  echo "[setup] installing pinned requirements (first time: a few minutes)"
+  echo "[setup] installing the locked requirements (first time: a few minutes)"
   # PIP_PROGRESS_BAR etc. stay as the user has them; the filter drops pip's noise about
   # local mirror folders that do not exist on this machine.
-  "$VENV/bin/pip" install --disable-pip-version-check -q -r "$REQ" 2>&1 \
+  # The lock: exact versions, every file checked against its sha256 (pip refuses any other).
+  "$VENV/bin/pip" install --disable-pip-version-check -q --require-hashes -r "$REQ" 2>&1 \
     | grep -v "is ignored: it is neither a file nor a directory" || true
   "$VENV/bin/python" -c "import rclpy, mujoco, casadi, cv2, torch, rosbags" \
-    || { echo "[setup] ERROR: the pinned requirements did not install"; exit 1; }
+    || { echo "[setup] ERROR: the locked requirements did not install"; exit 1; }
   echo "$req_hash" > "$VENV/.requirements.sha256"
 fi
 

@@ -83,6 +83,21 @@ def test_a_recorded_walk_holds_what_a_viewer_needs_and_a_viewer_can_decode_it(re
     assert check_bag(bag)["problems"] == []
 
 
+def test_a_walk_leaves_its_video_and_strip_in_the_run_folder(walks):
+    """The default walk writes video_<mode>.mp4 (20 frames per second of sim time) and the strip
+    of its steps (three steps here: one row of three half-size frames)."""
+    import cv2
+
+    folder, summary, rows = walks[0]
+    capture = cv2.VideoCapture(str(folder / "video_perception.mp4"))
+    frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    size = capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)
+    assert capture.get(cv2.CAP_PROP_FPS) == 20 and size == (640, 300)
+    assert 3 * 0.3 * 20 <= frames <= 3 * 0.6 * 20 + 2, frames  # three steps of 0.3-0.6 s
+    strip = cv2.imread(str(folder / "video_perception_strip.png"))
+    assert strip is not None and strip.shape == (150, 4 * 320, 3)
+
+
 def test_a_recorded_walk_is_stamped_with_sim_time(recorded_walks):
     """Bag timestamps come from /clock: each impact is stamped within one control tick of its own
     header stamp, each /clock message with its own time, and the bag lasts as long as the walk's

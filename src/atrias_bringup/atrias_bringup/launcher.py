@@ -43,13 +43,15 @@ class WalkConfig:
     progress: bool = True
     tf_period_s: float = 0.01  # the simulator's /tf period (0: at the impacts only; bench/bench_tf.py)
     bag_sim_time: bool = True  # bag timestamps from /clock (the walk's time), else the wall clock
+    video: bool = False  # video_<mode>.mp4 (+ _strip.png) in the run folder (the simulator writes it)
 
 
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     # The walk starts when these nodes say they are ready: nobody misses step 0.
     wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
-                  "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s}
+                  "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s,
+                  "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else ""}
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
     processes = []
     bag = None
@@ -85,14 +87,15 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             result = sim.run(executor)
             for _ in range(20):
                 executor.spin_once(timeout_sec=0.01)
-            sim.camera.close()
+            sim.close()
             for node in (sim, *nodes):
                 # gone with the walk: their transient-local history must not reach the next one
                 executor.remove_node(node)
                 node.destroy_node()
         else:
             def ros_args(params):
-                return ["--ros-args", *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")]]
+                # values are YAML: an empty string must be written as one ('')
+                return ["--ros-args", *[a for k, v in params.items() for a in ("-p", f"{k}:={v if v != '' else repr('')}")]]
 
             env = dict(os.environ)
             processes.append(subprocess.Popen([_executable("atrias_control", "controller_node"),

@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bag-wall-time", dest="bag_sim_time", action="store_false",
                         help="stamp bag messages with the wall clock at receipt (default: the last /clock, sim time)")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--no-video", dest="video", action="store_false",
+                        help="no video_<mode>.mp4 (side view, the step's picture, true and predicted step) in the run folder")
     parser.add_argument("--estimate-timeout", type=float, default=2.0)
     parser.add_argument("--timeout", type=float, default=1800.0, help="abort a walk after this many wall seconds")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
@@ -63,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed in seeds:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
-                            timeout=args.timeout, progress=args.progress)
+                            timeout=args.timeout, progress=args.progress, video=args.video)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

@@ -102,10 +102,11 @@ def main(argv=None) -> int:
             from atrias_sim.video import SideRecorder
 
             recorder = SideRecorder(sim.model)
+            recorder.start(args.video)
         log = walk(terrain, library, args.steps, footstep_correction=not args.no_footstep_correction,
                    on_tick=recorder, sim=sim)
         if recorder is not None:
-            recorder.write(args.video, str(args.video).rsplit(".", 1)[0] + "_strip.png")
+            recorder.close(str(args.video).rsplit(".", 1)[0] + "_strip.png")
         summary = log.summary()
         summary["seed"] = seed
         runs.append(summary)

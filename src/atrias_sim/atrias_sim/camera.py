@@ -57,6 +57,22 @@ class TorsoCamera:
         image = self.renderer.render()
         return np.ascontiguousarray(image[:, self.crop:image.shape[1] - self.crop])
 
+    def pose(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """(position, rotation) of the camera in the world now: MuJoCo's camera frame, x right,
+        y up, looking along -z (the rotation's columns are its axes)."""
+        return data.cam_xpos[self.camera].copy(), data.cam_xmat[self.camera].reshape(3, 3).copy()
+
+    def project(self, pose: tuple[np.ndarray, np.ndarray], points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel (u, v) in the cropped image of each world point (N x 3), and whether it lies in
+        front of the camera; the pinhole model of the module's docstring."""
+        position, rotation = pose
+        local = (np.asarray(points, dtype=float) - position) @ rotation  # rotation.T @ (p - c), per row
+        depth = -local[:, 2]
+        k = self.intrinsics
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pixels = np.stack([k.cx + k.fx * local[:, 0] / depth, k.cy - k.fy * local[:, 1] / depth], axis=1)
+        return pixels, depth > 1e-6
+
     def close(self):
         self.renderer.close()
 

@@ -65,6 +65,10 @@ PARAMETERS = {
     # /tf of the moving frames every this much sim time (and at each impact, whatever it is);
     # 0: at the impacts only. 10 ms is smooth in a viewer and ~1 % of the ticks.
     "tf_period_s": 0.01,
+    # The walk's video (atrias_sim.video.WalkVideo: side view, the step's picture, true and
+    # predicted landing points) as MP4 here, with a PNG strip beside it; "" = none.
+    "video_path": "",
+    "video_fps": 20,
 }
 FREE_RUN_SPINS = 8  # callbacks served per tick when free-running
 
@@ -122,6 +126,13 @@ class SimulatorNode(Node):
         self.create_subscription(ControllerRequest, graph.CONTROLLER_REQUEST, self._on_request, graph.REQUESTS)
         # Only to draw the prediction: the walk never reads it (lockstep stays bit for bit).
         self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.READER)
+        self.video = None
+        if p["video_path"]:
+            from atrias_sim.video import WalkVideo
+
+            steps = int(p["steps"])
+            self.video = WalkVideo(self.sim.model, self.camera, p["video_path"], fps=int(p["video_fps"]),
+                                   strip_steps=sorted({round(k * (steps - 1) / 7) for k in range(8)}))
         self.tick = 0
         self.command: JointTorqueCommand | None = None
         self.ready: dict[str, NodeReady] = {}
@@ -149,6 +160,8 @@ class SimulatorNode(Node):
     def _on_estimate(self, msg: StepLengthEstimate):
         step = self.next_steps.get(msg.step_index)
         if step is not None:  # an estimate of a step this walk drew (not a stale one of another graph)
+            if self.video is not None:
+                self.video.on_estimate(msg.step_index, msg.valid, msg.step_length_m, msg.uncertainty_m)
             self.pub_markers.publish(markers.prediction_markers(step, msg.valid, msg.step_length_m, msg.uncertainty_m,
                                                                 msg.header.stamp, msg.status))
 
@@ -202,9 +215,17 @@ class SimulatorNode(Node):
                        "sim_time_s": self.sim.time,
                        "loop_wall_time_s": loop_wall,
                        "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan")}
+        if self.video is not None:
+            self.video.close()  # before the status: whoever waits for it finds the file complete
         self.pub_status.publish(String(data=json.dumps(self.result)))
         if reason:
             self.get_logger().warning(f"{state}: {reason}")
+
+    def close(self):
+        """Release the renderers (and finish the video of a walk that was interrupted)."""
+        if self.video is not None:
+            self.video.close()
+        self.camera.close()
 
     # ---- the loop -------------------------------------------------------------------------
     def _wait_for_command(self, executor) -> bool:
@@ -269,6 +290,8 @@ class SimulatorNode(Node):
         info.header = img.header
         joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
         self.view = (truth, info, joints, img)
+        if self.video is not None and view.step_index in self.next_steps:
+            self.video.on_view(image, self.next_steps[view.step_index], self.sim.data)
         self._publish_picture()
 
     def _publish_picture(self):
@@ -322,6 +345,8 @@ class SimulatorNode(Node):
                     break
             event = self.sim.step()
             self.tick += 1
+            if self.video is not None:
+                self.video.on_tick(self.sim)
             if self.tf_every_ticks and self.tick % self.tf_every_ticks == 0 and not isinstance(event, Impact):
                 self._publish_tf()  # an impact publishes its own
             if isinstance(event, Fall):
@@ -352,7 +377,7 @@ def main(args=None):
         if rclpy.ok():
             raise
     finally:
-        node.camera.close()
+        node.close()
         node.destroy_node()
         rclpy.try_shutdown()
 
