@@ -41,7 +41,7 @@ def walk(steps: int, tf_period_s: float) -> dict:
         result = sim.run(executor)
         return {"state": result["state"], "ticks": sim.tick, "loop_wall_s": result["loop_wall_time_s"]}
     finally:
-        sim.camera.close()
+        sim.close()
         executor.shutdown()
         for node in (sim, controller):
             node.destroy_node()
@@ -60,7 +60,7 @@ def publish_cost_us(calls: int = 2000) -> float:
             times.append(time.perf_counter() - start)
         return 1e6 * statistics.median(times)
     finally:
-        sim.camera.close()
+        sim.close()
         sim.destroy_node()
 
 

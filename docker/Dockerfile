@@ -11,8 +11,12 @@ RUN apt-get update \
 WORKDIR /workspace
 COPY . /workspace
 
-# scripts/setup.sh: .venv from requirements/requirements.txt, photo textures (apt-get download +
-# pip download), colcon build of ros2_ws/. `make test` and `make walk` run it first anyway.
+# scripts/setup.sh: .venv from the lock requirements/requirements.txt (the same file, hash-checked
+# with pip --require-hashes), photo textures (apt-get download + pip download), colcon build of
+# ros2_ws/. `make test` and `make walk` run it first anyway. The lock pins the CPU build of torch
+# (torch==2.13.0+cpu), which PyPI does not carry: the build machines keep it in /opt/wheels, an
+# image gets it from PyTorch's CPU wheel index.
+ENV PIP_FIND_LINKS=https://download.pytorch.org/whl/cpu/torch/
 RUN bash scripts/setup.sh
 
 ENV MUJOCO_GL=egl

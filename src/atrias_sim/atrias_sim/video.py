@@ -202,7 +202,7 @@ class WalkVideo:
             pixels, in_front = self.camera.project(self._pose, ends)
             if in_front.all() and np.isfinite(pixels).all():
                 a, b = (tuple(int(round(c)) for c in p) for p in pixels)
-                cv2.line(picture, a, b, rgb, 1, cv2.LINE_AA)
+                cv2.line(picture, a, b, rgb, 2, cv2.LINE_AA)
         self._overlay = _Overlay(picture, tuple(posts), self._caption())  # a new object: frames queued keep theirs
 
     def _caption(self) -> str:
@@ -270,8 +270,8 @@ class WalkVideo:
             if scene.ngeom >= scene.maxgeom:
                 break
             # a thin post standing on the landing point
-            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_BOX, np.array([0.006, 0.02, 0.06]),
-                                np.array([x, y, z + 0.06]), np.eye(3).flatten(),
+            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_BOX, np.array([0.01, 0.03, 0.08]),
+                                np.array([x, y, z + 0.08]), np.eye(3).flatten(),
                                 np.array([*np.array(rgb) / 255.0, 1.0], dtype=np.float32))
             scene.ngeom += 1
         frame = renderer.render().copy()
