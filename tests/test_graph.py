@@ -406,3 +406,36 @@ def test_a_free_running_walk_starts_its_steps_from_the_estimate(graph):
     sim.camera.close()
     assert result["state"] == "finished", result
     assert controller.counters["steps"] == 2 and controller.counters["retakes"] == 0
+
+
+def test_the_walk_is_the_same_under_either_executor(rclpy_context, monkeypatch):
+    """The graph spins in rclpy's EventsExecutor by default (ATRIAS_EXECUTOR): a lockstep walk
+    gives the same impacts to the last digit as under the SingleThreadedExecutor."""
+    from atrias_control.controller_node import ControllerNode
+    from atrias_interfaces.executors import make_executor
+    from atrias_msgs.msg import ImpactEvent
+    from atrias_sim.simulator_node import SimulatorNode
+
+    walks = {}
+    for kind in ("single", "events"):
+        monkeypatch.setenv("ATRIAS_EXECUTOR", kind)
+        executor = make_executor()
+        assert type(executor).__name__ == ("SingleThreadedExecutor" if kind == "single" else "EventsExecutor")
+        helper = rclpy_context.create_node(f"test_executor_{kind}")
+        impacts = []
+        helper.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
+        nodes = [helper, SimulatorNode(steps=3, seed=8, wait_for_nodes="atrias_controller"), ControllerNode(mode="truth")]
+        for node in nodes:
+            executor.add_node(node)
+        result = nodes[1].run(executor)
+        spin_until(executor, lambda impacts=impacts: len(impacts) >= 3, timeout_s=2)
+        nodes[1].close()
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        assert result["state"] == "finished", (kind, result)
+        walks[kind] = [(i.step_index, i.foot_placement_error_m, i.step_length_actual_m) for i in impacts]
+    assert len(walks["events"]) == 3 and walks["events"] == walks["single"]
+    monkeypatch.setenv("ATRIAS_EXECUTOR", "multi")
+    with pytest.raises(ValueError, match="ATRIAS_EXECUTOR"):
+        make_executor()

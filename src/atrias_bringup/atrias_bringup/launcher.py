@@ -16,11 +16,11 @@ import time
 from pathlib import Path
 
 import rclpy
-import rclpy.executors
 
 from atrias_bringup.monitor import Monitor
 from atrias_bringup.progress import progress
 from atrias_interfaces import graph
+from atrias_interfaces.executors import make_executor
 
 
 def _executable(package, name):
@@ -57,7 +57,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     bag = None
     rclpy.init()
     monitor = Monitor()
-    executor = rclpy.executors.SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(monitor)
     started = time.monotonic()
     stack = contextlib.ExitStack()

@@ -11,17 +11,24 @@ from __future__ import annotations
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
+from atrias_interfaces.executors import make_executor
+
 
 def spin_node(make_node, args=None):
     rclpy.init(args=args)
     node = make_node()
+    executor = make_executor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        # spin_once in a loop: Jazzy's EventsExecutor.spin() served no callback of this graph
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:  # rclpy's RCLError derives from it
         if rclpy.ok():
             raise
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

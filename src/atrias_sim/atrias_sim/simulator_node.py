@@ -33,6 +33,7 @@ from atrias_control.stepping import initial_state
 from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
 from atrias_description.urdf_kinematics import UrdfKinematics
 from atrias_interfaces import graph
+from atrias_interfaces.executors import make_executor
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
 from atrias_sim import markers
 from atrias_sim.camera import TorsoCamera
@@ -366,7 +367,7 @@ class SimulatorNode(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = SimulatorNode()
-    executor = rclpy.executors.SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         result = node.run(executor)
