@@ -114,11 +114,13 @@ def test_a_recorded_walk_is_stamped_with_sim_time(recorded_walks):
         impacts = [(stamp, typestore.deserialize_cdr(data, "atrias_msgs/msg/ImpactEvent"))
                    for _, stamp, data in bag.messages([by_topic["/atrias/impact"]])]
         stamps = [stamp for _, stamp, _ in bag.messages()]
-    assert len(clocks) > 100 and all(stamp == clock for stamp, clock in clocks)
+    assert len(clocks) > 50 and all(stamp == clock for stamp, clock in clocks)
+    # /clock every 10 ms (a tick whose command is late publishes its state, and clock, again)
+    assert {b - a for (_, a), (_, b) in zip(clocks, clocks[1:])} - {0} == {10_000_000}
     assert len(impacts) == 3
     for stamp, impact in impacts:
         header_ns = impact.header.stamp.sec * 1_000_000_000 + impact.header.stamp.nanosec
-        # the last /clock the recorder had served: its executor may lag a 1 kHz topic by a few ticks
+        # the last /clock the recorder had served: up to a clock period (10 ms) and the backlog of its executor
         assert abs(header_ns - stamp) <= 50_000_000, (stamp, header_ns)
     assert stamps == sorted(stamps)
     walked_s = clocks[-1][1] / 1e9

@@ -63,6 +63,10 @@ PARAMETERS = {
     # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
     "background_texture": "",
     "stone_texture": "",
+    # /clock every this much sim time (rounded to whole ticks; at least every tick). Every
+    # message of the graph carries its own stamp and no node of it runs a sim-time timer, so
+    # 100 Hz serves use_sim_time; across processes each publish costs ~0.1 ms of the 1 ms tick.
+    "clock_period_s": 0.01,
     # /tf of the moving frames every this much sim time (and at each impact, whatever it is);
     # 0: at the impacts only. 10 ms is smooth in a viewer and ~1 % of the ticks.
     "tf_period_s": 0.01,
@@ -115,6 +119,7 @@ class SimulatorNode(Node):
         self.pub_tf = self.create_publisher(TFMessage, graph.TF, graph.TF_DYNAMIC)
         self.pub_tf_static = self.create_publisher(TFMessage, graph.TF_STATIC, graph.TF_LATCHED)
         self.pub_tf_static.publish(self.frames.static_message(stamp_of(0.0)))
+        self.clock_every_ticks = max(1, int(round(float(p["clock_period_s"]) / float(p["control_period"]))))
         period = float(p["tf_period_s"])
         self.tf_every_ticks = max(1, int(round(period / float(p["control_period"])))) if period > 0 else 0
         self.pub_markers = self.create_publisher(MarkerArray, graph.MARKERS, graph.SCENE)
@@ -181,7 +186,8 @@ class SimulatorNode(Node):
 
     def _publish_state(self):
         now = stamp_of(self.sim.time)
-        self.pub_clock.publish(Clock(clock=now))
+        if self.tick % self.clock_every_ticks == 0:
+            self.pub_clock.publish(Clock(clock=now))
         self.pub_joints.publish(self._joint_state(now))
 
     def _joint_state(self, stamp, state=None) -> JointState:
