@@ -146,6 +146,10 @@ class SimulatorNode(Node):
         self.halt_reason = ""
         self.retakes = 0
         self.result = {"state": "running", "steps": 0, "reason": ""}
+        # Wall time of the loop's parts, summed over the ticks (the result reports them per tick;
+        # bench/bench_graph.py prints them): where a tick's time goes.
+        self.tick_seconds = dict.fromkeys(("publish_state", "wait_for_command", "serve_and_pace", "physics",
+                                           "tf_and_video"), 0.0)
 
     # ---- messages -------------------------------------------------------------------------
     def _on_command(self, msg: JointTorqueCommand):
@@ -221,7 +225,9 @@ class SimulatorNode(Node):
         self.result = {"state": state, "steps": self.sim.step_index, "reason": reason, "retakes": self.retakes,
                        "sim_time_s": self.sim.time,
                        "loop_wall_time_s": loop_wall,
-                       "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan")}
+                       "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan"),
+                       "tick_breakdown_us": {name: round(1e6 * seconds / self.tick, 1) if self.tick else None
+                                             for name, seconds in self.tick_seconds.items()}}
         if self.video is not None:
             self.video.close()  # before the status: whoever waits for it finds the file complete
         self.pub_status.publish(String(data=json.dumps(self.result)))
@@ -320,10 +326,15 @@ class SimulatorNode(Node):
         steps = int(self.p["steps"])
         wall_start = time.monotonic()
         first = True
+        spent = self.tick_seconds
+        clock = time.perf_counter
         while rclpy.ok():
+            t0 = clock()
             if not first:
                 self._publish_state()
             first = False
+            t1 = clock()
+            spent["publish_state"] += t1 - t0
             if lockstep:
                 if not self._wait_for_command(executor):
                     if self.halt_reason:
@@ -343,6 +354,8 @@ class SimulatorNode(Node):
                 target = wall_start + self.sim.time / float(self.p["real_time_factor"])
                 if time.monotonic() < target:
                     time.sleep(target - time.monotonic())
+            t2 = clock()
+            spent["wait_for_command" if lockstep else "serve_and_pace"] += t2 - t1
             if self.command is not None:
                 try:
                     self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
@@ -352,6 +365,8 @@ class SimulatorNode(Node):
                     break
             event = self.sim.step()
             self.tick += 1
+            t3 = clock()
+            spent["physics"] += t3 - t2
             if self.video is not None:
                 self.video.on_tick(self.sim)
             if self.tf_every_ticks and self.tick % self.tf_every_ticks == 0 and not isinstance(event, Impact):
@@ -359,6 +374,7 @@ class SimulatorNode(Node):
             if isinstance(event, Fall):
                 self._finish("fell", event.reason)
                 break
+            spent["tf_and_video"] += clock() - t3
             if isinstance(event, Impact):
                 self._publish_impact(event)
                 if not event.on_stone:
