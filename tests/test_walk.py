@@ -9,6 +9,7 @@ import sys
 import pytest
 
 # Walks of one DDS domain share their topics: each walk here has a domain of its own.
+WALL_CLOCK_COLUMNS = ("inference_latency_s", "image_to_estimate_latency_s")  # not the walk's numbers
 DOMAIN_BASE = 90 + 4 * (os.getpid() % 3)  # 90..101, four domains per test session
 
 
@@ -24,7 +25,7 @@ def finish_walk(process, out):
     assert process.returncode == 0, stdout[-2000:] + stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())["perception"]
     with open(out / "steps_perception.csv", encoding="utf-8") as stream:
-        rows = [{k: v for k, v in row.items() if k != "inference_latency_s"} for row in csv.DictReader(stream)]
+        rows = [{k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS} for row in csv.DictReader(stream)]
     return summary, rows
 
 

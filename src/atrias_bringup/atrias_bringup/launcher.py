@@ -44,6 +44,8 @@ class WalkConfig:
     tf_period_s: float = 0.01  # the simulator's /tf period (0: at the impacts only; bench/bench_tf.py)
     bag_sim_time: bool = True  # bag timestamps from /clock (the walk's time), else the wall clock
     video: bool = False  # video_<mode>.mp4 (+ _strip.png) in the run folder (the simulator writes it)
+    lockstep: bool = True  # False: the simulator runs free at real_time_factor, as a robot would
+    real_time_factor: float = 1.0  # free-running only
 
 
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
@@ -51,8 +53,9 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
                   "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s,
-                  "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else ""}
-    ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout}
+                  "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else "",
+                  "lockstep": args.lockstep, "real_time_factor": args.real_time_factor}
+    ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout, "provisional_start": not args.lockstep}
     processes = []
     bag = None
     rclpy.init()

@@ -53,6 +53,15 @@ class Monitor(Node):
     def latencies(self):
         return [self.estimate_seen[k] - self.image_seen[k] for k in self.estimate_seen if k in self.image_seen]
 
+    def _latency(self, estimate) -> float:
+        """Wall time from the picture's arrival here to its estimate's (NaN if either is missing)."""
+        if estimate is None:
+            return math.nan
+        key = (estimate.header.stamp.sec, estimate.header.stamp.nanosec)
+        if key not in self.image_seen or key not in self.estimate_seen:
+            return math.nan
+        return self.estimate_seen[key] - self.image_seen[key]
+
     def _on_status(self, msg):
         self.status = json.loads(msg.data)
 
@@ -77,6 +86,7 @@ class Monitor(Node):
                 "estimate_source": estimate.source if estimate else "",
                 "in_view_probability": estimate.in_view_probability if estimate else math.nan,
                 "inference_latency_s": estimate.inference_latency_s if estimate else math.nan,
+                "image_to_estimate_latency_s": self._latency(estimate),
                 "actual_step_length_m": impact.step_length_actual_m,
                 "foot_placement_error_m": impact.foot_placement_error_m,
                 "on_stone": bool(impact.on_stone),

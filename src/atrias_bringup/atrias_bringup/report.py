@@ -44,6 +44,10 @@ def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
             "controller": run["controller"], "wall_time_s": run["wall_time_s"],
             "image_to_estimate_latency_ms": stats([1e3 * v for v in run["image_to_estimate_latency_s"]]),
             "real_time_factor": run["result"].get("real_time_factor", math.nan),  # stepping loop only
+            "lockstep": args.lockstep,
+            # where a tick's wall time went, and (free-running) the period between ticks
+            "tick_breakdown_us": run["result"].get("tick_breakdown_us"),
+            "tick_period_ms": run["result"].get("tick_period_ms"),
         }
     try:
         _plots(out_dir, runs)

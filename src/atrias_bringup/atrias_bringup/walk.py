@@ -42,9 +42,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--estimate-timeout", type=float, default=2.0)
     parser.add_argument("--timeout", type=float, default=1800.0, help="abort a walk after this many wall seconds")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
+    parser.add_argument("--free-run", action="store_true",
+                        help="no lockstep: the simulator runs at --real-time-factor, the graph keeps up or not (a robot)")
+    parser.add_argument("--real-time-factor", type=float, default=1.0, help="with --free-run")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps must be at least 1, got {args.steps}")
+    if not 0 < args.real_time_factor <= 100:
+        parser.error(f"--real-time-factor must be in (0, 100], got {args.real_time_factor}")
     from atrias_control.gaits.library import GaitLibrary
 
     try:
@@ -65,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed in seeds:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
-                            timeout=args.timeout, progress=args.progress, video=args.video)
+                            timeout=args.timeout, progress=args.progress, video=args.video,
+                            lockstep=not args.free_run, real_time_factor=args.real_time_factor)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

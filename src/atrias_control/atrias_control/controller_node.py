@@ -45,6 +45,10 @@ PARAMETERS = {
     "estimate_durability": "transient_local",
     "footstep_correction": True,
     "initial_stance_leg": "left",
+    # Free-running (the simulator does not wait): start each step at its impact on the last step's
+    # command and switch to the step's own gait when its step length comes. Lockstep: off (the
+    # simulator waits, so every step starts on its own gait).
+    "provisional_start": False,
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
@@ -70,6 +74,7 @@ class ControllerNode(Node):
         self.stance = self.p["initial_stance_leg"]
         self.step_index = 0  # the step being walked, or waiting for its step length
         self.started = False  # has its gait been selected?
+        self.provisional = False  # started on the last step's command, waiting for its own
         self.halted = False
         self.last_state: JointState | None = None
         self.recent_states: OrderedDict[tuple[int, int], JointState] = OrderedDict()  # by stamp
@@ -159,6 +164,7 @@ class ControllerNode(Node):
         self.step_index = impact.step_index + 1
         self.step_stamp = stamp_key(impact.header.stamp)
         self.started = False
+        self.provisional = False
         self.pending_since = time.monotonic()
         self.controller.record_touchdown(impact.step_length_actual_m)
 
@@ -168,10 +174,19 @@ class ControllerNode(Node):
         same one in lockstep, where the simulator waits)."""
         key = self.step_stamp
         state = self.recent_states.get(key)
-        if self.started or self.halted or state is None:
+        if (self.started and not self.provisional) or self.halted or state is None:
             return
         desired, why = self._step_length(key)
+        if self.provisional:
+            if desired is not None and math.isfinite(desired):
+                self.starter.switch(self.impacts[key].step_length_actual_m, desired, *self.impact_state)
+                self.provisional = False
+                self._forget_up_to(key)
+                self._publish_report()
+            return  # nothing usable yet: walk on the provisional gait (to the next impact, if need be)
         if desired is None and not timed_out:
+            if bool(self.p["provisional_start"]) and self.step_index > 0:
+                self._start_provisionally(key, state)
             return  # wait (the lockstep simulator waits for our command)
         if desired is None or not math.isfinite(desired):
             self._without_step_length(key, why, late=desired is None)
@@ -186,12 +201,23 @@ class ControllerNode(Node):
             self.starter.start(impact.step_length_actual_m, desired, q_pre, dq_pre)
         self.started = True
         self.pending_since = 0.0
-        # what belongs to this step or an earlier one is done with (late answers, retakes)
+        self._forget_up_to(key)
+        self._publish_report()
+        self._command(self.last_state)
+
+    def _start_provisionally(self, key, state):
+        impact = self.impacts[key]  # kept: the switch needs its step length
+        self.impact_state = self._pinned_state(state, self.stance)  # old stance order, as start() takes it
+        self.stance = "left" if impact.stance_leg == ImpactEvent.LEFT else "right"
+        self.starter.start_provisional(impact.step_length_actual_m, *self.impact_state)
+        self.started = self.provisional = True
+        self._command(self.last_state)
+
+    def _forget_up_to(self, key):
+        """What belongs to this step or an earlier one is done with (late answers, retakes)."""
         for table in (self.estimates, self.truths, self.impacts):
             for stale in [k for k in table if k <= key]:
                 del table[stale]
-        self._publish_report()
-        self._command(self.last_state)
 
     def _without_step_length(self, key, why: str, late: bool):
         action, reason = self.starter.without_step_length(self.step_index, why, late)

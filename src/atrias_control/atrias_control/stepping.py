@@ -70,7 +70,7 @@ class StepStarter:
         self.max_retakes = max_retakes
         self.retakes_this_step = 0
         self.counters = {"steps": 0, "clamped": 0, "invalid_estimates": 0, "late_estimates": 0, "retakes": 0,
-                         "halts": 0}
+                         "halts": 0, "provisional_starts": 0}
 
     def first_step(self, step_length: float):
         """Step 0, from `initial_state` with the same previous step, towards step_length."""
@@ -86,6 +86,18 @@ class StepStarter:
         # blend the new gait into the state the rigid impact map predicts.
         q_plus, dq_plus, _, _ = self.controller.model.impact(q_pre, dq_pre)
         self._start(lambda: self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus))
+
+    def start_provisional(self, actual_step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
+        """Free-running: the physics does not wait for the estimate. Start the step at once on the
+        last step's commanded step length; `switch` selects the gait when the estimate comes."""
+        self.start(actual_step_length, self.controller.commanded_step_length, q_pre, dq_pre)
+        self.counters["provisional_starts"] += 1
+
+    def switch(self, actual_step_length: float, step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
+        """The estimate came for a provisionally started step: its gait, blended from the same
+        impact state (the phase has moved on; the outputs follow the new gait from here)."""
+        q_plus, dq_plus, _, _ = self.controller.model.impact(q_pre, dq_pre)
+        self.counters["clamped"] += self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus).clamped
 
     def _start(self, start_step):
         self.counters["clamped"] += start_step().clamped

@@ -75,7 +75,9 @@ PARAMETERS = {
     "video_path": "",
     "video_fps": 20,
 }
-FREE_RUN_SPINS = 8  # callbacks served per tick when free-running
+
+
+CATCH_UP_LIMIT_S = 0.002  # free-running: a loop this far behind real time drops the debt
 
 
 def stamp_of(seconds: float) -> Time:
@@ -148,6 +150,7 @@ class SimulatorNode(Node):
         self.result = {"state": "running", "steps": 0, "reason": ""}
         # Wall time of the loop's parts, summed over the ticks (the result reports them per tick;
         # bench/bench_graph.py prints them): where a tick's time goes.
+        self.tick_starts: list[float] = []  # free-running: wall time each tick's physics began (jitter)
         self.tick_seconds = dict.fromkeys(("publish_state", "wait_for_command", "serve_and_pace", "physics",
                                            "tf_and_video"), 0.0)
 
@@ -228,6 +231,13 @@ class SimulatorNode(Node):
                        "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan"),
                        "tick_breakdown_us": {name: round(1e6 * seconds / self.tick, 1) if self.tick else None
                                              for name, seconds in self.tick_seconds.items()}}
+        if len(self.tick_starts) > 2:
+            import numpy as np
+
+            periods = np.diff(self.tick_starts) * 1e3
+            self.result["tick_period_ms"] = {"p50": round(float(np.percentile(periods, 50)), 3),
+                                             "p99": round(float(np.percentile(periods, 99)), 3),
+                                             "max": round(float(periods.max()), 3)}
         if self.video is not None:
             self.video.close()  # before the status: whoever waits for it finds the file complete
         self.pub_status.publish(String(data=json.dumps(self.result)))
@@ -324,6 +334,11 @@ class SimulatorNode(Node):
         self._publish_view()
         lockstep = bool(self.p["lockstep"])
         steps = int(self.p["steps"])
+        if not lockstep and not self._wait_for_command(executor):
+            # A robot stands until its controller has a first command: free-running starts then.
+            self._finish("stopped" if self.halt_reason else "aborted",
+                         self.halt_reason or f"no first torque command within {self.p['command_timeout_s']} s")
+            return self.result
         wall_start = time.monotonic()
         first = True
         spent = self.tick_seconds
@@ -344,18 +359,23 @@ class SimulatorNode(Node):
                                                 f"within {self.p['command_timeout_s']} s")
                     break
             else:
-                # Serve what came (one callback per spin_once): in one process the controller's
-                # and estimator's callbacks run here too.
-                for _ in range(FREE_RUN_SPINS):
-                    executor.spin_once(timeout_sec=0.0)
+                # Serve callbacks until the tick is due (at least one; in one process the
+                # controller's and estimator's run here too): the wait is spent serving, not sleeping.
+                target = wall_start + self.sim.time / float(self.p["real_time_factor"])
+                executor.spin_once(timeout_sec=0.0)
+                while (remaining := target - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=remaining)
+                if remaining < -CATCH_UP_LIMIT_S:
+                    # Behind (an impact's picture, a slow callback): the physics waited too, so go
+                    # on from here rather than run the missed ticks back to back on stale commands.
+                    wall_start -= remaining
                 if self.halt_reason:
                     self._finish("stopped", self.halt_reason)
                     break
-                target = wall_start + self.sim.time / float(self.p["real_time_factor"])
-                if time.monotonic() < target:
-                    time.sleep(target - time.monotonic())
             t2 = clock()
             spent["wait_for_command" if lockstep else "serve_and_pace"] += t2 - t1
+            if not lockstep:
+                self.tick_starts.append(t2)
             if self.command is not None:
                 try:
                     self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
