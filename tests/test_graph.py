@@ -439,3 +439,31 @@ def test_the_walk_is_the_same_under_either_executor(rclpy_context, monkeypatch):
     monkeypatch.setenv("ATRIAS_EXECUTOR", "multi")
     with pytest.raises(ValueError, match="ATRIAS_EXECUTOR"):
         make_executor()
+
+
+def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_the_estimate(graph):
+    """provisional_start: the physics runs on while the estimate is computed; each step after the
+    first starts at its impact on the last step's command and switches to its own gait (the
+    estimate, less the footstep correction) when the estimate comes."""
+    from atrias_control.controller_node import ControllerNode
+    from atrias_msgs.msg import StepLengthEstimate
+    from atrias_perception.estimator_node import EstimatorNode
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    estimates = []
+    helper.create_subscription(StepLengthEstimate, interface.ESTIMATE, estimates.append, RELIABLE)
+    sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=0.3))
+    add(EstimatorNode())
+    controller = add(ControllerNode(mode="perception", provisional_start=True))
+    switched = []
+    switch = controller.starter.switch
+    controller.starter.switch = lambda *a: (switched.append(a[1]), switch(*a))
+    result = sim.run(executor)
+    sim.close()
+    assert result["state"] == "finished", result
+    assert controller.counters["provisional_starts"] == 2 and controller.counters["steps"] == 3
+    spin_until(executor, lambda: len(estimates) >= 3, timeout_s=5)
+    by_step = {e.step_index: e.step_length_m for e in estimates}
+    assert switched == [by_step[1], by_step[2]]  # each provisional step switched to its own estimate
+    assert result["tick_period_ms"]["p50"] == pytest.approx(1.0 / 0.3, rel=0.2)
