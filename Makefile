@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -41,6 +41,10 @@ sensitivity: setup
 
 bench-graph: setup
 	@$(ENV) python bench/bench_graph.py
+
+# Free-running, as on the robot: the simulator paces itself at real time and the graph keeps up
+walk-free: setup
+	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seed $${SEED:-7} --mode perception --free-run
 
 # What the walk's video costs a 100-step vision walk (with and without, interleaved)
 bench-video: setup
