@@ -30,8 +30,15 @@ if [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
   # PIP_PROGRESS_BAR etc. stay as the user has them; the filter drops pip's noise about
   # local mirror folders that do not exist on this machine.
   # The lock: exact versions, every file checked against its sha256 (pip refuses any other).
+  set +e
   "$VENV/bin/pip" install --disable-pip-version-check -q --require-hashes -r "$REQ" 2>&1 \
-    | grep -v "is ignored: it is neither a file nor a directory" || true
+    | grep -v "is ignored: it is neither a file nor a directory"
+  pip_status=${PIPESTATUS[0]}
+  set -e
+  if [ "$pip_status" -ne 0 ]; then
+    echo "[setup] ERROR: pip could not install the lock $REQ (exit $pip_status; a hash mismatch is named above)"
+    exit 1
+  fi
   "$VENV/bin/python" -c "import rclpy, mujoco, casadi, cv2, torch, rosbags" \
     || { echo "[setup] ERROR: the locked requirements did not install"; exit 1; }
   echo "$req_hash" > "$VENV/.requirements.sha256"

@@ -467,3 +467,27 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
     by_step = {e.step_index: e.step_length_m for e in estimates}
     assert switched == [by_step[1], by_step[2]]  # each provisional step switched to its own estimate
     assert result["tick_period_ms"]["p50"] == pytest.approx(1.0 / 0.3, rel=0.2)
+
+
+def test_a_video_that_fails_is_said_and_the_walk_goes_on(graph, tmp_path):
+    """The video is a by-product: an unwritable path, or a renderer that fails mid-walk, is in
+    the walk's result as video_error, and the walk still finishes with its status."""
+    from atrias_control.controller_node import ControllerNode
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    (tmp_path / "file").write_text("")
+    unwritable = add(SimulatorNode(steps=1, seed=3, video_path=str(tmp_path / "file" / "walk.mp4")))
+    assert unwritable.video is None and "cannot write" in unwritable.video_error
+    unwritable.close()
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="atrias_controller", video_path=str(tmp_path / "walk.mp4")))
+    add(ControllerNode(mode="truth"))
+
+    def broken(*_):
+        raise RuntimeError("disk full")
+
+    sim.video.on_estimate = sim.video.on_tick = broken
+    result = sim.run(executor)
+    sim.close()
+    assert result["state"] == "finished" and result["video_error"] == "RuntimeError: disk full", result
+    assert sim.video is None

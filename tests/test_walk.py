@@ -31,11 +31,13 @@ def finish_walk(process, out):
 
 @pytest.fixture(scope="module")
 def walks(tmp_path_factory):
-    """The same 3-step walk four times at once, each in its own DDS domain: once plain, three
-    times recorded. Run together they also load the two cores, as a slow start would."""
+    """The same 3-step walk four times at once, each in its own DDS domain: once plain (no video),
+    three times recorded (with video). Run together they also load the two cores, as a slow start
+    would."""
     out = tmp_path_factory.mktemp("walks")
     folders = [out / "plain"] + [out / f"recorded{attempt}" for attempt in range(3)]
-    processes = [start_walk(folder, i, *(("--record",) if i else ())) for i, folder in enumerate(folders)]
+    # the plain walk without its video: the recorded ones (with theirs) must equal it all the same
+    processes = [start_walk(folder, i, *(("--record",) if i else ("--no-video",))) for i, folder in enumerate(folders)]
     try:
         return [(folder, *finish_walk(process, folder)) for folder, process in zip(folders, processes)]
     finally:
@@ -57,7 +59,8 @@ def recorded_walks(walks):
 
 def test_recording_changes_nothing_three_times_in_a_row(recorded_walks, plain_walk):
     """A recorder is one more reader of every topic: the walk must not start on it, the estimator
-    must not miss a picture, and lockstep makes the per-step numbers the same to the last digit."""
+    must not miss a picture, and lockstep makes the per-step numbers the same to the last digit
+    (the video, which only the recorded walks write, changes nothing either)."""
     from rosbags.rosbag2 import Reader
 
     plain_summary, plain = plain_walk
@@ -89,7 +92,8 @@ def test_a_walk_leaves_its_video_and_strip_in_the_run_folder(walks):
     of its steps (three steps here: one row of three half-size frames)."""
     import cv2
 
-    folder, summary, rows = walks[0]
+    assert not (walks[0][0] / "video_perception.mp4").exists()  # --no-video
+    folder, summary, rows = walks[1]
     capture = cv2.VideoCapture(str(folder / "video_perception.mp4"))
     frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
     size = capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)

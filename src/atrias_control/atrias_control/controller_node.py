@@ -21,6 +21,7 @@ import time
 from collections import OrderedDict
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -173,17 +174,24 @@ class ControllerNode(Node):
         map takes the state of the impact tick; the first command answers the latest state (the
         same one in lockstep, where the simulator waits)."""
         key = self.step_stamp
+        if self.halted or (self.started and not self.provisional):
+            return
+        if self.provisional:  # the impact's state was kept: recent_states may have moved on since
+            desired, why = self._step_length(key)
+            if desired is None:
+                return  # walk on the provisional gait (to the next impact, if need be)
+            if not math.isfinite(desired):
+                self._without_step_length(key, why, late=False)  # counted, retaken; it walks on meanwhile
+                return
+            self.starter.switch(self.impacts[key].step_length_actual_m, desired, *self.impact_state)
+            self.provisional = False
+            self._forget_up_to(key)
+            self._publish_report()
+            return
         state = self.recent_states.get(key)
-        if (self.started and not self.provisional) or self.halted or state is None:
+        if state is None:
             return
         desired, why = self._step_length(key)
-        if self.provisional:
-            if desired is not None and math.isfinite(desired):
-                self.starter.switch(self.impacts[key].step_length_actual_m, desired, *self.impact_state)
-                self.provisional = False
-                self._forget_up_to(key)
-                self._publish_report()
-            return  # nothing usable yet: walk on the provisional gait (to the next impact, if need be)
         if desired is None and not timed_out:
             if bool(self.p["provisional_start"]) and self.step_index > 0:
                 self._start_provisionally(key, state)
@@ -211,6 +219,7 @@ class ControllerNode(Node):
         self.stance = "left" if impact.stance_leg == ImpactEvent.LEFT else "right"
         self.starter.start_provisional(impact.step_length_actual_m, *self.impact_state)
         self.started = self.provisional = True
+        self._publish_report()
         self._command(self.last_state)
 
     def _forget_up_to(self, key):
@@ -224,7 +233,7 @@ class ControllerNode(Node):
         self.get_logger().warning(reason)
         request = ControllerRequest(step_index=self.step_index, reason=reason,
                                     request=ControllerRequest.HALT if action == HALT else ControllerRequest.RETAKE)
-        request.header.stamp = self.recent_states[key].header.stamp
+        request.header.stamp = Time(sec=key[0], nanosec=key[1])  # the step's stamp
         self.estimates.pop(key, None)  # wait for the retake's answer
         self.pending_since = time.monotonic()
         self.halted = action == HALT

@@ -70,11 +70,13 @@ class StepStarter:
         self.max_retakes = max_retakes
         self.retakes_this_step = 0
         self.counters = {"steps": 0, "clamped": 0, "invalid_estimates": 0, "late_estimates": 0, "retakes": 0,
-                         "halts": 0, "provisional_starts": 0}
+                         "halts": 0, "provisional_starts": 0, "switches": 0}
+        self.last_desired = math.nan  # the last step length asked for (before footstep correction)
 
     def first_step(self, step_length: float):
         """Step 0, from `initial_state` with the same previous step, towards step_length."""
         self._start(lambda: self.controller.start_step(self.start_previous_step_m or step_length, step_length))
+        self.last_desired = step_length
 
     def touchdown(self, actual_step_length: float):
         """A step ended (footstep-error feedback for the next command)."""
@@ -86,11 +88,12 @@ class StepStarter:
         # blend the new gait into the state the rigid impact map predicts.
         q_plus, dq_plus, _, _ = self.controller.model.impact(q_pre, dq_pre)
         self._start(lambda: self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus))
+        self.last_desired = step_length
 
     def start_provisional(self, actual_step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
         """Free-running: the physics does not wait for the estimate. Start the step at once on the
-        last step's commanded step length; `switch` selects the gait when the estimate comes."""
-        self.start(actual_step_length, self.controller.commanded_step_length, q_pre, dq_pre)
+        last step length asked for; `switch` selects the step's own gait when its estimate comes."""
+        self.start(actual_step_length, self.last_desired, q_pre, dq_pre)
         self.counters["provisional_starts"] += 1
 
     def switch(self, actual_step_length: float, step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
@@ -98,6 +101,8 @@ class StepStarter:
         impact state (the phase has moved on; the outputs follow the new gait from here)."""
         q_plus, dq_plus, _, _ = self.controller.model.impact(q_pre, dq_pre)
         self.counters["clamped"] += self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus).clamped
+        self.counters["switches"] += 1
+        self.last_desired = step_length
 
     def _start(self, start_step):
         self.counters["clamped"] += start_step().clamped

@@ -135,12 +135,17 @@ class SimulatorNode(Node):
         # Only to draw the prediction: the walk never reads it (lockstep stays bit for bit).
         self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.READER)
         self.video = None
+        self.video_error = ""
         if p["video_path"]:
             from atrias_sim.video import WalkVideo
 
             steps = int(p["steps"])
-            self.video = WalkVideo(self.sim.model, self.camera, p["video_path"], fps=int(p["video_fps"]),
-                                   strip_steps=sorted({round(k * (steps - 1) / 7) for k in range(8)}))
+            try:
+                self.video = WalkVideo(self.sim.model, self.camera, p["video_path"], fps=int(p["video_fps"]),
+                                       strip_steps=sorted({round(k * (steps - 1) / 7) for k in range(8)}))
+            except RuntimeError as error:  # an unwritable path: said, and the walk goes on without
+                self.video_error = str(error)
+                self.get_logger().error(f"no video: {error}")
         self.tick = 0
         self.command: JointTorqueCommand | None = None
         self.ready: dict[str, NodeReady] = {}
@@ -174,7 +179,7 @@ class SimulatorNode(Node):
         step = self.next_steps.get(msg.step_index)
         if step is not None:  # an estimate of a step this walk drew (not a stale one of another graph)
             if self.video is not None:
-                self.video.on_estimate(msg.step_index, msg.valid, msg.step_length_m, msg.uncertainty_m)
+                self._video_call(self.video.on_estimate, msg.step_index, msg.valid, msg.step_length_m, msg.uncertainty_m)
             self.pub_markers.publish(markers.prediction_markers(step, msg.valid, msg.step_length_m, msg.uncertainty_m,
                                                                 msg.header.stamp, msg.status))
 
@@ -239,7 +244,9 @@ class SimulatorNode(Node):
                                              "p99": round(float(np.percentile(periods, 99)), 3),
                                              "max": round(float(periods.max()), 3)}
         if self.video is not None:
-            self.video.close()  # before the status: whoever waits for it finds the file complete
+            self._video_call(self.video.close)  # before the status: whoever waits for it finds the file complete
+        if self.video_error:
+            self.result["video_error"] = self.video_error
         self.pub_status.publish(String(data=json.dumps(self.result)))
         if reason:
             self.get_logger().warning(f"{state}: {reason}")
@@ -247,8 +254,22 @@ class SimulatorNode(Node):
     def close(self):
         """Release the renderers (and finish the video of a walk that was interrupted)."""
         if self.video is not None:
-            self.video.close()
+            self._video_call(self.video.close)
         self.camera.close()
+
+    def _video_call(self, method, *args):
+        """The video is a by-product: its failure (a full disk, a codec) is said and ends the
+        video, never the walk or its result."""
+        try:
+            method(*args)
+        except Exception as error:  # whatever OpenCV, MuJoCo's renderer or the file system raised
+            self.video_error = f"{type(error).__name__}: {error}"
+            self.get_logger().error(f"the walk's video stopped: {self.video_error}")
+            video, self.video = self.video, None
+            try:
+                video.close()
+            except Exception:  # already said above
+                pass
 
     # ---- the loop -------------------------------------------------------------------------
     def _wait_for_command(self, executor) -> bool:
@@ -314,7 +335,7 @@ class SimulatorNode(Node):
         joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
         self.view = (truth, info, joints, img)
         if self.video is not None and view.step_index in self.next_steps:
-            self.video.on_view(image, self.next_steps[view.step_index], self.sim.data)
+            self._video_call(self.video.on_view, image, self.next_steps[view.step_index], self.sim.data)
         self._publish_picture()
 
     def _publish_picture(self):
@@ -340,6 +361,7 @@ class SimulatorNode(Node):
                          self.halt_reason or f"no first torque command within {self.p['command_timeout_s']} s")
             return self.result
         wall_start = time.monotonic()
+        self._loop_started = wall_start  # the real-time factor excludes the wait for the first command
         first = True
         spent = self.tick_seconds
         clock = time.perf_counter
@@ -388,7 +410,7 @@ class SimulatorNode(Node):
             t3 = clock()
             spent["physics"] += t3 - t2
             if self.video is not None:
-                self.video.on_tick(self.sim)
+                self._video_call(self.video.on_tick, self.sim)
             if self.tf_every_ticks and self.tick % self.tf_every_ticks == 0 and not isinstance(event, Impact):
                 self._publish_tf()  # an impact publishes its own
             if isinstance(event, Fall):
