@@ -42,9 +42,11 @@ sensitivity: setup
 bench-graph: setup
 	@$(ENV) python bench/bench_graph.py
 
-# Free-running, as on the robot: the simulator paces itself at real time and the graph keeps up
+# Free-running, as on the robot: the simulator paces itself at real time and the graph keeps up.
+# No video by default: its render thread shares the simulator's GIL (tick p99 3.1 -> 5.3 ms); VIDEO=1 for one
 walk-free: setup
-	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seed $${SEED:-7} --mode perception --free-run
+	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seed $${SEED:-7} --mode perception --free-run \
+	  $(if $(VIDEO),,--no-video)
 
 # What the walk's video costs a 100-step vision walk (with and without, interleaved)
 bench-video: setup
