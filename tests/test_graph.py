@@ -442,31 +442,55 @@ def test_the_walk_is_the_same_under_either_executor(rclpy_context, monkeypatch):
 
 
 def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_the_estimate(graph):
-    """provisional_start: the physics runs on while the estimate is computed; each step after the
-    first starts at its impact on the last step's command and switches to its own gait (the
-    estimate, less the footstep correction) when the estimate comes."""
+    """provisional_start: the physics runs on while the estimate is computed. Here an estimator
+    answers each step after the first 20 ms of sim time late (the truth + 1 cm), so every such step
+    starts at its impact on the last step length asked for and switches to its own estimate."""
+    from sensor_msgs.msg import JointState
+
     from atrias_control.controller_node import ControllerNode
-    from atrias_msgs.msg import StepLengthEstimate
-    from atrias_perception.estimator_node import EstimatorNode
+    from atrias_msgs.msg import GroundTruthStep, StepLengthEstimate
     from atrias_sim.simulator_node import SimulatorNode
 
     executor, add, helper = graph
-    estimates = []
-    helper.create_subscription(StepLengthEstimate, interface.ESTIMATE, estimates.append, RELIABLE)
-    sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=0.3))
-    add(EstimatorNode())
+    publish = helper.create_publisher(StepLengthEstimate, interface.ESTIMATE, interface.ESTIMATES).publish
+    pending = []
+
+    def answer(truth):
+        estimate = StepLengthEstimate(step_index=truth.step_index, step_length_m=truth.step_length_m + 0.01,
+                                      uncertainty_m=0.01, valid=True, status="ok", in_view_probability=1.0)
+        estimate.header.stamp = truth.header.stamp
+        publish(estimate)
+
+    def on_truth(truth):
+        if truth.step_index == 0:
+            answer(truth)  # the robot stands until its first step has a step length
+        else:
+            pending.append(truth)
+
+    def on_state(state):
+        now = state.header.stamp.sec + 1e-9 * state.header.stamp.nanosec
+        for truth in [t for t in pending if now >= t.header.stamp.sec + 1e-9 * t.header.stamp.nanosec + 0.02]:
+            pending.remove(truth)
+            answer(truth)
+
+    helper.create_subscription(GroundTruthStep, interface.GROUND_TRUTH, on_truth, RELIABLE)
+    helper.create_subscription(JointState, interface.JOINT_STATES, on_state, interface.STREAM)
+    sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=0.3, wait_for_nodes="atrias_controller"))
     controller = add(ControllerNode(mode="perception", provisional_start=True))
     switched = []
     switch = controller.starter.switch
-    controller.starter.switch = lambda *a: (switched.append(a[1]), switch(*a))
+    controller.starter.switch = lambda *a: (switched.append((controller.step_index, a[1])), switch(*a))
+    truths = {}
+    helper.create_subscription(GroundTruthStep, interface.GROUND_TRUTH,
+                               lambda t: truths.__setitem__(t.step_index, t.step_length_m), RELIABLE)
     result = sim.run(executor)
     sim.close()
     assert result["state"] == "finished", result
-    assert controller.counters["provisional_starts"] == 2 and controller.counters["steps"] == 3
-    spin_until(executor, lambda: len(estimates) >= 3, timeout_s=5)
-    by_step = {e.step_index: e.step_length_m for e in estimates}
-    assert switched == [by_step[1], by_step[2]]  # each provisional step switched to its own estimate
-    assert result["tick_period_ms"]["p50"] == pytest.approx(1.0 / 0.3, rel=0.2)
+    assert controller.counters["provisional_starts"] == 2 and controller.counters["switches"] == 2
+    assert controller.counters["steps"] == 3
+    assert switched == [(1, truths[1] + 0.01), (2, truths[2] + 0.01)]  # each step switched to its own estimate
+    # paced: never faster than the real-time factor asks (slower, on a loaded machine)
+    assert result["tick_period_ms"]["p50"] >= 0.95 / 0.3
 
 
 def test_a_video_that_fails_is_said_and_the_walk_goes_on(graph, tmp_path):

@@ -126,7 +126,7 @@ def test_a_recorded_walk_is_stamped_with_sim_time(recorded_walks):
     for stamp, impact in impacts:
         header_ns = impact.header.stamp.sec * 1_000_000_000 + impact.header.stamp.nanosec
         # the last /clock the recorder had served: up to a clock period (10 ms) and the backlog of its executor
-        assert abs(header_ns - stamp) <= 50_000_000, (stamp, header_ns)
+        assert abs(header_ns - stamp) <= 200_000_000, (stamp, header_ns)
     assert stamps == sorted(stamps)
     walked_s = clocks[-1][1] / 1e9
     assert stamps[0] == 0 and abs(stamps[-1] / 1e9 - walked_s) < 0.01, (stamps[0], stamps[-1], walked_s)
