@@ -246,7 +246,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "verb", None) == "record" and not args.all and not args.topics:
         raise SystemExit("atrias bag record: name topics or pass -a")
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except BrokenPipeError:  # `atrias topic echo ... | head`: the reader left, as with any CLI
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
