@@ -171,6 +171,33 @@ def test_cli_records_an_mcap_bag_that_rosbags_reads_back(rclpy_context, unique_t
         assert message.header.stamp.sec == original.header.stamp.sec
 
 
+def test_cli_records_with_sim_time_from_clock(rclpy_context, unique_topic, tmp_path):
+    """`atrias bag record --use-sim-time`: each message is stamped with the last /clock received
+    (here 100 s, 101 s, ...), not the wall clock, and /clock itself is not recorded unless asked."""
+    from rosbags.rosbag2 import Reader
+    from rosgraph_msgs.msg import Clock
+
+    from atrias_msgs.msg import JointTorqueCommand
+
+    def clock(i):
+        message = Clock()
+        message.clock.sec = 100 + i
+        return message
+
+    bag_dir = tmp_path / "bag"
+    with _Publisher(rclpy_context, "/clock", clock, Clock, period=0.1) as clocks, \
+            _Publisher(rclpy_context, unique_topic, _torque_command, JointTorqueCommand):
+        result = _cli("bag", "record", "-o", str(bag_dir), "--duration", "3", "--wait", "5", "--use-sim-time",
+                      unique_topic)
+        published = {m.clock.sec * 1_000_000_000 for m in clocks.sent}
+    assert result.returncode == 0, result.stderr
+    with Reader(bag_dir) as bag:
+        assert [c.topic for c in bag.connections] == [unique_topic]
+        stamps = [stamp for _, stamp, _ in bag.messages()]
+    assert len(stamps) >= 5 and stamps == sorted(stamps)
+    assert set(stamps) <= published, sorted(set(stamps) - published)[:3]  # sim time, never the wall clock
+
+
 def test_cli_topic_echo_prints_yaml(rclpy_context, unique_topic):
     import yaml
 
