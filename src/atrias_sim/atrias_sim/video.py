@@ -252,8 +252,9 @@ class WalkVideo:
 
     def _next_job(self):
         if self._queue.empty():
-            # Frames rendered in bursts cost half the CPU of frames rendered one by one as they
-            # come (the GL threads stay warm): let a few gather.
+            # Let a few frames gather and render them in a burst: a frame rendered alone in the
+            # walk cost about twice its CPU in a tight loop (21 against 11 ms), and warm GL
+            # threads are the likely difference (not measured apart from the rest).
             time.sleep(BURST_WAIT_S)
         return self._queue.get()
 
