@@ -252,9 +252,8 @@ class WalkVideo:
 
     def _next_job(self):
         if self._queue.empty():
-            # Let a few frames gather and render them in a burst: a frame rendered alone in the
-            # walk cost about twice its CPU in a tight loop (21 against 11 ms), and warm GL
-            # threads are the likely difference (not measured apart from the rest).
+            # Let a few frames gather and render them in a burst: frames rendered one at a time
+            # inside the walk cost more CPU each than in a tight loop (warm GL threads, likely).
             time.sleep(BURST_WAIT_S)
         return self._queue.get()
 
