@@ -515,3 +515,18 @@ def test_a_video_that_fails_is_said_and_the_walk_goes_on(graph, tmp_path):
     sim.close()
     assert result["state"] == "finished" and result["video_error"] == "RuntimeError: disk full", result
     assert sim.video is None
+
+
+def test_tick_periods_keep_a_bounded_histogram_with_its_percentiles():
+    from atrias_sim.simulator_node import TickPeriods
+
+    periods = TickPeriods()
+    assert periods.summary() is None
+    now = 0.0
+    for k in range(1000):
+        periods.tick(now)
+        now += 0.003 if k % 50 == 49 else 0.001  # one tick in fifty 3 ms late: the 99th percentile
+    periods.tick(now + 0.25)  # 253 ms after the last (late) tick: past the histogram, in its last bin
+    summary = periods.summary()
+    assert summary["p50"] == pytest.approx(1.0, abs=0.011) and summary["p99"] == pytest.approx(3.0, abs=0.011)
+    assert summary["max"] == pytest.approx(250.0 + 3.0, abs=1e-6) and len(periods.counts) == TickPeriods.BINS

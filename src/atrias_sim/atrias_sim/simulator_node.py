@@ -80,6 +80,39 @@ PARAMETERS = {
 CATCH_UP_LIMIT_S = 0.002  # free-running: a loop this far behind real time drops the debt
 
 
+class TickPeriods:
+    """Free-running jitter: the period between ticks in a histogram of 10 us bins (the memory
+    of a 100,000-step walk is that of a 10-step one), with its percentiles and maximum."""
+
+    BIN_S, BINS = 1e-5, 10_000  # 10 us bins up to 100 ms; longer periods count in the last bin
+
+    def __init__(self):
+        self.counts = [0] * self.BINS
+        self.total, self.longest, self.last = 0, 0.0, None
+
+    def tick(self, now: float):
+        if self.last is not None:
+            period = now - self.last
+            self.counts[min(int(period / self.BIN_S), self.BINS - 1)] += 1
+            self.total += 1
+            self.longest = max(self.longest, period)
+        self.last = now
+
+    def percentile_ms(self, q: float) -> float:
+        """The upper edge of the bin holding the q-th percentile (to 0.01 ms)."""
+        wanted, seen = q / 100 * self.total, 0
+        for index, count in enumerate(self.counts):
+            seen += count
+            if seen >= wanted:
+                return round((index + 1) * self.BIN_S * 1e3, 3)
+        return round(self.longest * 1e3, 3)
+
+    def summary(self) -> dict | None:
+        if self.total < 2:
+            return None
+        return {"p50": self.percentile_ms(50), "p99": self.percentile_ms(99), "max": round(self.longest * 1e3, 3)}
+
+
 def stamp_of(seconds: float) -> Time:
     nanoseconds = int(round(seconds * 1e9))
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
@@ -155,7 +188,7 @@ class SimulatorNode(Node):
         self.result = {"state": "running", "steps": 0, "reason": ""}
         # Wall time of the loop's parts, summed over the ticks (the result reports them per tick;
         # bench/bench_graph.py prints them): where a tick's time goes.
-        self.tick_starts: list[float] = []  # free-running: wall time each tick's physics began (jitter)
+        self.tick_periods = TickPeriods()  # free-running: from one tick's physics to the next's
         self.tick_seconds = dict.fromkeys(("publish_state", "wait_for_command", "serve_and_pace", "physics",
                                            "tf_and_video"), 0.0)
 
@@ -236,13 +269,8 @@ class SimulatorNode(Node):
                        "real_time_factor": self.sim.time / loop_wall if loop_wall > 0 else float("nan"),
                        "tick_breakdown_us": {name: round(1e6 * seconds / self.tick, 1) if self.tick else None
                                              for name, seconds in self.tick_seconds.items()}}
-        if len(self.tick_starts) > 2:
-            import numpy as np
-
-            periods = np.diff(self.tick_starts) * 1e3
-            self.result["tick_period_ms"] = {"p50": round(float(np.percentile(periods, 50)), 3),
-                                             "p99": round(float(np.percentile(periods, 99)), 3),
-                                             "max": round(float(periods.max()), 3)}
+        if self.tick_periods.summary() is not None:
+            self.result["tick_period_ms"] = self.tick_periods.summary()
         if self.video is not None:
             self._video_call(self.video.close)  # before the status: whoever waits for it finds the file complete
         if self.video_error:
@@ -397,7 +425,7 @@ class SimulatorNode(Node):
             t2 = clock()
             spent["wait_for_command" if lockstep else "serve_and_pace"] += t2 - t1
             if not lockstep:
-                self.tick_starts.append(t2)
+                self.tick_periods.tick(t2)
             if self.command is not None:
                 try:
                     self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
