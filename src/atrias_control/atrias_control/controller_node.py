@@ -46,8 +46,8 @@ PARAMETERS = {
     "estimate_durability": "transient_local",
     "footstep_correction": True,
     "initial_stance_leg": "left",
-    # Free-running (the simulator does not wait): start each step at its impact on the last step's
-    # command and switch to the step's own gait when its step length comes. Lockstep: off (the
+    # Free-running (the simulator does not wait): start each step at its impact on the last step
+    # length asked for and switch to the step's own gait when its step length comes. Lockstep: off (the
     # simulator waits, so every step starts on its own gait).
     "provisional_start": False,
 }
@@ -75,7 +75,7 @@ class ControllerNode(Node):
         self.stance = self.p["initial_stance_leg"]
         self.step_index = 0  # the step being walked, or waiting for its step length
         self.started = False  # has its gait been selected?
-        self.provisional = False  # started on the last step's command, waiting for its own
+        self.provisional = False  # started on the last step length asked for, waiting for its own
         self.halted = False
         self.last_state: JointState | None = None
         self.recent_states: OrderedDict[tuple[int, int], JointState] = OrderedDict()  # by stamp
