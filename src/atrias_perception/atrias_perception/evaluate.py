@@ -139,8 +139,49 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
     return out
 
 
+TABLE_KEYS = ("n", "mean_cm", "std_cm", "pct_above_5cm", "max_cm", "signed_mean_cm")
+
+
+def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_average: bool = True) -> dict:
+    """Table II of one network on a folder of labelled pictures (image_folder's format)."""
+    from atrias_perception import image_folder
+    from atrias_perception.inference import pose_inputs
+
+    model, meta = load_weights(weights)
+    images, labels, poses, _ = image_folder.load(directory, need_poses=bool(pose_inputs(model)))
+    pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))),
+                          mirror_average=mirror_average, poses=poses)
+    table = {k: error_table(pred, labels)[k] for k in TABLE_KEYS}
+    if sigma is not None:
+        table["uncertainty"] = calibration(pred, sigma, labels)
+    return {**table, "images": str(directory), "weights": str(weights), "mirror_average": mirror_average,
+            "trained_on": meta.get("dataset_version")}
+
+
+def main_images(args) -> int:
+    from atrias_perception.image_folder import ImageFolderError
+    from atrias_perception.inference import WeightsError
+
+    try:
+        table = score_image_folder(args.images, args.weights, mirror_average=not args.single_pass)
+    except (ImageFolderError, WeightsError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"Table II of {Path(table['weights']).name} ({'single pass' if args.single_pass else 'mirror average'}) "
+          f"on {table['n']} pictures of {args.images}:")
+    print(f"  mean |error| {table['mean_cm']:.3f} cm, std {table['std_cm']:.3f} cm, {table['pct_above_5cm']:.3f} % above "
+          f"5 cm, max {table['max_cm']:.2f} cm, signed mean {table['signed_mean_cm']:+.3f} cm")
+    print("  paper (its own test set): mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
+    print(json.dumps(table))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--images", type=Path, default=None,
+                        help="score a folder of pictures instead: DIR/labels.csv (columns file, camera_to_stone_m) "
+                             "and the 223 x 149 RGB PNGs it names")
+    parser.add_argument("--single-pass", action="store_true", help="with --images: no mirror average")
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--also", type=Path, nargs="*", default=None,
                         help="further test sets (default: data/sod_looks, `make dataset-looks`, and data/sod4_test, "
@@ -150,6 +191,8 @@ def main(argv=None) -> int:
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     args = parser.parse_args(argv)
+    if args.images is not None:
+        return main_images(args)
     from atrias_description.params import load_robot_params
 
     mount = load_robot_params().camera

@@ -63,10 +63,12 @@ class TrainConfig:
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
-    """The paper's Table II: mean |error|, std, % above 5 cm, max (cm)."""
-    err = np.abs(pred_m - true_m) * CM
+    """The paper's Table II: mean |error|, std, % above 5 cm, max (cm); and the signed mean
+    (predicted minus true: negative reads short)."""
+    signed = (np.asarray(pred_m, np.float64) - np.asarray(true_m, np.float64)) * CM
+    err = np.abs(signed)
     return {"mean_cm": float(err.mean()), "std_cm": float(err.std()), "pct_above_5cm": float(100 * np.mean(err > 5)),
-            "max_cm": float(err.max()), "n": int(len(err))}
+            "max_cm": float(err.max()), "signed_mean_cm": float(signed.mean()), "n": int(len(err))}
 
 
 def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
