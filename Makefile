@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train bench-blender dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -79,6 +79,27 @@ dataset: setup
 dataset-looks: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_looks --preset sod-5-looks --workers 2
 
+# 2,000 test images whose textures were never trained on (the held-out pool of textures.json)
+dataset-held-out: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_held_out --preset sod-6-held-out --test-only --total 2000 --seed 2021 --workers 2
+
+# The paper's renderer: Blender Cycles (Debian's `blender`: `make blender` installs it). The test
+# split (1,000 scenes of sod-6's distribution, never trained on) and the training slice; each
+# folder also holds the MuJoCo render of the same scenes (mujoco/)
+blender:
+	@command -v blender >/dev/null || { echo "installing Debian's blender (apt-get install blender)"; \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends blender; }
+	@blender -b --version | head -1
+
+dataset-blender: setup
+	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_test --total 1000 --seed 2019 --workers 2
+
+dataset-blender-train: setup
+	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train --total 2400 --seed 2020 --workers 2
+
+bench-blender: setup
+	@$(ENV) python bench/bench_blender.py
+
 # 6,000 test images of sod-4's distribution (camera offsets to 0.20 m, no cut stones): old and new
 # estimators on the same images
 dataset-sod4-test: setup
@@ -95,6 +116,7 @@ WEIGHTS_coord_seeing := coord_seeing_cnn_112x75
 WEIGHTS_second_look := second_look_cnn_112x75
 WEIGHTS_coord_wide := coord_wide_cnn_112x75
 WEIGHTS_coord_pose := coord_pose_cnn_112x75
+WEIGHTS_coord_mix := coord_mix_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \

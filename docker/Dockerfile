@@ -5,7 +5,7 @@ FROM python:3.11-slim-bookworm
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
       build-essential cmake git make \
-      libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6 \
+      libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6 blender \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /workspace

@@ -14,6 +14,8 @@ command -v cmake >/dev/null || missing+=(cmake)
 command -v g++ >/dev/null || missing+=(g++)
 command -v dpkg-deb >/dev/null || missing+=(dpkg)
 ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || missing+=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0)
+# The second renderer (Blender Cycles, `make dataset-blender`); ATRIAS_NO_BLENDER=1 leaves it out.
+[ "${ATRIAS_NO_BLENDER:-0}" = 1 ] || command -v blender >/dev/null || missing+=(blender)
 if [ ${#missing[@]} -gt 0 ]; then
   echo "[setup] installing system packages: ${missing[*]}"
   apt-get update -qq && apt-get install -y -qq --no-install-recommends "${missing[@]}"

@@ -62,7 +62,7 @@ def _row(index: int, scene: dict, description: dict, renderer_name: str) -> dict
             "next_but_one_m": (f"{scene['next_but_one_label']:.6f}" if scene.get("next_but_one_in_view") else "")}
 
 
-def generate(out_dir: Path, total: int, seed: int, workers: int, samples: int, preset: str = "sod-5-looks",
+def generate(out_dir: Path, total: int, seed: int, workers: int, samples: int, preset: str = "sod-6",
              first_index: int = 0) -> dict:
     from tqdm import tqdm
 
@@ -77,6 +77,7 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, samples: int, p
     settings_file = out_dir / "settings.json"
     settings = {"seed": seed, "preset": preset, "samples": samples, "first_index": first_index,
                 "blender_look": dataclasses.asdict(blender_render.BlenderLookRanges())}
+    settings = json.loads(json.dumps(settings))  # as it reads back (tuples become lists)
     if settings_file.exists() and {k: v for k, v in json.loads(settings_file.read_text()).items()
                                    if k in settings} != settings:
         raise DatasetError(f"{out_dir} holds pictures made with other settings ({settings_file}); "
@@ -129,7 +130,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=2019)
     parser.add_argument("--workers", type=int, default=2, help="Blender processes (one thread each)")
     parser.add_argument("--samples", type=int, default=blender_render.BlenderSettings.samples)
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="sod-5-looks")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="sod-6")
     parser.add_argument("--first-index", type=int, default=0, help="first dataset index to draw (disjoint slices)")
     args = parser.parse_args(argv)
     try:

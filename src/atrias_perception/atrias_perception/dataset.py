@@ -49,7 +49,9 @@ from atrias_sim.world import DATASET_CAMERA, DATASET_RIG, build_model, place_sto
 # positives, photometric looks; sod-4: sod-3's images (the same draws, bit for bit) plus, per
 # index, the first scene whose next stone was out of view as a negative, and next-but-one labels;
 # sod-3: camera pitched 50 deg down (sod-2: 60); whole next stone in view (sod-1: its centre only)
-DATASET_VERSION = "sod-5"
+# sod-6: random looks on every picture, and the widened training pool of photo textures (the walk
+# pool plus the "train" pool); its companion sod-6-held-out shows only textures never trained on.
+DATASET_VERSION = "sod-6"
 SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
 MAX_STONES = 7  # stance stone, one behind, up to five ahead
 SHARD_SIZE = 1000
@@ -69,13 +71,16 @@ class Randomization:
     light_radius: float = 6.0
     keep_cut: bool = True  # a cut next stone is a labelled positive (sod-4: redrawn)
     look: LookRanges | None = None  # None: the neutral look, the walks' (sod-4, sod-5)
+    texture_pools: tuple[str, ...] = ("walk",)  # atrias_sim.textures.POOLS
 
 
 # sod-5: the walks' look; sod-5-looks: the same scenes (geometry, labels, splits) under random
 # looks, for renderer robustness; sod-4: the old distribution (its images, given its seed and
 # size), to score estimators on it.
 SOD4 = Randomization(camera_x=(-0.10, 0.20), keep_cut=False)
-PRESETS = {"sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
+PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
+           "sod-6-held-out": Randomization(look=LookRanges(), texture_pools=("held_out",)),
+           "sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 
 
 class DatasetError(RuntimeError):
@@ -96,7 +101,7 @@ class SceneRenderer:
         self.rand = randomization or Randomization()
         self.params = load_robot_params()
         self.terrain_config = TerrainConfig(step_length_range=self.rand.step_length)
-        self.textures = TextureSet()
+        self.textures = TextureSet(pools=self.rand.texture_pools)
         self.model = build_model(_placeholder_terrain(self.terrain_config), self.textures, dataset_camera=True)
         self.data = mujoco.MjData(self.model)
         self.camera = TorsoCamera(self.model, self.params.camera, camera_name=DATASET_CAMERA)
@@ -252,7 +257,7 @@ def _render_shard(job):
 
 
 def generate(out_dir: Path, total: int, seed: int, workers: int, shard_size: int = SHARD_SIZE,
-             splits: dict | None = None, preset: str = "sod-5") -> dict:
+             splits: dict | None = None, preset: str = "sod-6") -> dict:
     from tqdm import tqdm
 
     if preset not in PRESETS:
@@ -411,8 +416,10 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=2017)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--shard-size", type=int, default=SHARD_SIZE)
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="sod-5",
-                        help="sod-5 (default), sod-5-looks (the same scenes, random looks) or sod-4's distribution")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="sod-6",
+                        help="sod-6 (default: random looks, widened texture pool), sod-6-held-out (textures never "
+                             "trained on), sod-5 (the walks' look), sod-5-looks (sod-5's scenes, random looks) or "
+                             "sod-4's distribution")
     parser.add_argument("--test-only", action="store_true", help="every image in the test split")
     args = parser.parse_args(argv)
     if args.total < 1:

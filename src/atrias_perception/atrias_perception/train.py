@@ -60,6 +60,14 @@ class TrainConfig:
     target: str = "next"
     # camera pose numbers (forward, up) beside the image (network.CoordNetConfig.pose_inputs)
     pose_inputs: int = 0
+    # "whole": train and validate on the positives whose next stone is wholly in view (Table
+    # II's subset); "all": the cut ones too (sod-5 on)
+    visibility: str = "all"
+    # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
+    # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate
+    extra_folders: tuple[str, ...] = ()
+    extra_repeat: int = 1
+    extra_val: int = 0
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
@@ -141,6 +149,7 @@ class TrainingData:
     train_further: np.ndarray | None = None
     negative_weight: float = 1.0
     val_seeing: tuple | None = None
+    extra_val_from: int | None = None  # val_x[extra_val_from:] come from the extra folders
 
 
 def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) -> TrainingData:
@@ -152,6 +161,13 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
                                                                     for name in ("train", "val"))
     elif config.target != "next":
         raise ValueError(f"unknown target {config.target!r}")
+    if config.visibility == "whole":
+        whole = {name: np.array([sc.get("visibility", "whole") == "whole" for sc in data.scenes[data.split_slices[name]]])
+                 for name in ("train", "val")}
+        train_x, train_y, train_pose = train_x[whole["train"]], train_y[whole["train"]], train_pose[whole["train"]]
+        val_x, val_y, val_pose = val_x[whole["val"]], val_y[whole["val"]], val_pose[whole["val"]]
+    elif config.visibility != "all":
+        raise ValueError(f"unknown visibility {config.visibility!r}")
     out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose)
     if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
@@ -165,10 +181,38 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
         out.train_pose = None if out.train_pose is None else out.train_pose[:limit]
         if out.train_in_view is not None:
             out.train_in_view, out.train_further = out.train_in_view[:limit], out.train_further[:limit]
+    if config.extra_folders:
+        out = with_extra_folders(out, config)
     out.train_x = downsample_images(out.train_x, config.downsample)
     out.val_x = downsample_images(out.val_x, config.downsample)
     if out.val_seeing is not None:
         out.val_seeing = (downsample_images(out.val_seeing[0], config.downsample), *out.val_seeing[1:])
+    return out
+
+
+def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
+    """Adds each folder's pictures (repeated) to the training set; its last extra_val validate.
+    The validation records keep the two sources apart (validate's val_extra figures)."""
+    from atrias_perception import image_folder
+
+    extra_train, extra_val = [], []
+    for folder in config.extra_folders:
+        images, labels, poses, _ = image_folder.load(Path(folder), need_poses=True)
+        if len(labels) <= config.extra_val:
+            raise ValueError(f"{folder}: {len(labels)} pictures, fewer than extra_val {config.extra_val} + 1")
+        cut = len(labels) - config.extra_val
+        extra_train.append((images[:cut], labels[:cut].astype(np.float32), poses[:cut]))
+        extra_val.append((images[cut:], labels[cut:].astype(np.float32), poses[cut:]))
+    repeat = config.extra_repeat
+    out.train_x = np.concatenate([out.train_x] + [x for x, _, _ in extra_train] * repeat)
+    out.train_y = np.concatenate([out.train_y] + [y for _, y, _ in extra_train] * repeat)
+    out.train_pose = np.concatenate([out.train_pose] + [p for _, _, p in extra_train] * repeat)
+    out.extra_val_from = len(out.val_x)
+    out.val_x = np.concatenate([out.val_x] + [x for x, _, _ in extra_val])
+    out.val_y = np.concatenate([out.val_y] + [y for _, y, _ in extra_val])
+    out.val_pose = np.concatenate([out.val_pose] + [p for _, _, p in extra_val])
+    print(f"added {sum(len(y) for _, y, _ in extra_train)} pictures x {repeat} from {', '.join(config.extra_folders)}; "
+          f"{sum(len(y) for _, y, _ in extra_val)} of theirs validate")
     return out
 
 
@@ -250,6 +294,10 @@ def validate(model, training: TrainingData, config: TrainConfig) -> tuple[dict, 
     pred, sigma = predict(model, training.val_x, bf16=config.bf16, poses=training.val_pose)
     val = error_table(pred, training.val_y)
     record = {"val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"]}
+    cut = training.extra_val_from
+    if cut is not None and cut < len(pred):
+        record["val_dataset_mean_cm"] = error_table(pred[:cut], training.val_y[:cut])["mean_cm"]
+        record["val_extra_mean_cm"] = error_table(pred[cut:], training.val_y[cut:])["mean_cm"]
     if sigma is not None:
         record["val_sigma_ratio_rms"] = float(np.sqrt(np.mean(((pred - training.val_y) / sigma) ** 2)))
     if training.val_seeing is not None:
@@ -417,6 +465,12 @@ PRESETS = {
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
+    # sod-6 (random looks, widened texture pool) and the Blender slice (`make dataset-blender-train`:
+    # 2,000 train pictures, each 3 times per epoch, about a fifth of what an epoch sees; 400
+    # validate), from the shipped network, on wholly visible next stones
+    "coord_mix": {**_COORD, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
+                  "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"), "visibility": "whole",
+                  "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
     # not trained yet (this session's CPU went to coord_pose): the second look with the pose inputs
     "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,
                          "photometric": 0.2, "bn_recalibrate": True,

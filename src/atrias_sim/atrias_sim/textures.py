@@ -23,17 +23,27 @@ class TexturesMissing(FileNotFoundError):
     pass
 
 
-class TextureSet:
-    """The 12 background and 14 stone textures, as materials `bg_<name>` and `stone_<name>`."""
+# The walk pool: the 12 background and 14 stone textures the walking scene draws from and every
+# dataset trains on; "train" widens sod-6's training pool; "held_out" is never trained on.
+POOLS = ("walk", "train", "held_out")
 
-    def __init__(self, directory: Path = TEXTURE_DIR):
+
+class TextureSet:
+    """Background and stone textures of the given pools, as materials `bg_<name>` and
+    `stone_<name>` (default: the walk pool, 12 backgrounds and 14 stones)."""
+
+    def __init__(self, directory: Path = TEXTURE_DIR, pools: tuple[str, ...] = ("walk",)):
+        unknown = set(pools) - set(POOLS)
+        if unknown or not pools:
+            raise ValueError(f"texture pools must be among {POOLS}, got {pools}")
         manifest = Path(directory) / "manifest.json"
         if not manifest.exists():
             raise TexturesMissing(
                 f"photo textures not found ({manifest} missing): run the setup step "
                 "`bash scripts/setup.sh` (it runs scripts/fetch_textures.py)")
-        entries = json.loads(manifest.read_text())["textures"]
+        entries = [e for e in json.loads(manifest.read_text())["textures"] if e.get("pool", "walk") in pools]
         self.directory = Path(directory)
+        self.pools = tuple(pools)
         self.background = [e for e in entries if e["role"] == "background"]
         self.stone = [e for e in entries if e["role"] == "stone"]
         for entry in entries:
