@@ -397,6 +397,36 @@ def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_datas
     assert weights and all(torch.equal(before[k], after[k]) for k in weights)
 
 
+def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(small_dataset, tmp_path):
+    """The Blender slice's way into training (coord_mix): a picture folder added to the training
+    set `extra_repeat` times, its last `extra_val` pictures validating beside the dataset's."""
+    import json
+
+    from atrias_perception import image_folder
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.train import TrainConfig, load_training_data, train
+
+    data = SODataset(small_dataset)
+    images, labels = data.split("train")
+    poses = data.poses("train")
+    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
+             "camera_up_m": float(poses[i, 1])} for i in range(6)]
+    folder = tmp_path / "extra"
+    image_folder.write(folder, rows, list(images[:6]))
+    config = TrainConfig(architecture="coord", epochs=1, batch_size=8, lr=1e-3, loss="mse+nll", downsample=2,
+                         schedule="cosine", select_on="mean_cm", threads=1, visibility="whole",
+                         extra_folders=(str(folder),), extra_repeat=2, extra_val=2)
+    whole = sum(sc["visibility"] == "whole" for sc in data.scenes[data.split_slices["train"]])
+    training = load_training_data(data, config, None)
+    assert len(training.train_x) == whole + 2 * 4 and training.extra_val_from == len(training.val_x) - 2
+    assert np.allclose(training.val_y[-2:], labels[4:6], atol=1e-6)
+    train(small_dataset, tmp_path / "run", config, {}, resume=False)
+    record = json.loads((tmp_path / "run" / "train_log.jsonl").read_text().splitlines()[-1])
+    assert {"val_dataset_mean_cm", "val_extra_mean_cm"} <= set(record)
+    with pytest.raises(ValueError, match="fewer than extra_val"):
+        load_training_data(data, TrainConfig(**{**config.__dict__, "extra_val": 6}), None)
+
+
 def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(small_dataset, tmp_path):
     """make train-seeing on a small dataset; the estimator then says whether the next stone is in view
     and refuses to use an estimate it calls out of view; heads of another trunk are refused."""

@@ -87,6 +87,35 @@ def test_scenery_dresses_the_walk_like_the_dataset():
         Scenery(sim.model, textures, seed=0, stone="lava")
 
 
+def test_random_looks_change_each_picture_but_not_the_light_path():
+    """look_randomization: a new look per picture from its own stream; the light's dome
+    positions (and so everything else about the walk) are those of the neutral walk."""
+    import mujoco
+
+    from atrias_sim.camera import TorsoCamera
+    from atrias_sim.look import Look, LookRanges
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.textures import Scenery, TextureSet
+
+    textures, terrain = TextureSet(), generate(5, 0)
+    lights, pictures, looks = {}, {}, []
+    for ranges in (None, LookRanges()):
+        sim = AtriasSimulator(terrain, textures=textures)
+        scenery = Scenery(sim.model, textures, seed=11, looks=ranges)
+        camera = TorsoCamera(sim.model, sim.robot.params.camera)
+        mujoco.mj_kinematics(sim.model, sim.data)
+        lights[ranges is None], pictures[ranges is None] = [], []
+        for stone in terrain.stones[1:4]:
+            lights[ranges is None].append(scenery.light_on(stone, sim.data))
+            pictures[ranges is None].append(scenery.finish(camera.render(sim.data)))
+            if ranges is not None:
+                looks.append(scenery.look)
+        camera.close()
+    assert np.allclose(lights[True], lights[False])
+    assert len(set(looks)) == 3 and Look.neutral() not in looks
+    assert all(np.abs(a.astype(int) - b).mean() > 1.0 for a, b in zip(pictures[True], pictures[False]))
+
+
 def test_blind_walk_on_stones_places_every_foot():
     from atrias_control.gaits.library import GaitLibrary
     from atrias_sim.blind_walk import walk

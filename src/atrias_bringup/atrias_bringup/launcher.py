@@ -46,6 +46,7 @@ class WalkConfig:
     video: bool = False  # video_<mode>.mp4 (+ _strip.png) in the run folder (the simulator writes it)
     lockstep: bool = True  # False: the simulator runs free at real_time_factor, as a robot would
     real_time_factor: float = 1.0  # free-running only
+    looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
 
 
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
@@ -54,7 +55,8 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,
                   "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s,
                   "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else "",
-                  "lockstep": args.lockstep, "real_time_factor": args.real_time_factor}
+                  "lockstep": args.lockstep, "real_time_factor": args.real_time_factor,
+                  "look_randomization": args.looks}
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout, "provisional_start": not args.lockstep}
     processes = []
     bag = None

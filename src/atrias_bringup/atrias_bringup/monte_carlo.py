@@ -51,6 +51,7 @@ class WalkSettings:
     footstep_correction: bool = True
     background: str = ""  # texture pair by name; "" = drawn from the seed, as the simulator node does
     stone: str = ""
+    looks: bool = False  # each picture under a random look (the simulator's look_randomization)
     # "perception": walk on the estimates; "truth": walk on the true step lengths and only record
     # what the estimator says (the sensitivity study: the walk outlives the estimator's errors)
     control: str = "perception"
@@ -64,6 +65,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     from atrias_description.model import PlanarAtriasModel
     from atrias_description.params import load_robot_params
     from atrias_sim.camera import TorsoCamera
+    from atrias_sim.look import LookRanges
     from atrias_sim.simulator import AtriasSimulator, Fall, Impact
     from atrias_sim.terrain import generate
     from atrias_sim.textures import Scenery, TextureSet
@@ -73,7 +75,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     terrain = generate(settings.steps + 2, seed, TerrainConfig(step_length_range=(settings.low, settings.high)))
     textures = TextureSet()
     sim = AtriasSimulator(terrain, textures=textures)
-    scenery = Scenery(sim.model, textures, seed, settings.background, settings.stone)
+    scenery = Scenery(sim.model, textures, seed, settings.background, settings.stone,
+                      looks=LookRanges() if settings.looks else None)
     library = GaitLibrary.load()
     first = terrain.stones[1].x - terrain.stones[0].x
     sim.reset(*initial_state(library, first, settings.start_previous_step_m), stance=terrain.stones[0].side)
@@ -282,6 +285,8 @@ def parse_args(argv=None):
                         help="truth: walk on the true step lengths, still recording every estimate")
     parser.add_argument("--start-previous-step", type=float, default=START_PREVIOUS_STEP_M,
                         help="the step the walk starts after [m] (stepping.initial_state); 0: the first step's own length")
+    parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkSettings.looks,
+                        help="each picture under a random photometric look (as in sod-6)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -308,7 +313,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
                             second_look=args.second_look, control=args.control,
-                            start_previous_step_m=args.start_previous_step)
+                            start_previous_step_m=args.start_previous_step, looks=args.looks)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -45,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--free-run", action="store_true",
                         help="no lockstep: the simulator runs at --real-time-factor, the graph keeps up or not (a robot)")
     parser.add_argument("--real-time-factor", type=float, default=1.0, help="with --free-run")
+    parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkConfig.looks,
+                        help="each picture under a random photometric look (the simulator's look_randomization)")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps must be at least 1, got {args.steps}")
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
                             timeout=args.timeout, progress=args.progress, video=args.video,
-                            lockstep=not args.free_run, real_time_factor=args.real_time_factor)
+                            lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from atrias_perception import image_folder
 from atrias_perception.dataset import PRESETS, DatasetError, SceneRenderer

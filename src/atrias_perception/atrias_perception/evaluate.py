@@ -176,6 +176,27 @@ def main_images(args) -> int:
     return 0
 
 
+# The renderer issue's targets: mean (and max) |error| [cm] per test set
+TARGETS = {"mujoco_test": {"mean_cm": 1.0, "max_cm": 10.0}, "blender_test": {"mean_cm": 1.5, "max_cm": 10.0},
+           "held_out_textures": {"mean_cm": 2.0}}
+
+
+def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> dict:
+    """Table II of the shipped estimator (mirror average) on the MuJoCo test split, the Blender
+    test split and the held-out textures, each with its targets and whether they are met."""
+    tables = {"mujoco_test": {k: top[k] for k in TABLE_KEYS}}
+    for scored in test_sets.values():
+        if scored.get("preset") == "sod-6-held-out":
+            tables["held_out_textures"] = {k: scored["models"][top_name]["whole"][k] for k in TABLE_KEYS}
+    for directory, rows in folders.items():
+        if Path(directory).name == "sod_blender_test":
+            tables["blender_test"] = {k: rows[top_name][k] for k in TABLE_KEYS}
+    for name, table in tables.items():
+        table["targets"] = TARGETS[name]
+        table["targets_met"] = all(table[k] <= v for k, v in TARGETS[name].items())
+    return tables
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--images", type=Path, default=None,
@@ -184,8 +205,11 @@ def main(argv=None) -> int:
     parser.add_argument("--single-pass", action="store_true", help="with --images: no mirror average")
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--also", type=Path, nargs="*", default=None,
-                        help="further test sets (default: data/sod_looks, `make dataset-looks`, and data/sod4_test, "
-                             "`make dataset-sod4-test`, where present)")
+                        help="further test sets (default, where present: data/sod_held_out, `make dataset-held-out`; "
+                             "data/sod_looks, `make dataset-looks`; data/sod4_test, `make dataset-sod4-test`)")
+    parser.add_argument("--image-sets", type=Path, nargs="*", default=None,
+                        help="folders of pictures scored as with --images (default, where present: "
+                             "data/sod_blender_test, `make dataset-blender`, and its MuJoCo twin data/sod_blender_test/mujoco)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
     parser.add_argument("--baseline", type=Path, nargs="*", default=[PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
@@ -200,12 +224,24 @@ def main(argv=None) -> int:
     others = [b for b in args.baseline if Path(b) != Path(args.weights) and Path(b).exists()]
     runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
     also = args.also if args.also is not None else [
-        d for d in (Path("data/sod_looks"), Path("data/sod4_test")) if (d / "index.json").exists()]
+        d for d in (Path("data/sod_held_out"), Path("data/sod_looks"), Path("data/sod4_test")) if (d / "index.json").exists()]
+    image_sets = args.image_sets if args.image_sets is not None else [
+        d for d in (Path("data/sod_blender_test"), Path("data/sod_blender_test/mujoco")) if (d / "labels.csv").exists()]
     test_sets = {}
     for directory in [args.data, *also]:
         print(f"test split of {directory}:")
         scored = score_test_set(directory, runs, args.figures if directory == args.data else None, mount)
         test_sets[f"{scored['dataset_version']} ({directory.name})"] = scored
+    folders = {}
+    for directory in image_sets:
+        print(f"pictures of {directory}:")
+        folders[str(directory)] = rows = {}
+        for weights, mirror in runs:
+            name = Path(weights).stem + (" + mirror average" if mirror else "")
+            rows[name] = score_image_folder(directory, weights, mirror)
+            print(f"  {name:40s} mean |error| {rows[name]['mean_cm']:.3f} cm, std {rows[name]['std_cm']:.3f} cm, "
+                  f"{rows[name]['pct_above_5cm']:.3f} % above 5 cm, max {rows[name]['max_cm']:.2f} cm, signed mean "
+                  f"{rows[name]['signed_mean_cm']:+.3f} cm ({rows[name]['n']} pictures)", flush=True)
     print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
     data = SODataset(args.data)
     seeing = None
@@ -243,10 +279,12 @@ def main(argv=None) -> int:
               f"{row['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
               f"{row['uncertainty']['pct_within_2_sigma']:.1f} % within 2")
     main_set = next(iter(test_sets.values()))
-    top = main_set["models"][Path(args.weights).stem + " + mirror average"]["whole"]
+    top_name = Path(args.weights).stem + " + mirror average"
+    top = main_set["models"][top_name]["whole"]
+    tables = three_tables(top, test_sets, folders, top_name)
     table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n")}, "weights": str(args.weights),
              "mirror_average": True, "dataset_version": main_set["dataset_version"], "subset": "next stone wholly in view",
-             "test_sets": test_sets,
+             "tables": tables, "test_sets": test_sets, "image_sets": folders,
              "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing,
              "second_look": second_look}
     print(json.dumps(table))

@@ -37,6 +37,7 @@ from atrias_interfaces.executors import make_executor
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
 from atrias_sim import markers
 from atrias_sim.camera import TorsoCamera
+from atrias_sim.look import LookRanges
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, generate
 from atrias_sim.textures import Scenery, TextureSet
@@ -63,6 +64,9 @@ PARAMETERS = {
     # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
     "background_texture": "",
     "stone_texture": "",
+    # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
+    # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
+    "look_randomization": False,
     # /clock every this much sim time (rounded to whole ticks; at least every tick). Every
     # message of the graph carries its own stamp and no node of it runs a sim-time timer, so
     # 100 Hz serves use_sim_time; across processes each publish costs ~0.1 ms of the 1 ms tick.
@@ -130,7 +134,8 @@ class SimulatorNode(Node):
                                          first_side=p["initial_stance_leg"]))
         textures = TextureSet()
         self.sim = AtriasSimulator(terrain, control_period=float(p["control_period"]), textures=textures)
-        self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"])
+        self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"],
+                               looks=LookRanges() if p["look_randomization"] else None)
         self.get_logger().info(f"scenery: {self.scenery.background} ground, {self.scenery.stone} stones")
         library = GaitLibrary.load()
         first = terrain.stones[1].x - terrain.stones[0].x

@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from atrias_sim.camera import dome_light
+from atrias_sim.look import Look, LookRanges, LookSetter, finish_image
 from atrias_sim.world import ASSETS, stone_geoms
 
 TEXTURE_DIR = ASSETS / "textures"
@@ -85,9 +86,16 @@ class Scenery:
     stance stone (paper Sec. IV-A). Rendering only: no physics parameter changes."""
 
     def __init__(self, model: mujoco.MjModel, textures: TextureSet, seed: int, background: str = "", stone: str = "",
-                 light_radius: float = 6.0):
+                 light_radius: float = 6.0, looks: LookRanges | None = None):
+        """looks: an `atrias_sim.look.LookRanges` to draw each picture's photometric look from
+        (shadows, light colour and level, ambient, specular, texture scale, exposure, gamma,
+        blur, noise), as the dataset sod-6 does; None keeps the neutral look."""
         self.model = model
         self.rng = np.random.default_rng([seed, 0x5CE7E])  # its own stream: the terrain's draws stay as they were
+        # Looks have a stream of their own too: the light positions do not depend on them.
+        self.look_rng = np.random.default_rng([seed, 0x100C])
+        self.look_ranges = looks
+        self.look = Look.neutral()
         background_ids, stone_ids = textures.material_ids(model)
         background_names = [e["name"] for e in textures.background]
         stone_names = [e["name"] for e in textures.stone]
@@ -97,6 +105,7 @@ class Scenery:
                    stone_ids[stone_names.index(self.stone)])
         self.light = model.light("dome").id
         self.light_radius = light_radius
+        self.look_setter = LookSetter(model, self.light, background_ids, stone_ids) if looks is not None else None
 
     def _pick(self, role: str, names: list[str], wanted: str) -> str:
         if not wanted:
@@ -109,5 +118,12 @@ class Scenery:
         """Move the light for the next picture; returns its position."""
         target = np.array([stance_stone.x, stance_stone.y, stance_stone.height])
         position = dome_light(self.model, self.light, target, self.rng, radius=self.light_radius)
+        if self.look_setter is not None:
+            self.look = Look.draw(self.look_rng, self.look_ranges)
+            self.look_setter.apply(self.look)
         mujoco.mj_camlight(self.model, data)  # the renderer reads the light from data, not the model
         return position
+
+    def finish(self, image: np.ndarray) -> np.ndarray:
+        """What the camera adds after the optics for the current look (nothing for the neutral one)."""
+        return finish_image(image, self.look)

@@ -38,7 +38,7 @@ def take_view(sim: AtriasSimulator, scenery: Scenery, camera: TorsoCamera) -> Vi
         return None
     toe, camera_position = sim.toe(sim.stance), sim.camera_position()
     scenery.light_on(sim.terrain.stones[sim.target_stone - 1], sim.data)  # the stance stone, as in the dataset
-    image = camera.render(sim.data)
+    image = scenery.finish(camera.render(sim.data))
     positions, velocities, efforts = sim.joint_state()
     return View(step_index=sim.step_index, time_s=sim.time, image=image, joint_positions=positions,
                 joint_velocities=velocities, joint_efforts=efforts,
