@@ -117,6 +117,7 @@ WEIGHTS_second_look := second_look_cnn_112x75
 WEIGHTS_coord_wide := coord_wide_cnn_112x75
 WEIGHTS_coord_pose := coord_pose_cnn_112x75
 WEIGHTS_coord_mix := coord_mix_cnn_112x75
+WEIGHTS_coord_looks := coord_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \

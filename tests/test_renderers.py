@@ -50,7 +50,7 @@ def _rewrite_labels(folder, rows, columns=None):
         writer.writerows(rows)
 
 
-def test_evaluate_images_prints_table_two_and_a_json_line(mujoco_folder, capsys):
+def test_evaluate_images_prints_table_two_and_a_json_line(mujoco_folder, tmp_path, capsys):
     from atrias_perception.evaluate import main
 
     assert main(["--images", str(mujoco_folder)]) == 0
@@ -60,8 +60,14 @@ def test_evaluate_images_prints_table_two_and_a_json_line(mujoco_folder, capsys)
         assert key in table
     assert table["n"] == 8
     # the shipped estimator on the walks' own look: about 1 cm (Table II); far below a guess's ~20 cm
-    assert table["mean_cm"] < 3.0 and table["max_cm"] >= table["mean_cm"]
-    assert abs(table["signed_mean_cm"]) <= table["mean_cm"] + 1e-9
+    assert table["mean_cm"] < 3.0
+    # the table is of these labels: shift every label by 10 cm and the signed mean moves by -10
+    rows = list(csv.DictReader((mujoco_folder / "labels.csv").open()))
+    shifted = _copy(mujoco_folder, tmp_path)
+    _rewrite_labels(shifted, [{**r, "camera_to_stone_m": float(r["camera_to_stone_m"]) + 0.10} for r in rows])
+    assert main(["--images", str(shifted)]) == 0
+    moved = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert moved["signed_mean_cm"] == pytest.approx(table["signed_mean_cm"] - 10.0, abs=1e-3)
 
 
 def _break(kind, folder):
@@ -89,6 +95,13 @@ def _break(kind, folder):
         rows[3]["camera_to_stone_m"] = "about one metre"
         _rewrite_labels(folder, rows)
         return rows[3]["file"]
+    if kind == "not utf-8":
+        (folder / "labels.csv").write_bytes(b"file,camera_to_stone_m\n\xff\xfe\xfa,0.5\n")
+        return "labels.csv"
+    if kind == "outside the folder":
+        rows[3]["file"] = "../../elsewhere.png"
+        _rewrite_labels(folder, rows)
+        return "outside"
     if kind == "no rows":
         _rewrite_labels(folder, rows[:0], list(rows[0]))
         return "names no picture"
@@ -96,7 +109,8 @@ def _break(kind, folder):
 
 
 @pytest.mark.parametrize("kind", ["missing column", "missing picture", "unreadable picture", "wrong size",
-                                  "four channels", "grey", "label not a number", "no rows"])
+                                  "four channels", "grey", "label not a number", "not utf-8", "outside the folder",
+                                  "no rows"])
 def test_a_bad_folder_is_refused_naming_the_file_and_nothing_is_scored(kind, mujoco_folder, tmp_path, capsys):
     from atrias_perception.evaluate import main
 
@@ -107,6 +121,13 @@ def test_a_bad_folder_is_refused_naming_the_file_and_nothing_is_scored(kind, muj
     assert main(["--images", str(folder)]) == 2
     out = capsys.readouterr()
     assert named in out.err and out.out.strip() == ""  # no table, no JSON line
+
+
+def test_a_spreadsheet_byte_order_mark_is_not_part_of_the_header(mujoco_folder, tmp_path):
+    folder = _copy(mujoco_folder, tmp_path)
+    text = (folder / "labels.csv").read_text()
+    (folder / "labels.csv").write_text("\ufeff" + text, encoding="utf-8")
+    assert len(image_folder.load(folder)[1]) == 8
 
 
 def test_textures_come_in_disjoint_pools():
@@ -169,6 +190,28 @@ def test_blender_and_mujoco_put_the_stones_on_the_same_pixels(tmp_path):
 
 
 @needs_blender
+def test_blender_pictures_keep_the_colours_in_rgb_order(tmp_path):
+    """An orange ground (sand) under red bricks: red > green > blue in Blender's picture as in
+    MuJoCo's (a BGR/RGB swap would invert it)."""
+    from atrias_perception import blender_dataset
+    from atrias_perception.dataset import PRESETS, SceneRenderer
+    from atrias_sim import blender_render
+
+    renderer = SceneRenderer(PRESETS["sod-5"])
+    _, scene = renderer.sample(seed=515, index=0)
+    scene["background"] = [e["name"] for e in renderer.textures.background].index("sand")
+    scene["stone_texture"] = [e["name"] for e in renderer.textures.stone].index("brick")
+    description = blender_dataset.describe(renderer, scene, (515, 0))
+    mujoco_picture = renderer.render(scene)
+    job = {"scene": description, "out": str(tmp_path / "photo.png")}
+    blender_render.render([job], blender_render.BlenderSettings(samples=4))
+    blender_picture = blender_render.read_render(job["out"], renderer.params.camera.crop_pixels)
+    for picture in (mujoco_picture, blender_picture):
+        red, green, blue = picture.reshape(-1, 3).mean(axis=0)
+        assert red > green > blue, (red, green, blue)
+
+
+@needs_blender
 def test_the_blender_split_has_the_dataset_labels_resumes_and_is_scored(tmp_path, capsys):
     from atrias_perception import blender_dataset
     from atrias_perception.dataset import PRESETS, SceneRenderer
@@ -185,9 +228,8 @@ def test_the_blender_split_has_the_dataset_labels_resumes_and_is_scored(tmp_path
     for row, label in zip(rows, labels):
         _, scene = renderer.sample(616, int(row["index"]))
         assert label == pytest.approx(scene["label"], abs=1e-6)  # the renderer does not change the label
-    # the MuJoCo twin: the same scenes, the same labels
-    _, twin_labels, _, _ = image_folder.load(out / "mujoco")
-    assert np.array_equal(twin_labels, labels)
+    twin, _, _, _ = image_folder.load(out / "mujoco")
+    assert twin.shape == images.shape and not np.array_equal(twin, images)  # another renderer's pictures
     with pytest.raises(Exception, match="other settings"):
         blender_dataset.generate(out, total=2, seed=616, workers=1, samples=8)
     assert main(["--images", str(out)]) == 0

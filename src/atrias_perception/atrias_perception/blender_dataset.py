@@ -24,7 +24,7 @@ from pathlib import Path
 import mujoco
 
 from atrias_perception import image_folder
-from atrias_perception.dataset import PRESETS, DatasetError, SceneRenderer
+from atrias_perception.dataset import DATASET_VERSION, PRESETS, DatasetError, SceneRenderer
 from atrias_sim import blender_render
 from atrias_sim.look import Look, finish_image
 from atrias_sim.world import DATASET_CAMERA
@@ -32,21 +32,25 @@ from atrias_sim.world import DATASET_CAMERA
 BATCH = 40  # jobs per round of Blender processes: a killed run loses at most one round
 
 
+def describe(renderer: SceneRenderer, scene: dict, seed) -> dict:
+    """The Blender description of a scene record, with the camera pose MuJoCo gives it."""
+    renderer.apply(scene)
+    mujoco.mj_kinematics(renderer.model, renderer.data)
+    mujoco.mj_camlight(renderer.model, renderer.data)
+    camera = renderer.model.camera(DATASET_CAMERA).id
+    return blender_render.describe(scene, renderer.data.cam_xpos[camera], renderer.data.cam_xmat[camera].reshape(3, 3),
+                                   renderer.params.camera, renderer.textures, seed)
+
+
 def draw_scenes(total: int, seed: int, preset: str, first_index: int = 0):
     """(index, scene, MuJoCo image, Blender description) for the first `total` indices from
     first_index whose next stone is wholly in view."""
     renderer = SceneRenderer(PRESETS[preset])
-    camera = renderer.model.camera(DATASET_CAMERA).id
     out, index = [], first_index
     while len(out) < total:
         image, scene = renderer.sample(seed, index)
         if scene["visibility"] == "whole":
-            mujoco.mj_kinematics(renderer.model, renderer.data)
-            mujoco.mj_camlight(renderer.model, renderer.data)
-            description = blender_render.describe(scene, renderer.data.cam_xpos[camera],
-                                                  renderer.data.cam_xmat[camera].reshape(3, 3), renderer.params.camera,
-                                                  renderer.textures, (seed, index))
-            out.append((index, scene, image, description))
+            out.append((index, scene, image, describe(renderer, scene, (seed, index))))
         index += 1
     return out
 
@@ -74,8 +78,13 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, samples: int, p
     blender = blender_render.find_blender()
     out_dir = Path(out_dir)
     settings_file = out_dir / "settings.json"
+    from atrias_sim.textures import MANIFEST
+
+    # Everything the pictures depend on: a resumed run with any of it changed would mix two sets.
     settings = {"seed": seed, "preset": preset, "samples": samples, "first_index": first_index,
-                "blender_look": dataclasses.asdict(blender_render.BlenderLookRanges())}
+                "blender_look": dataclasses.asdict(blender_render.BlenderLookRanges()),
+                "dataset_version": DATASET_VERSION, "randomization": dataclasses.asdict(PRESETS[preset]),
+                "textures_spec_sha256": json.loads(MANIFEST.read_text()).get("spec_sha256")}
     settings = json.loads(json.dumps(settings))  # as it reads back (tuples become lists)
     if settings_file.exists() and {k: v for k, v in json.loads(settings_file.read_text()).items()
                                    if k in settings} != settings:
@@ -91,13 +100,14 @@ def generate(out_dir: Path, total: int, seed: int, workers: int, samples: int, p
     for index, scene, image, description in scenes:
         mujoco_rows.append(_row(index, scene, description, "mujoco"))
         blender_rows.append(_row(index, scene, description, "blender"))
-        mujoco_png = out_dir / "mujoco" / mujoco_rows[-1]["file"]
-        if not mujoco_png.exists():
-            image_folder.write_png(mujoco_png, image)
+        image_folder.write_png(out_dir / "mujoco" / mujoco_rows[-1]["file"], image)  # in hand: always fresh
     image_folder.write(out_dir / "mujoco", mujoco_rows)
     (out_dir / "scenes.json").write_text(json.dumps([{"index": i, "scene": s, "blender": d}
                                                     for i, s, _, d in scenes]))
     todo = [(i, s, d) for i, s, _, d in scenes if not (out_dir / f"images/{i:06d}.png").exists()]
+    for stale in (out_dir / "raw").glob("*.png"):  # a killed run's render whose picture was finished
+        if (out_dir / "images" / stale.name).exists():
+            stale.unlink()
     crop = scenes[0][3]["camera"]["crop_pixels"]
     render_started = time.perf_counter()
     with tqdm(total=total, initial=total - len(todo), unit="img", desc="blender") as bar:

@@ -15,6 +15,7 @@ import numpy as np
 
 from atrias_perception.dataset import SODataset
 from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, SEEING_WEIGHTS, load_weights
+from atrias_perception.image_folder import ImageFolderError
 from atrias_perception.inference import POSE_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS, PREVIOUS_WEIGHTS, downsample_images, predict
 from atrias_perception.train import error_table
 
@@ -159,7 +160,6 @@ def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_
 
 
 def main_images(args) -> int:
-    from atrias_perception.image_folder import ImageFolderError
     from atrias_perception.inference import WeightsError
 
     try:
@@ -181,6 +181,12 @@ TARGETS = {"mujoco_test": {"mean_cm": 1.0, "max_cm": 10.0}, "blender_test": {"me
            "held_out_textures": {"mean_cm": 2.0}}
 
 
+def _renderer_of(directory: Path) -> str:
+    from atrias_perception.image_folder import read_rows
+
+    return read_rows(directory)[0].get("renderer", "")
+
+
 def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> dict:
     """Table II of the shipped estimator (mirror average) on the MuJoCo test split, the Blender
     test split and the held-out textures, each with its targets and whether they are met."""
@@ -189,7 +195,8 @@ def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> di
         if scored.get("preset") == "sod-6-held-out":
             tables["held_out_textures"] = {k: scored["models"][top_name]["whole"][k] for k in TABLE_KEYS}
     for directory, rows in folders.items():
-        if Path(directory).name == "sod_blender_test":
+        # the first folder of Blender renders (blender_dataset's labels say which renderer drew them)
+        if "blender_test" not in tables and top_name in rows and _renderer_of(Path(directory)) == "blender":
             tables["blender_test"] = {k: rows[top_name][k] for k in TABLE_KEYS}
     for name, table in tables.items():
         table["targets"] = TARGETS[name]
@@ -238,7 +245,12 @@ def main(argv=None) -> int:
         folders[str(directory)] = rows = {}
         for weights, mirror in runs:
             name = Path(weights).stem + (" + mirror average" if mirror else "")
-            rows[name] = score_image_folder(directory, weights, mirror)
+            try:
+                rows[name] = score_image_folder(directory, weights, mirror)
+            except ImageFolderError as error:
+                print(f"  not scored: {error}", flush=True)
+                folders[str(directory)] = {"error": str(error)}
+                break
             print(f"  {name:40s} mean |error| {rows[name]['mean_cm']:.3f} cm, std {rows[name]['std_cm']:.3f} cm, "
                   f"{rows[name]['pct_above_5cm']:.3f} % above 5 cm, max {rows[name]['max_cm']:.2f} cm, signed mean "
                   f"{rows[name]['signed_mean_cm']:+.3f} cm ({rows[name]['n']} pictures)", flush=True)

@@ -32,21 +32,26 @@ class ImageFolderError(ValueError):
 
 
 def read_rows(directory: Path) -> list[dict]:
+    """The rows of labels.csv, each with its line number under "_line"."""
     directory = Path(directory)
     path = directory / LABELS_FILE
     if not directory.is_dir():
         raise ImageFolderError(f"{directory} is not a folder")
-    if not path.exists():
+    if not path.is_file():
         raise ImageFolderError(f"{path} not found: the folder needs a {LABELS_FILE} with columns "
                                f"{', '.join(REQUIRED_COLUMNS)}")
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        columns = reader.fieldnames or []
-        missing = [c for c in REQUIRED_COLUMNS if c not in columns]
-        if missing:
-            raise ImageFolderError(f"{path} lacks the column(s) {', '.join(missing)} "
-                                   f"(it has: {', '.join(columns) or 'none'})")
-        rows = list(reader)
+    try:
+        # utf-8-sig: a spreadsheet's byte-order mark is not part of the first column's name
+        with path.open(newline="", encoding="utf-8-sig") as handle:
+            reader = csv.DictReader(handle)
+            columns = reader.fieldnames or []
+            missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+            if missing:
+                raise ImageFolderError(f"{path} lacks the column(s) {', '.join(missing)} "
+                                       f"(it has: {', '.join(columns) or 'none'})")
+            rows = [{**row, "_line": reader.line_num} for row in reader]
+    except (UnicodeDecodeError, csv.Error, OSError) as error:
+        raise ImageFolderError(f"{path} is not a readable CSV file: {error}") from error
     if not rows:
         raise ImageFolderError(f"{path} names no picture")
     return rows
@@ -57,6 +62,8 @@ def _read_png(path: Path) -> np.ndarray:
 
     if not path.exists():
         raise ImageFolderError(f"{path}: file not found")
+    if not path.is_file():
+        raise ImageFolderError(f"{path}: not a file")
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ImageFolderError(f"{path}: not a readable image")
@@ -93,14 +100,20 @@ def load(directory: Path, need_poses: bool = False) -> tuple[np.ndarray, np.ndar
             raise ImageFolderError(f"this network reads the camera pose beside the picture: {labels_path} needs the "
                                    f"column(s) {', '.join(missing)} (camera minus stance toe, forward and up [m])")
     problems, images, labels, poses = [], [], [], []
-    for line, row in enumerate(rows, start=2):  # line 1 is the header
+    root = directory.resolve()
+    for row in rows:
+        line = row.pop("_line")
         try:
-            if not (row.get("file") or "").strip():
+            name = (row.get("file") or "").strip()
+            if not name:
                 raise ImageFolderError(f"{labels_path} line {line}: empty file name")
+            picture = (directory / name).resolve()
+            if root not in picture.parents:
+                raise ImageFolderError(f"{labels_path} line {line}: {name} lies outside {directory}")
             labels.append(_number(row, "camera_to_stone_m", line, labels_path))
             if need_poses:
                 poses.append([_number(row, c, line, labels_path) for c in POSE_COLUMNS])
-            images.append(_read_png(directory / row["file"].strip()))
+            images.append(_read_png(directory / name))
         except ImageFolderError as error:
             problems.append(str(error))
     if problems:

@@ -153,6 +153,15 @@ class TrainingData:
 
 
 def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) -> TrainingData:
+    seeing = config.architecture == "coord_seeing"
+    if config.visibility == "whole" and (config.target != "next" or seeing):
+        raise ValueError("visibility 'whole' selects next-stone positives: it needs target 'next' and a network "
+                         "without the seeing heads")
+    if config.extra_folders and (config.target != "next" or seeing):
+        raise ValueError("extra_folders hold next-stone labels: they need target 'next' and a network without the "
+                         "seeing heads")
+    if config.extra_repeat < 1 or config.extra_val < 0:
+        raise ValueError(f"extra_repeat must be >= 1 and extra_val >= 0, got {config.extra_repeat}, {config.extra_val}")
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     train_pose, val_pose = data.poses("train"), data.poses("val")
@@ -465,11 +474,14 @@ PRESETS = {
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
-    # sod-6 (random looks, widened texture pool) and the Blender slice (`make dataset-blender-train`:
-    # 2,000 train pictures, each 3 times per epoch, about a fifth of what an epoch sees; 400
-    # validate), from the shipped network, on wholly visible next stones
-    "coord_mix": {**_COORD, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
-                  "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"), "visibility": "whole",
+    # sod-6 (a random look on every picture, the widened texture pool), from the shipped network,
+    # on wholly visible next stones; then the Blender slice mixed in (`make dataset-blender-train`:
+    # 2,000 train pictures, each 3 times per epoch, a fifth of what an epoch sees; its last 400
+    # validate) for 3 more epochs at half the peak lr. coord_looks alone is the no-Blender control.
+    "coord_looks": {**_COORD, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
+                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"), "visibility": "whole"},
+    "coord_mix": {**_COORD, "lr": 1.5e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
+                  "after": "coord_looks", "visibility": "whole",
                   "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
     # not trained yet (this session's CPU went to coord_pose): the second look with the pose inputs
     "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,

@@ -41,7 +41,12 @@ class BlenderFailed(RuntimeError):
 
 
 def find_blender() -> str:
-    path = os.environ.get("ATRIAS_BLENDER") or shutil.which("blender")
+    override = os.environ.get("ATRIAS_BLENDER")
+    if override:
+        if not (os.path.isfile(override) and os.access(override, os.X_OK)):
+            raise BlenderMissing(f"ATRIAS_BLENDER={override} is not an executable file")
+        return override
+    path = shutil.which("blender")
     if not path:
         raise BlenderMissing(f"Blender not found: install Debian's package `{BLENDER_PACKAGE}` "
                              f"(`apt-get install {BLENDER_PACKAGE}`, or `make blender`), or set ATRIAS_BLENDER")
@@ -140,6 +145,8 @@ def render(jobs: list[dict], settings: BlenderSettings | None = None, workers: i
     `workers` Blender processes; skips jobs whose PNG exists. on_done(path) per finished picture.
     Returns how many were rendered."""
     settings = settings or BlenderSettings()
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     blender = blender or find_blender()
     todo = [j for j in jobs if not Path(j["out"]).exists()]
     if not todo:
@@ -156,25 +163,34 @@ def render(jobs: list[dict], settings: BlenderSettings | None = None, workers: i
             job_file.write_text(json.dumps({"settings": spec_settings, "jobs": chunk}))
             command = [blender, "-b", "--factory-startup", "-noaudio", "--python-exit-code", "3",
                        "--python", str(WORKER), "--", str(job_file)]
-            process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-            tail = []
-            timer = threading.Timer(timeout_s, process.kill) if timeout_s else None
-            if timer:
-                timer.start()
-            for line in process.stdout:
-                if line.startswith("ATRIAS_BLENDER_DONE "):
+            process, timer, tail = None, None, []
+            try:
+                process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                           errors="replace")
+                timer = threading.Timer(timeout_s, process.kill) if timeout_s else None
+                if timer:
+                    timer.start()
+                for line in process.stdout:
+                    if line.startswith("ATRIAS_BLENDER_DONE "):
+                        with lock:
+                            rendered[0] += 1
+                            if on_done:
+                                on_done(line.split(" ", 1)[1].strip())
+                    else:
+                        tail = (tail + [line.rstrip()])[-30:]
+                code = process.wait()
+                if code != 0:
                     with lock:
-                        rendered[0] += 1
-                    if on_done:
-                        on_done(line.split(" ", 1)[1].strip())
-                else:
-                    tail = (tail + [line.rstrip()])[-30:]
-            code = process.wait()
-            if timer:
-                timer.cancel()
-            if code != 0:
+                        errors.append(f"Blender worker {index} exited with {code}:\n" + "\n".join(tail))
+            except Exception as error:  # noqa: BLE001 - a thread's error must reach the caller
                 with lock:
-                    errors.append(f"Blender worker {index} exited with {code}:\n" + "\n".join(tail))
+                    errors.append(f"Blender worker {index} failed: {error!r}")
+            finally:
+                if timer:
+                    timer.cancel()
+                if process is not None and process.poll() is None:
+                    process.kill()
+                    process.wait()
 
         threads = [threading.Thread(target=run, args=(k, chunk)) for k, chunk in enumerate(chunks)]
         for thread in threads:

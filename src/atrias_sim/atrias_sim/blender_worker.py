@@ -143,6 +143,8 @@ class Scene:
             self.scene.cycles.pixel_filter_type = "BOX"
             self.scene.cycles.filter_width = 0.01
             self.scene.view_settings.view_transform = "Standard"
+            self.scene.view_settings.look = "None"
+            self.scene.view_settings.exposure = 0.0
             self.scene.cycles.seed = 0
             return
         self._photo_material(self.ground_material, d["ground"])
