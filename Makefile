@@ -95,7 +95,7 @@ dataset-blender: setup
 	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_test --total 1000 --seed 2019 --workers 2
 
 dataset-blender-train: setup
-	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train --total 2400 --seed 2020 --workers 2
+	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train --total 2000 --seed 2020 --samples 8 --workers 2
 
 bench-blender: setup
 	@$(ENV) python bench/bench_blender.py
@@ -118,6 +118,9 @@ WEIGHTS_coord_wide := coord_wide_cnn_112x75
 WEIGHTS_coord_pose := coord_pose_cnn_112x75
 WEIGHTS_coord_mix := coord_mix_cnn_112x75
 WEIGHTS_coord_looks := coord_looks_cnn_112x75
+WEIGHTS_coord_looks_pose := coord_looks_pose_cnn_112x75
+WEIGHTS_coord_mix2 := coord_mix2_cnn_112x75
+WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \

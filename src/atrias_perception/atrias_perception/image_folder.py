@@ -98,7 +98,9 @@ def load(directory: Path, need_poses: bool = False) -> tuple[np.ndarray, np.ndar
         missing = [c for c in POSE_COLUMNS if c not in rows[0]]
         if missing:
             raise ImageFolderError(f"this network reads the camera pose beside the picture: {labels_path} needs the "
-                                   f"column(s) {', '.join(missing)} (camera minus stance toe, forward and up [m])")
+                                   f"column(s) {', '.join(missing)} (camera minus stance toe, forward and up [m]); "
+                                   "or score with a network that reads the image alone (--weights "
+                                   "coord_cnn_112x75.pt)")
     problems, images, labels, poses = [], [], [], []
     root = directory.resolve()
     for row in rows:

@@ -475,14 +475,30 @@ PRESETS = {
     "coord_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     # sod-6 (a random look on every picture, the widened texture pool), from the shipped network,
-    # on wholly visible next stones; then the Blender slice mixed in (`make dataset-blender-train`:
-    # 2,000 train pictures, each 3 times per epoch, a fifth of what an epoch sees; its last 400
-    # validate) for 3 more epochs at half the peak lr. coord_looks alone is the no-Blender control.
+    # on wholly visible next stones. Without the pose (`coord_looks`, stopped after 3 of 6
+    # epochs at 3.6 cm on the validation stones, flat from epoch 2 and alike at every camera
+    # offset, shadow or texture): random texture scale takes away the ground's grain as a ruler,
+    # and the image alone leaves the camera height (0.8-1.2 m, +-20 % of every distance) open; the
+    # walks know it from the encoders, so `coord_looks_pose` reads it beside the image.
     "coord_looks": {**_COORD, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                     "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"), "visibility": "whole"},
-    "coord_mix": {**_COORD, "lr": 1.5e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
-                  "after": "coord_looks", "visibility": "whole",
+    "coord_looks_pose": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 6, "photometric": 0.2,
+                         "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
+                         "visibility": "whole"},
+    # then the Blender slice mixed in (`make dataset-blender-train`: 2,000 pictures at 8 samples,
+    # the first 1,600 each 3 times per epoch, a sixth of what an epoch sees; the last 400
+    # validate) for 3 more epochs at half the peak lr
+    "coord_mix": {**_COORD, "pose_inputs": 2, "lr": 1.5e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
+                  "after": "coord_looks_pose", "visibility": "whole",
                   "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
+    # a warm restart of the same mix, longer (an epoch takes ~1 min on 2 idle cores at 112 x 75)
+    "coord_mix2": {**_COORD, "pose_inputs": 2, "lr": 4e-4, "epochs": 16, "photometric": 0.2, "bn_recalibrate": True,
+                   "after": "coord_mix", "visibility": "whole",
+                   "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
+    # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
+    # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
+    "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
+                          "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
     # not trained yet (this session's CPU went to coord_pose): the second look with the pose inputs
     "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,
                          "photometric": 0.2, "bn_recalibrate": True,
