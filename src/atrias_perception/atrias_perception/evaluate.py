@@ -16,7 +16,14 @@ import numpy as np
 from atrias_perception.dataset import SODataset
 from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, SEEING_WEIGHTS, load_weights
 from atrias_perception.image_folder import ImageFolderError
-from atrias_perception.inference import POSE_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS, PREVIOUS_WEIGHTS, downsample_images, predict
+from atrias_perception.inference import (
+    MIX_WEIGHTS,
+    POSE_WEIGHTS,
+    PREVIOUS_SECOND_LOOK_WEIGHTS,
+    PREVIOUS_WEIGHTS,
+    downsample_images,
+    predict,
+)
 from atrias_perception.train import error_table
 
 
@@ -218,7 +225,8 @@ def main(argv=None) -> int:
                         help="folders of pictures scored as with --images (default, where present: "
                              "data/sod_blender_test, `make dataset-blender`, and its MuJoCo twin data/sod_blender_test/mujoco)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
-    parser.add_argument("--baseline", type=Path, nargs="*", default=[PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
+    parser.add_argument("--baseline", type=Path, nargs="*",
+                        default=[MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     args = parser.parse_args(argv)
@@ -230,6 +238,8 @@ def main(argv=None) -> int:
     # The estimator as the graph runs it (mirror averaging on), then each model's single pass.
     others = [b for b in args.baseline if Path(b) != Path(args.weights) and Path(b).exists()]
     runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
+    if Path(MIX_WEIGHTS) in map(Path, others):  # the renderer-robust estimator as it would run: mirror averaged
+        runs.insert(1, (MIX_WEIGHTS, True))
     also = args.also if args.also is not None else [
         d for d in (Path("data/sod_held_out"), Path("data/sod_looks"), Path("data/sod4_test")) if (d / "index.json").exists()]
     image_sets = args.image_sets if args.image_sets is not None else [
@@ -294,9 +304,15 @@ def main(argv=None) -> int:
     top_name = Path(args.weights).stem + " + mirror average"
     top = main_set["models"][top_name]["whole"]
     tables = three_tables(top, test_sets, folders, top_name)
+    # the same three tables for every other model scored with its mirror average off (single pass)
+    tables_by_model = {}
+    for weights, mirror in runs:
+        name = Path(weights).stem + (" + mirror average" if mirror else "")
+        if "whole" in main_set["models"][name]:
+            tables_by_model[name] = three_tables(main_set["models"][name]["whole"], test_sets, folders, name)
     table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n")}, "weights": str(args.weights),
              "mirror_average": True, "dataset_version": main_set["dataset_version"], "subset": "next stone wholly in view",
-             "tables": tables, "test_sets": test_sets, "image_sets": folders,
+             "tables": tables, "tables_by_model": tables_by_model, "test_sets": test_sets, "image_sets": folders,
              "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing,
              "second_look": second_look}
     print(json.dumps(table))

@@ -63,8 +63,11 @@ class BlenderSettings:
 
 @dataclasses.dataclass(frozen=True)
 class BlenderLookRanges:
-    """What Blender adds to a scene's look (`atrias_sim.look.Look` still gives light colour,
-    ambient level, texture scale, exposure, gamma, blur and noise)."""
+    """What Blender adds to a scene's look. From the record's `atrias_sim.look.Look` come the
+    light's colour and level, the ambient level (as the sky's strength), the texture scales, and,
+    after the render, gain, gamma, blur and noise; its `shadows` and `specular` are not used
+    (Blender's sun always casts shadows; each surface draws its own specular), and `exposure`
+    below comes on top of the look's gain."""
 
     filmic_probability: float = 0.5  # else Standard (plain sRGB)
     sun_strength: tuple[float, float] = (2.5, 5.0)  # W/m^2 at the look's diffuse level 0.75

@@ -74,14 +74,18 @@ class Scene:
         self.ground.data.materials.append(self.ground_material)
         for stone in self.stones:
             stone.data.materials.append(self.stone_material)
-        self.mask_materials = None
 
-    def _photo_material(self, material, surface):
-        """A photo texture mapped in world units (box projection), a bump from its brightness."""
+    @staticmethod
+    def _empty_node_tree(material):
+        """(nodes, links, output node) of the material's node tree, emptied."""
         material.use_nodes = True
         nodes, links = material.node_tree.nodes, material.node_tree.links
         nodes.clear()
-        out = nodes.new("ShaderNodeOutputMaterial")
+        return nodes, links, nodes.new("ShaderNodeOutputMaterial")
+
+    def _photo_material(self, material, surface):
+        """A photo texture mapped in world units (box projection), a bump from its brightness."""
+        nodes, links, out = self._empty_node_tree(material)
         bsdf = nodes.new("ShaderNodeBsdfPrincipled")
         coords = nodes.new("ShaderNodeNewGeometry")
         mapping = nodes.new("ShaderNodeMapping")
@@ -107,10 +111,7 @@ class Scene:
         links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
 
     def _mask_material(self, material, value):
-        material.use_nodes = True
-        nodes, links = material.node_tree.nodes, material.node_tree.links
-        nodes.clear()
-        out = nodes.new("ShaderNodeOutputMaterial")
+        nodes, links, out = self._empty_node_tree(material)
         emission = nodes.new("ShaderNodeEmission")
         emission.inputs["Color"].default_value = (value, value, value, 1.0)
         links.new(emission.outputs["Emission"], out.inputs["Surface"])
