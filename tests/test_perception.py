@@ -113,25 +113,28 @@ def test_dataset_labels_and_images(small_dataset):
     assert np.all((data.step_lengths >= 0.15) & (data.step_lengths <= 0.95))
     assert np.all((data.camera_offsets[:, 2] >= 0.8) & (data.camera_offsets[:, 2] <= 1.2))
     assert sum(len(range(24)[s]) for s in data.split_slices.values()) == 24
-    # Seeded per sample: a re-render of sample 3 is identical.
-    from atrias_perception.dataset import SceneRenderer
+    # Seeded per sample: a re-render of sample 3 is identical (look and textures included).
+    from atrias_perception.dataset import PRESETS, SceneRenderer
 
-    image, scene = SceneRenderer().sample(7, 3)
+    assert data.index["preset"] == "sod-6"  # the default
+    image, scene = SceneRenderer(PRESETS["sod-6"]).sample(7, 3)
     assert np.array_equal(image, data.images[3])
+    assert not np.array_equal(image, SceneRenderer(PRESETS["sod-5"]).sample(7, 3)[0])  # the look is part of it
 
 
 def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
     """sod-5: positives are scenes whose next stone is wholly in view or cut (only its far edge in
     the picture); the first out-of-view draw of an index is kept as a negative (what the in-view
     head learns to refuse), with the next-but-one labels."""
-    from atrias_perception.dataset import SceneRenderer, SODataset
+    from atrias_perception.dataset import PRESETS, SceneRenderer, SODataset
 
     data = SODataset(small_dataset)
-    assert data.index["version"] == "sod-5" and data.index["negatives"] == len(data.negative_images) > 0
+    assert data.index["version"] == "sod-6" and data.index["negatives"] == len(data.negative_images) > 0
     assert {scene["visibility"] for scene in data.scenes} == {"whole", "cut"}
     assert {scene["visibility"] for scene in data.negative_scenes} == {"out"}
     negative = data.negative_scenes[0]
-    (image, scene), (negative_image, negative_scene) = SceneRenderer().sample(7, negative["index"], negatives=True)
+    (image, scene), (negative_image, negative_scene) = SceneRenderer(PRESETS["sod-6"]).sample(7, negative["index"],
+                                                                                             negatives=True)
     assert np.array_equal(image, data.images[negative["index"]]) and not negative_scene["in_view"]
     assert np.array_equal(negative_image, data.negative_images[0])
     images, in_view, next_but_one = data.seeing_split("train")
