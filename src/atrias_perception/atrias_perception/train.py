@@ -495,6 +495,10 @@ PRESETS = {
     "coord_mix2": {**_COORD, "pose_inputs": 2, "lr": 4e-4, "epochs": 16, "photometric": 0.2, "bn_recalibrate": True,
                    "after": "coord_mix", "visibility": "whole",
                    "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
+    # and once more, the estimator shipped as inference.MIX_WEIGHTS
+    "coord_mix3": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 20, "photometric": 0.2, "bn_recalibrate": True,
+                   "after": "coord_mix2", "visibility": "whole",
+                   "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
