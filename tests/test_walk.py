@@ -37,7 +37,10 @@ def walks(tmp_path_factory):
     out = tmp_path_factory.mktemp("walks")
     folders = [out / "plain"] + [out / f"recorded{attempt}" for attempt in range(3)]
     # the plain walk without its video: the recorded ones (with theirs) must equal it all the same
-    processes = [start_walk(folder, i, *(("--record",) if i else ("--no-video",))) for i, folder in enumerate(folders)]
+    # a step waits for its estimate far longer than the default: four walks on two cores (and CI's
+    # own load) can keep an estimator busy for seconds, and this fixture tests recording, not timeouts
+    processes = [start_walk(folder, i, "--estimate-timeout", "30", *(("--record",) if i else ("--no-video",)))
+                 for i, folder in enumerate(folders)]
     try:
         return [(folder, *finish_walk(process, folder)) for folder, process in zip(folders, processes)]
     finally:

@@ -49,6 +49,27 @@ class WalkConfig:
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
 
 
+def _drain(executor, monitor, bag, estimator_alive, settle_s: float = 0.5, timeout_s: float = 20.0):
+    """Spin until the walk's last messages are in, that is until nothing new came for `settle_s`:
+    the last impact may come after the final status, a loaded recorder works through a backlog, and
+    an estimate reader can be matched to the estimator only after the walk (DDS discovery lags under
+    load; its transient-local history then arrives). A dead estimator is not waited for."""
+    def progress():
+        unmatched = monitor.estimate_readers_unmatched() if estimator_alive() else 0
+        return (monitor.message_count, bag.message_count if bag else 0, unmatched), unmatched
+
+    deadline = time.monotonic() + timeout_s
+    last, _ = progress()
+    settled = time.monotonic() + settle_s
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        now, unmatched = progress()
+        if now != last or unmatched:
+            last, settled = now, time.monotonic() + settle_s
+        elif time.monotonic() > settled:
+            break
+
+
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     # The walk starts when these nodes say they are ready: nobody misses step 0.
     wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
@@ -90,8 +111,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             for node in (sim, *nodes):
                 executor.add_node(node)
             result = sim.run(executor)
-            for _ in range(20):
-                executor.spin_once(timeout_sec=0.01)
+            _drain(executor, monitor, bag, lambda: mode == "perception")
             sim.close()
             for node in (sim, *nodes):
                 # gone with the walk: their transient-local history must not reach the next one
@@ -105,9 +125,11 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             env = dict(os.environ)
             processes.append(subprocess.Popen([_executable("atrias_control", "controller_node"),
                                                *ros_args({**ctl_params, "use_sim_time": True})], env=env))
+            estimator = None
             if mode == "perception":
-                processes.append(subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
-                                                   *ros_args({"use_sim_time": False})], env=env))
+                estimator = subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
+                                              *ros_args({"use_sim_time": False})], env=env)
+                processes.append(estimator)
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
             processes.append(sim_process)
             deadline = started + args.timeout
@@ -120,9 +142,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                 if time.monotonic() > deadline:
                     monitor.status = {"state": "aborted", "reason": f"walk exceeded {args.timeout} s"}
                     break
-            drain = time.monotonic() + 0.5  # the last impact may arrive after the final status
-            while time.monotonic() < drain:
-                executor.spin_once(timeout_sec=0.05)
+            _drain(executor, monitor, bag, lambda: estimator is not None and estimator.poll() is None)
             result = monitor.status or {"state": "aborted", "reason": "simulator exited without a status"}
         if monitor.impacts:
             bar.set(max(monitor.impacts) + 1)

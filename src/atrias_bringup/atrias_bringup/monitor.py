@@ -25,23 +25,36 @@ class Monitor(Node):
         self.estimates: dict[int, StepLengthEstimate] = {}
         self.status = None
         self.report = {}
-        self.create_subscription(ImpactEvent, graph.IMPACT, lambda m: self.impacts.__setitem__(m.step_index, m),
-                                 graph.EVENTS)
-        self.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, lambda m: self.truths.__setitem__(m.step_index, m),
-                                 graph.EVENTS)
-        self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.ESTIMATES)
-        self.create_subscription(String, graph.SIM_STATUS, self._on_status, graph.LATEST)
+        self.message_count = 0  # every message this node took: the end-of-walk drain waits for quiet
+        self._subscribe(ImpactEvent, graph.IMPACT, lambda m: self.impacts.__setitem__(m.step_index, m), graph.EVENTS)
+        self._subscribe(GroundTruthStep, graph.GROUND_TRUTH, lambda m: self.truths.__setitem__(m.step_index, m),
+                        graph.EVENTS)
+        self._subscribe(StepLengthEstimate, graph.ESTIMATE, self._on_estimate, graph.ESTIMATES)
+        self._subscribe(String, graph.SIM_STATUS, self._on_status, graph.LATEST)
         # Wall-clock receipt of each image and of its estimate: the graph's image -> estimate latency.
         # Best effort: the monitor is a viewer, never a reader the walk waits on for its pictures.
         self.image_seen: dict[tuple[int, int], float] = {}
         self.estimate_seen: dict[tuple[int, int], float] = {}
-        self.create_subscription(Image, graph.IMAGE, self._on_image, qos_profile_sensor_data)
-        self.create_subscription(String, graph.CONTROLLER_REPORT, self._on_report, graph.LATEST)
+        self._subscribe(Image, graph.IMAGE, self._on_image, qos_profile_sensor_data)
+        self._subscribe(String, graph.CONTROLLER_REPORT, self._on_report, graph.LATEST)
+
+    def _subscribe(self, message_type, topic, callback, qos):
+        def counted(msg):
+            self.message_count += 1
+            callback(msg)
+
+        self.create_subscription(message_type, topic, counted, qos)
 
     def announce(self, subscribed_topics):
         """Say ready (the simulator waits for it by name): every subscription, the recorder's too, exists."""
         self.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(
             NodeReady(node_name=self.get_fully_qualified_name(), role="monitor", subscribed_topics=subscribed_topics))
+
+    def estimate_readers_unmatched(self) -> int:
+        """This node's readers of the estimates (the recorder's too) that no estimator has matched yet.
+        The start-up check covers only the simulator's topics; an estimate reader matched late still
+        gets every estimate (transient local), but only once it is matched."""
+        return sum(1 for s in self.subscriptions if s.topic_name == graph.ESTIMATE and s.get_publisher_count() == 0)
 
     def _on_image(self, msg):
         self.image_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
