@@ -49,6 +49,9 @@ class WalkConfig:
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
 
 
+ESTIMATOR_NICENESS = 10  # free-running only
+
+
 def _drain(executor, monitor, bag, estimator_alive, settle_s: float = 0.5, timeout_s: float = 20.0):
     """Spin until the walk's last messages are in, that is until nothing new came for `settle_s`:
     the last impact may come after the final status, a loaded recorder works through a backlog, and
@@ -127,8 +130,12 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                                                *ros_args({**ctl_params, "use_sim_time": True})], env=env))
             estimator = None
             if mode == "perception":
+                # Free-running, the control loop keeps real time and perception yields the cores to it,
+                # as on a robot whose vision has its own computer (docs/choices.md: tick period p99).
+                niceness = ESTIMATOR_NICENESS if not args.lockstep else 0
                 estimator = subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
-                                              *ros_args({"use_sim_time": False})], env=env)
+                                              *ros_args({"use_sim_time": False})], env=env,
+                                             preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
                 processes.append(estimator)
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)
             processes.append(sim_process)
