@@ -2,15 +2,21 @@
 perception and truth mode, the image -> estimate message latency, where a lockstep tick's wall
 time goes (the simulator's loop: publishing the state, waiting for the command = transport +
 controller + executor, physics, /tf and video), and the same walk without ROS (the nodes'
-library code in one loop) as the reference. Last line: JSON.
+library code in one loop) as the reference, and the floor a lockstep tick stands on through two
+processes: the round trip of the tick's own message pair (joint state out, torque command back,
+the graph's QoS and executor, no physics and no control law). Last line: JSON.
 
 In one process the monitor's image callback may run after the estimator's, so its
 image -> estimate figure there is not a transport latency; read the separate-process one."""
 
 import argparse
 import json
+import subprocess
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 from atrias_bringup.launcher import WalkConfig, run_graph
 
@@ -33,11 +39,79 @@ def without_ros(mode: str, steps: int) -> dict:
             "state": "fell" if summary["fell"] else "finished"}
 
 
+PING_TOPIC, PONG_TOPIC = "/bench_graph/joint_states", "/bench_graph/torque"
+
+
+def _echo(seconds: float):
+    """The far end of the round trip: a torque command back for each joint state, as the controller."""
+    import rclpy
+    from atrias_interfaces import graph
+    from atrias_interfaces.executors import make_executor
+    from atrias_msgs.msg import JointTorqueCommand
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node("bench_graph_echo")
+    pub = node.create_publisher(JointTorqueCommand, PONG_TOPIC, graph.STREAM)
+    node.create_subscription(JointState, PING_TOPIC, lambda m: pub.publish(JointTorqueCommand(
+        tick=m.header.stamp.nanosec, joint_names=graph.MOTOR_JOINTS, motor_torque=[0.0] * 4)), graph.STREAM)
+    executor = make_executor()
+    executor.add_node(node)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+    rclpy.try_shutdown()
+
+
+def transport_round_trip(count: int = 3000, warm_up: int = 500) -> dict:
+    import rclpy
+    from atrias_interfaces import graph
+    from atrias_interfaces.executors import make_executor
+    from atrias_msgs.msg import JointTorqueCommand
+    from sensor_msgs.msg import JointState
+
+    echo = subprocess.Popen([sys.executable, __file__, "--echo-for", "120"])
+    rclpy.init()
+    try:
+        node = rclpy.create_node("bench_graph_ping")
+        pub = node.create_publisher(JointState, PING_TOPIC, graph.STREAM)
+        answered = [-1]
+        node.create_subscription(JointTorqueCommand, PONG_TOPIC, lambda m: answered.__setitem__(0, m.tick), graph.STREAM)
+        executor = make_executor()
+        executor.add_node(node)
+        deadline = time.monotonic() + 60
+        while not (pub.get_subscription_count() and node.count_publishers(PONG_TOPIC)) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        zeros = [0.0] * len(graph.JOINT_NAMES)
+        trips = []
+        for i in range(warm_up + count):
+            start = time.perf_counter()
+            msg = JointState(name=graph.JOINT_NAMES, position=zeros, velocity=zeros, effort=zeros)
+            msg.header.stamp.nanosec = i
+            pub.publish(msg)
+            while answered[0] != i:
+                if time.perf_counter() - start > 5:
+                    raise RuntimeError("the echo process stopped answering")
+                executor.spin_once(timeout_sec=0.01)
+            trips.append(time.perf_counter() - start)
+        trips_us = np.array(trips[warm_up:]) * 1e6
+        return {"median_us": round(float(np.median(trips_us)), 1), "p90_us": round(float(np.percentile(trips_us, 90)), 1),
+                "mean_us": round(float(trips_us.mean()), 1), "count": count}
+    finally:
+        rclpy.try_shutdown()
+        echo.kill()
+        echo.wait()
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--modes", nargs="+", default=["perception", "truth"])
+    parser.add_argument("--echo-for", type=float, help=argparse.SUPPRESS)  # the round trip's far end
     cli = parser.parse_args(argv)
+    if cli.echo_for:
+        _echo(cli.echo_for)
+        return 0
     results = {}
     for mode in cli.modes:
         for in_process in (False, True):
@@ -57,6 +131,12 @@ def main(argv=None):
                   f"{results[key]['image_to_estimate_ms_median']} ms median", flush=True)
         results[f"{mode}_without_ros"] = without_ros(mode, cli.steps)
         print(f"{mode}_without_ros: RTF {results[f'{mode}_without_ros']['real_time_factor']}", flush=True)
+    trip = transport_round_trip()
+    # one message pair per lockstep tick: 1 ms of sim time costs at least this round trip
+    trip["real_time_factor_ceiling"] = round(1e3 / trip["median_us"], 2)
+    results["transport_round_trip"] = trip
+    print(f"transport round trip (joint state -> torque command, two processes): {trip['median_us']} us median, "
+          f"p90 {trip['p90_us']} us; at most RTF {trip['real_time_factor_ceiling']} for a lockstep tick", flush=True)
     print(json.dumps(results))
     return 0
 
