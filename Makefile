@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train bench-blender dataset-sod4-test train train-seeing eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train bench-blender dataset-sod4-test train train-seeing share-study eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -128,6 +128,10 @@ train: setup
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
 
 # The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset`, sod-4)
+# The Blender share by validation: three short fine-tunes of coord_mix3 (1, 3, 8 repeats per epoch)
+share-study: setup
+	@$(ENV) python -m atrias_perception.share_study
+
 train-seeing: setup
 	@$(ENV) python -m atrias_perception.seeing --data data/sod
 

@@ -499,6 +499,14 @@ PRESETS = {
     "coord_mix3": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 20, "photometric": 0.2, "bn_recalibrate": True,
                    "after": "coord_mix2", "visibility": "whole",
                    "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
+    # The Blender share chosen by validation (`make share-study`): from coord_mix3, the same
+    # short budget at 1, 3 and 8 repeats of the Blender slice per epoch (5 %, 14 % and 30 % of an
+    # epoch's pictures); the lowest sum of the sod-6 and Blender validation means wins.
+    **{f"coord_mix_share{repeat}": {**_COORD, "pose_inputs": 2, "lr": 1.5e-4, "epochs": 3, "photometric": 0.2,
+                                    "bn_recalibrate": True, "after": "coord_mix3", "visibility": "whole",
+                                    "extra_folders": ("data/sod_blender_train",), "extra_repeat": repeat,
+                                    "extra_val": 400}
+       for repeat in (1, 3, 8)},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
