@@ -530,3 +530,32 @@ def test_tick_periods_keep_a_bounded_histogram_with_its_percentiles():
     summary = periods.summary()
     assert summary["p50"] == pytest.approx(1.0, abs=0.011) and summary["p99"] == pytest.approx(3.0, abs=0.011)
     assert summary["max"] == pytest.approx(250.0 + 3.0, abs=1e-6) and len(periods.counts) == TickPeriods.BINS
+
+
+def test_the_walk_waits_at_its_end_for_an_estimate_reader_matched_late(graph):
+    """Under load DDS can match the monitor's estimate reader to the estimator only after the walk
+    (CI lost a walk's estimates so): the end-of-walk drain waits for the match while an estimator
+    lives, then for the transient-local history that follows it, and never for a dead one."""
+    import time
+
+    from atrias_bringup.launcher import _drain
+    from atrias_bringup.monitor import Monitor
+    from atrias_interfaces import graph as topics
+    from atrias_msgs.msg import StepLengthEstimate
+
+    executor, add, helper = graph
+    monitor = add(Monitor())
+    assert monitor.estimate_readers_unmatched() == 1
+    start = time.monotonic()
+    _drain(executor, monitor, None, estimator_alive=lambda: False, settle_s=0.2, timeout_s=5.0)
+    assert time.monotonic() - start < 2.0  # nothing to wait for
+    start = time.monotonic()
+    _drain(executor, monitor, None, estimator_alive=lambda: True, settle_s=0.2, timeout_s=1.0)
+    assert time.monotonic() - start >= 1.0  # an estimator that never matches: the bounded wait
+    # the estimator matched late: its kept estimates come in, and the drain ends once they have
+    publisher = helper.create_publisher(StepLengthEstimate, topics.ESTIMATE, topics.ESTIMATES)
+    for step in range(3):
+        publisher.publish(StepLengthEstimate(step_index=step, step_length_m=0.5 + 0.1 * step, valid=True))
+    _drain(executor, monitor, None, estimator_alive=lambda: True, settle_s=0.2, timeout_s=10.0)
+    assert monitor.estimate_readers_unmatched() == 0
+    assert sorted(monitor.estimates) == [0, 1, 2]
