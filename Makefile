@@ -121,6 +121,7 @@ WEIGHTS_coord_looks := coord_looks_cnn_112x75
 WEIGHTS_coord_looks_pose := coord_looks_pose_cnn_112x75
 WEIGHTS_coord_mix2 := coord_mix2_cnn_112x75
 WEIGHTS_coord_mix3 := coord_mix3_cnn_112x75
+WEIGHTS_coord_mix4 := coord_mix4_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 train: setup

@@ -507,6 +507,11 @@ PRESETS = {
                                     "extra_folders": ("data/sod_blender_train",), "extra_repeat": repeat,
                                     "extra_val": 400}
        for repeat in (1, 3, 8)},
+    # a fifth warm restart at the share the study chose (8 repeats: sod-6 2.228 / Blender 3.365
+    # cm against 2.219 / 3.456 at 3 and 2.218 / 3.498 at 1)
+    "coord_mix4": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 16, "photometric": 0.2, "bn_recalibrate": True,
+                   "after": "coord_mix3", "visibility": "whole",
+                   "extra_folders": ("data/sod_blender_train",), "extra_repeat": 8, "extra_val": 400},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
