@@ -45,10 +45,11 @@ PING_TOPIC, PONG_TOPIC = "/bench_graph/joint_states", "/bench_graph/torque"
 def _echo(seconds: float):
     """The far end of the round trip: a torque command back for each joint state, as the controller."""
     import rclpy
+    from sensor_msgs.msg import JointState
+
     from atrias_interfaces import graph
     from atrias_interfaces.executors import make_executor
     from atrias_msgs.msg import JointTorqueCommand
-    from sensor_msgs.msg import JointState
 
     rclpy.init()
     node = rclpy.create_node("bench_graph_echo")
@@ -65,10 +66,11 @@ def _echo(seconds: float):
 
 def transport_round_trip(count: int = 3000, warm_up: int = 500) -> dict:
     import rclpy
+    from sensor_msgs.msg import JointState
+
     from atrias_interfaces import graph
     from atrias_interfaces.executors import make_executor
     from atrias_msgs.msg import JointTorqueCommand
-    from sensor_msgs.msg import JointState
 
     echo = subprocess.Popen([sys.executable, __file__, "--echo-for", "120"])
     rclpy.init()
