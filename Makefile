@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train bench-blender dataset-sod4-test train train-seeing share-study eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test train train-seeing share-study eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -97,6 +97,10 @@ dataset-blender: setup
 dataset-blender-train: setup
 	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train --total 2000 --seed 2020 --samples 8 --workers 2
 
+# 4,000 more Blender training pictures (another seed): coord_mix5's slice, with the first
+dataset-blender-train2: setup
+	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train2 --total 4000 --seed 2022 --samples 8 --workers 2
+
 bench-blender: setup
 	@$(ENV) python bench/bench_blender.py
 
@@ -122,6 +126,7 @@ WEIGHTS_coord_looks_pose := coord_looks_pose_cnn_112x75
 WEIGHTS_coord_mix2 := coord_mix2_cnn_112x75
 WEIGHTS_coord_mix3 := coord_mix3_cnn_112x75
 WEIGHTS_coord_mix4 := coord_mix4_cnn_112x75
+WEIGHTS_coord_mix5 := coord_mix5_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 train: setup

@@ -512,6 +512,13 @@ PRESETS = {
     "coord_mix4": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 16, "photometric": 0.2, "bn_recalibrate": True,
                    "after": "coord_mix3", "visibility": "whole",
                    "extra_folders": ("data/sod_blender_train",), "extra_repeat": 8, "extra_val": 400},
+    # more Blender (`make dataset-blender-train2`: 4,000 more pictures), at about the share the
+    # study chose (5,200 distinct pictures x 2: 28 % of an epoch); the first slice's last 400
+    # and the new one's last 400 validate
+    "coord_mix5": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 12, "photometric": 0.2, "bn_recalibrate": True,
+                   "after": "coord_mix4", "visibility": "whole",
+                   "extra_folders": ("data/sod_blender_train", "data/sod_blender_train2"), "extra_repeat": 2,
+                   "extra_val": 400},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
