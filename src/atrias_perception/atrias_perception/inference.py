@@ -35,11 +35,11 @@ PREVIOUS_SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
 # PRESET=coord_pose`): measured beside the shipped one, not shipped (docs/perception.md).
 POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 # The coordinate network with the camera pose, trained on sod-6 (a random look on every picture,
-# the widened texture pool) and a Blender slice (`make train PRESET=coord_mix4`, at the Blender
+# the widened texture pool) and Blender slices (`make train PRESET=coord_mix5`, near the Blender
 # share `make share-study` chose): the estimator for other renderers and looks. Measured and
 # shipped beside the walking one, not walked on: on the tuning seeds its predecessors walked no
 # better (docs/perception.md).
-MIX_WEIGHTS = WEIGHTS_DIR / "coord_mix4_cnn_112x75.pt"
+MIX_WEIGHTS = WEIGHTS_DIR / "coord_mix5_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
