@@ -221,6 +221,27 @@ def test_estimator_answers_a_published_image(graph):
     assert est.inference_latency_s > 0
 
 
+def test_estimator_takes_a_pictures_step_from_its_impact_even_when_the_impact_comes_late(graph):
+    """Topics promise no order: a picture (and its joint state) that comes before its impact
+    waits for it, so the estimate carries the impact's step, not a guess from the last one heard
+    (CI: a late-matched impact reader labelled step 2's estimate step 1)."""
+    executor, estimates, pub_image, pub_state, msg, state = estimator_under_test(graph)
+    _, add, helper = graph
+    pub_impact = helper.create_publisher(ImpactEvent, "/atrias/impact", interface.EVENTS)
+    stamp = Time(sec=3, nanosec=250_000_000)
+    state.header.stamp = msg.header.stamp = stamp
+    pub_state.publish(state)
+    pub_image.publish(msg)
+    spin_until(executor, lambda: False, timeout_s=0.3)
+    assert not estimates  # paired, but which step it is for is not known yet
+    impact = ImpactEvent(step_index=6, stance_leg=ImpactEvent.RIGHT, on_stone=True, step_length_actual_m=0.6)
+    impact.header.stamp = stamp
+    pub_impact.publish(impact)
+    assert spin_until(executor, lambda: estimates)
+    assert estimates[0].step_index == 7 and estimates[0].valid
+    assert (estimates[0].header.stamp.sec, estimates[0].header.stamp.nanosec) == (3, 250_000_000)
+
+
 def test_estimator_refuses_an_image_without_its_joint_state(graph):
     executor, estimates, pub_image, pub_state, msg, state = estimator_under_test(graph, snapshot_timeout_s=0.3)
     pub_state.publish(state)  # a joint state of another instant: not the image's

@@ -143,9 +143,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             while monitor.status is None or monitor.status.get("state") == "running":
                 executor.spin_once(timeout_sec=0.1)
                 if sim_process.poll() is not None:
-                    for _ in range(20):
-                        executor.spin_once(timeout_sec=0.05)
-                    break
+                    break  # its last messages: the drain below
                 if time.monotonic() > deadline:
                     monitor.status = {"state": "aborted", "reason": f"walk exceeded {args.timeout} s"}
                     break

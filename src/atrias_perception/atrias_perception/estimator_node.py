@@ -2,7 +2,9 @@
 
 The CNN predicts the camera-to-next-stone distance; the camera offset from the stance toe comes
 from the joint encoders (forward kinematics of the joint state published with the image, same
-time stamp; an image waits up to `snapshot_timeout_s` for it). A bad image (size, encoding,
+time stamp; an image waits up to `snapshot_timeout_s` for it). The step a picture is for comes
+with the impact of the same stamp, which it waits for as long (step 0, stamp 0, has none; without
+an impact the step after the last one heard). A bad image (size, encoding,
 empty), a missing joint state or a non-finite network output gives an estimate flagged invalid,
 never a number.
 """
@@ -76,13 +78,17 @@ class EstimatorNode(Node):
         self.snapshots: OrderedDict[tuple[int, int], JointState] = OrderedDict()
         self.waiting: OrderedDict[tuple[int, int], tuple[Image, np.ndarray, float]] = OrderedDict()
         self.step_of_stamp: dict[tuple[int, int], int] = {}
+        # paired pictures whose impact has not come yet: the step index (which the fusion of two
+        # looks and every reader key on) comes with the impact of the same stamp
+        self.awaiting_impact: OrderedDict[tuple[int, int], tuple[Image, np.ndarray, JointState, float]] = OrderedDict()
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
         durability = str(p["image_durability"])
         if durability not in ("transient_local", "volatile"):
             raise ValueError(f"image_durability must be 'transient_local' or 'volatile', got {durability!r}")
         picture = graph.PICTURE if durability == "transient_local" else graph.READER
-        self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.READER)
+        # kept impacts (transient local): a reader matched late still learns each picture's step
+        self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.EVENTS)
         self.create_subscription(JointState, graph.CAMERA_JOINT_STATES, self._on_snapshot, picture)
         self.create_subscription(Image, graph.IMAGE, self._on_image, picture)
         # wall clock: under use_sim_time a lockstep simulator may be waiting on us, sim time stands still
@@ -99,7 +105,10 @@ class EstimatorNode(Node):
         self.step_of_stamp[self._key(msg.header.stamp)] = msg.step_index + 1
         while len(self.step_of_stamp) > KEEP:
             self.step_of_stamp.pop(next(iter(self.step_of_stamp)))
-        self.last_impact_step = msg.step_index + 1
+        self.last_impact_step = max(self.last_impact_step, msg.step_index + 1)
+        waiting = self.awaiting_impact.pop(self._key(msg.header.stamp), None)
+        if waiting is not None:
+            self._estimate_now(*waiting[:3])
 
     def _step_index(self, key) -> int:
         """The step an image is for: from its impact (same stamp); if that has not come yet
@@ -138,6 +147,9 @@ class EstimatorNode(Node):
 
     def _refuse_stale_images(self):
         now = time.monotonic()
+        while self.awaiting_impact and now - next(iter(self.awaiting_impact.values()))[3] > self.snapshot_timeout_s:
+            # no impact for it (a camera without this simulator): the step after the last impact heard
+            self._estimate_now(*self.awaiting_impact.popitem(last=False)[1][:3])
         while self.waiting and now - next(iter(self.waiting.values()))[2] > self.snapshot_timeout_s:
             self._refuse(*self.waiting.popitem(last=False))
 
@@ -147,6 +159,15 @@ class EstimatorNode(Node):
                       f"within {self.snapshot_timeout_s} s")
 
     def _estimate(self, msg: Image, image: np.ndarray, state: JointState):
+        key = self._key(msg.header.stamp)
+        if key != (0, 0) and key not in self.step_of_stamp:
+            self.awaiting_impact[key] = (msg, image, state, time.monotonic())
+            while len(self.awaiting_impact) > KEEP:
+                self._estimate_now(*self.awaiting_impact.popitem(last=False)[1][:3])
+            return
+        self._estimate_now(msg, image, state)
+
+    def _estimate_now(self, msg: Image, image: np.ndarray, state: JointState):
         offset = self.camera_offset(state)
         if not math.isfinite(offset):
             self._publish(msg, offset, None, f"joint state unusable for the camera offset: {list(state.position)}")

@@ -13,8 +13,6 @@ from pathlib import Path
 
 from atrias_perception import train
 
-REPEATS = (1, 3, 8)
-
 
 def best_epoch(log: Path) -> dict:
     """The logged epoch training kept (train.py selects on the pooled validation mean)."""
@@ -31,7 +29,7 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=Path, default=Path("data/train"))
     args = parser.parse_args(argv)
     rows = {}
-    for repeat in REPEATS:
+    for repeat in train.BLENDER_SHARE_REPEATS:
         preset = f"coord_mix_share{repeat}"
         if train.main(["--preset", preset, "--data", str(args.data), "--out", str(args.runs / preset), "--resume"]) != 0:
             return 1

@@ -450,6 +450,7 @@ _WEIGHTS = Path(__file__).with_name("weights")
 # What every cycle of the coordinate network shares.
 _COORD = {"architecture": "coord", "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4, "loss": "mse+nll",
           "downsample": 2, "flip": True, "select_on": "mean_cm"}
+BLENDER_SHARE_REPEATS = (1, 3, 8)  # `make share-study`: the Blender slice's repeats per epoch
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
@@ -506,7 +507,7 @@ PRESETS = {
                                     "bn_recalibrate": True, "after": "coord_mix3", "visibility": "whole",
                                     "extra_folders": ("data/sod_blender_train",), "extra_repeat": repeat,
                                     "extra_val": 400}
-       for repeat in (1, 3, 8)},
+       for repeat in BLENDER_SHARE_REPEATS},
     # a fifth warm restart at the share the study chose (8 repeats: sod-6 2.228 / Blender 3.365
     # cm against 2.219 / 3.456 at 3 and 2.218 / 3.498 at 1)
     "coord_mix4": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 16, "photometric": 0.2, "bn_recalibrate": True,
