@@ -60,7 +60,14 @@ class Monitor(Node):
         self.image_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
 
     def _on_estimate(self, msg):
-        self.estimates[msg.step_index] = msg
+        # The step's record is the estimate it walked on: the controller takes the first valid one
+        # (a retake's answer replaces an invalid one); a later valid one is said, not recorded.
+        kept = self.estimates.get(msg.step_index)
+        if kept is None or not kept.valid:
+            self.estimates[msg.step_index] = msg
+        elif msg.valid:
+            self.get_logger().warning(f"step {msg.step_index}: a second valid estimate ({msg.step_length_m:.4f} m, "
+                                      f"{msg.source or 'picture'}) after the one walked on ({kept.step_length_m:.4f} m)")
         self.estimate_seen[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
 
     def latencies(self):
