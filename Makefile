@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test train train-seeing share-study eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk train train-seeing share-study eval-cnn bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -109,6 +109,10 @@ bench-blender: setup
 dataset-sod4-test: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod4_test --preset sod-4 --test-only --total 6000 --seed 2018 --workers 2
 
+# Fresh scenes of the walks' distribution for the walking estimator (`make train PRESET=coord_walk`)
+dataset-walk: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk --preset sod-4-walk --total 60000 --seed 2023 --workers 2
+
 # PRESET=coord (the shipped estimator; first runs, or resumes, its earlier cycles coord_stage1-3),
 # paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);
 # resumes from data/train/<PRESET>
@@ -129,8 +133,11 @@ WEIGHTS_coord_mix4 := coord_mix4_cnn_112x75
 WEIGHTS_coord_mix5 := coord_mix5_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
+WEIGHTS_coord_walk := coord_walk_cnn_112x75
+# the dataset a preset trains on (default data/sod)
+DATA_coord_walk := data/sod_walk
 train: setup
-	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data data/sod --out data/train/$(PRESET) --resume \
+	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
 
 # The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset`, sod-4)

@@ -109,6 +109,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--modes", nargs="+", default=["perception", "truth"])
+    parser.add_argument("--policy-ticks", type=int, nargs="+", default=[1, 4],
+                        help="the controller's law every N ticks (a held policy between); keys of N > 1 end in _policyN")
+    parser.add_argument("--skip-round-trip", action="store_true")
     parser.add_argument("--echo-for", type=float, help=argparse.SUPPRESS)  # the round trip's far end
     cli = parser.parse_args(argv)
     if cli.echo_for:
@@ -116,12 +119,14 @@ def main(argv=None):
         return 0
     results = {}
     for mode in cli.modes:
-        for in_process in (False, True):
-            args = WalkConfig(seed=0, steps=cli.steps, in_process=in_process, timeout=900.0, progress=False)
+        for policy_ticks, in_process in ((n, p) for n in cli.policy_ticks for p in (False, True)):
+            args = WalkConfig(seed=0, steps=cli.steps, in_process=in_process, timeout=900.0, progress=False,
+                              policy_ticks=policy_ticks)
             run = run_graph(args, mode, Path("runs/bench_graph"))
             sim_time = run["result"].get("sim_time_s", float("nan"))
             lat = sorted(run["image_to_estimate_latency_s"])
             key = f"{mode}_{'one_process' if in_process else 'separate_processes'}"
+            key += f"_policy{policy_ticks}" if policy_ticks > 1 else ""
             results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
                             "sim_time_s": round(sim_time, 2),
                             "steps": len(run["rows"]), "state": run["result"].get("state"),
@@ -133,6 +138,9 @@ def main(argv=None):
                   f"{results[key]['image_to_estimate_ms_median']} ms median", flush=True)
         results[f"{mode}_without_ros"] = without_ros(mode, cli.steps)
         print(f"{mode}_without_ros: RTF {results[f'{mode}_without_ros']['real_time_factor']}", flush=True)
+    if cli.skip_round_trip:
+        print(json.dumps(results))
+        return 0
     trip = transport_round_trip()
     # one message pair per lockstep tick: 1 ms of sim time costs at least this round trip
     trip["real_time_factor_ceiling"] = round(1e3 / trip["median_us"], 2)

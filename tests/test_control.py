@@ -192,6 +192,38 @@ def test_controller_refuses_non_finite_input(library):
         controller.compute(q, dq)
 
 
+def test_a_held_policy_is_the_law_at_its_state_and_the_laws_first_order_expansion_near_it(library):
+    from atrias_control.policy import HeldPolicy, PolicyError, hold_policy
+    from atrias_interfaces.joints import stance_swing_to_motors
+
+    controller = IOLinearizingController(library)
+    controller.start_step(0.6, 0.7)
+    q, dq = library.start_state(0.6, 0.6)
+    policy = hold_policy(controller, q, dq, "right", tick=40, step_index=3, hold_ticks=4)
+    law = controller.compute(q, dq)
+    np.testing.assert_array_equal(policy.torque(q, dq), stance_swing_to_motors(law.torque, "right"))
+    assert policy.covers(40, 3) and policy.covers(43, 3)
+    assert not policy.covers(44, 3) and not policy.covers(39, 3) and not policy.covers(41, 4)
+    # the gain is the law's derivative: central differences agree, column by column
+    _, gain = controller.compute_with_gain(q, dq)
+    for k in range(10):
+        step = np.zeros(10)
+        step[k] = 1e-6
+        plus = controller.compute(q + step[:5], dq + step[5:]).torque_unsaturated
+        minus = controller.compute(q - step[:5], dq - step[5:]).torque_unsaturated
+        np.testing.assert_allclose(gain[:, k], (plus - minus) / 2e-6, rtol=1e-4, atol=1e-3)
+    # a millisecond's worth of motion away, the expansion is the law to well under a percent of its torque
+    dq_dt = 1e-3 * dq
+    near = stance_swing_to_motors(controller.compute(q + dq_dt, dq).torque_unsaturated, "right")
+    assert np.max(np.abs(policy.torque(q + dq_dt, dq) - near)) < 1e-3 * max(1.0, np.max(np.abs(near)))
+    for bad in ({"hold_ticks": 0}, {"feedback_gain": np.zeros((4, 9))}, {"reference_state": np.full(10, np.nan)},
+                {"torque_limit": 0.0}):
+        fields = {"tick": 0, "step_index": 0, "hold_ticks": 4, "feedforward_torque": np.zeros(4),
+                  "reference_state": np.zeros(10), "feedback_gain": np.zeros((4, 10)), "torque_limit": 1.0, **bad}
+        with pytest.raises(PolicyError):
+            HeldPolicy(**fields)
+
+
 def test_reference_walk_places_the_feet(library):
     stones = np.concatenate([[0.0], np.cumsum([0.6, 0.55, 0.7, 0.5, 0.65, 0.6, 0.6])])
     result = ReferenceSimulator().walk(IOLinearizingController(library, footstep_correction=True), stones)

@@ -301,6 +301,55 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert descriptions[0].data == ROBOT_URDF.read_text()
 
 
+def test_a_held_policy_walks_through_the_graph_as_in_the_one_process_loop_with_a_state_per_policy(graph):
+    """policy_ticks = 4: the controller answers every 4th tick (and each impact's) with its law's
+    expansion; the simulator holds it between. The in-process loop applies the same policy
+    class, so the walks agree to the last digit."""
+    from atrias_bringup.monte_carlo import WalkSettings, walk_vision
+    from atrias_control.controller_node import ControllerNode
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    impacts, states, commands = [], [], []
+    helper.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
+    helper.create_subscription(JointState, "/joint_states", states.append, interface.STREAM)
+    helper.create_subscription(JointTorqueCommand, "/atrias/joint_torque_command", commands.append, RELIABLE)
+    sim = add(SimulatorNode(steps=3, seed=3, wait_for_nodes="atrias_controller"))
+    add(ControllerNode(mode="truth", policy_ticks=4))
+    result = sim.run(executor)
+    sim.camera.close()
+    assert spin_until(executor, lambda: len(impacts) >= 3, timeout_s=5)
+    assert result["state"] == "finished", result
+    ticks = sim.tick
+    assert spin_until(executor, lambda: len(states) >= ticks // 4, timeout_s=5)
+    assert ticks // 4 <= len(states) <= ticks // 4 + 3 * 4 and len(commands) == len(states)  # one per 4 ticks
+    assert all(c.hold_ticks == 4 and len(c.feedback_gain) == 40 for c in commands)
+    loop = walk_vision(3, WalkSettings(steps=3, low=0.45, high=0.85, control="truth", policy_ticks=4, second_look=""))
+    assert [row["foot_placement_error_m"] for row in loop["rows"]] == [i.foot_placement_error_m for i in impacts]
+
+
+def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph):
+    from atrias_msgs.msg import NodeReady
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    pub = helper.create_publisher(JointTorqueCommand, "/atrias/joint_torque_command", interface.STREAM)
+
+    def answer(state):
+        tick = round((state.header.stamp.sec + state.header.stamp.nanosec * 1e-9) / 1e-3)
+        pub.publish(JointTorqueCommand(tick=tick, step_index=0, joint_names=interface.MOTOR_JOINTS,
+                                       motor_torque=[0.0] * 4, hold_ticks=4, feedback_gain=[0.0] * 39))
+
+    helper.create_subscription(JointState, "/joint_states", answer, interface.STREAM)
+    helper.create_publisher(NodeReady, "/atrias/ready", interface.LATEST).publish(
+        NodeReady(node_name="/test_graph_helper", role="controller", subscribed_topics=["/joint_states"]))
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="/test_graph_helper", command_timeout_s=5.0))
+    result = sim.run(executor)
+    sim.camera.close()
+    assert result["state"] == "aborted" and "unusable torque command for tick 0" in result["reason"]
+    assert "feedback_gain holds 39 values" in result["reason"]
+
+
 def test_simulator_starts_when_the_named_nodes_are_ready_not_when_anyone_listens(graph, rclpy_context):
     """Readiness by node: a reader of every topic (a recorder) does not start the walk; the named
     node saying it is ready, and being seen on the topics it reads, does. An unready graph

@@ -190,6 +190,23 @@ def test_the_sweep_runs_seeds_as_ray_tasks_and_reports_a_broken_walk(tmp_path):
     assert pooled_figures(results, settings)["errors"] == 1
 
 
+def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counted_walked():
+    from atrias_bringup.monte_carlo import WalkSettings, pooled_figures, seed_line
+
+    def row(error, fpe, **extra):
+        return {"prediction_error_m": error, "predicted_sigma_m": 0.01, "foot_placement_error_m": fpe, **extra}
+
+    fell = {"seed": 3, "state": "fell", "reason": "torso pitch -34 deg", "steps": 2, "texture_pair": "snow/rock",
+            "rows": [row(0.01, 0.012), row(-0.02, -0.018), row(0.31, float("nan"), fell_mid_step=True)],
+            "controller": {"retakes": 0, "clamped": 0}, "wall_time_s": 1.0}
+    figures = pooled_figures([fell], WalkSettings(steps=10, low=0.45, high=0.85))
+    assert figures["steps_walked"] == [2] and figures["falls"] == 1
+    assert figures["prediction_error_m"]["max"] == pytest.approx(0.31)  # the error that felled it is counted
+    assert figures["foot_placement_error_m"]["max"] == pytest.approx(0.018)  # no landing, no placement error
+    line = seed_line(fell)
+    assert "2 steps, FELL" in line and "max 31.00 cm" in line and "nan" not in line
+
+
 @pytest.mark.parametrize("argv, message", [(["--seeds"], "--seeds"), (["--seeds", "1", "--steps", "0"], "--steps"),
                                            (["--seeds", "1", "--low", "0.9", "--high", "0.5"], "--low"),
                                            (["--seeds", "1", "--low", "0.1"], "outside the gait library"),

@@ -47,6 +47,7 @@ class WalkConfig:
     lockstep: bool = True  # False: the simulator runs free at real_time_factor, as a robot would
     real_time_factor: float = 1.0  # free-running only
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
+    policy_ticks: int = 1  # lockstep: the controller's law every N ticks, a held policy between (policy.py)
 
 
 ESTIMATOR_NICENESS = 10  # free-running only
@@ -81,7 +82,8 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                   "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else "",
                   "lockstep": args.lockstep, "real_time_factor": args.real_time_factor,
                   "look_randomization": args.looks}
-    ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout, "provisional_start": not args.lockstep}
+    ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout, "provisional_start": not args.lockstep,
+                  "policy_ticks": args.policy_ticks if args.lockstep else 1}
     processes = []
     bag = None
     rclpy.init()

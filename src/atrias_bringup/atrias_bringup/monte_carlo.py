@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atrias_control.policy import hold_policy
 from atrias_control.stepping import HALT, START_PREVIOUS_STEP_M, StepStarter, initial_state
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 from atrias_perception.estimator import (
@@ -57,6 +58,9 @@ class WalkSettings:
     control: str = "perception"
     camera_shift_m: tuple[float, float] = (0.0, 0.0)  # the torso camera moved forward / up on its mount
     start_previous_step_m: float = START_PREVIOUS_STEP_M  # stepping.initial_state; 0: the first step's own
+    # the controller's law every this many ticks, its first-order expansion in between
+    # (atrias_control.policy, the controller node's `policy_ticks`); 1: the law every tick
+    policy_ticks: int = 1
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
@@ -116,22 +120,26 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     view, estimate = perceive()
     if estimate is not None:
         starter.first_step(walked(view, estimate))
+    tick, policy = 0, None
     while estimate is not None:
         q5, dq5 = sim.pinned_state()
-        sim.set_motor_torque(stance_swing_to_motors(starter.controller.compute(q5, dq5).torque, sim.stance))
+        if settings.policy_ticks == 1:
+            sim.set_motor_torque(stance_swing_to_motors(starter.controller.compute(q5, dq5).torque, sim.stance))
+        else:  # as the simulator node applies the controller node's held policy
+            if policy is None or not policy.covers(tick, sim.step_index):
+                policy = hold_policy(starter.controller, q5, dq5, sim.stance, tick, sim.step_index,
+                                     settings.policy_ticks)
+            sim.set_motor_torque(policy.torque(q5, dq5))
         event = sim.step()
+        tick += 1
         if isinstance(event, Fall):
             outcome.update(state="fell", reason=event.reason)
+            # the step that fell before its impact: its estimate is often the error that felled it
+            rows.append(step_row(sim.step_index, view, estimate, math.nan, on_stone=False) | {"fell_mid_step": True})
             break
         if not isinstance(event, Impact):
             continue
-        rows.append({"step": event.step_index, "true_step_length_m": view.step_length_m,
-                     "predicted_step_length_m": estimate.step_length_m,
-                     "prediction_error_m": estimate.step_length_m - view.step_length_m,
-                     "predicted_sigma_m": estimate.uncertainty_m, "source": estimate.source,
-                     "in_view_probability": estimate.in_view_probability, "estimate_valid": estimate.valid,
-                     "camera_offset_m": view.camera_offset_m,
-                     "foot_placement_error_m": event.foot_placement_error, "on_stone": event.on_stone})
+        rows.append(step_row(event.step_index, view, estimate, event.foot_placement_error, event.on_stone))
         if on_step is not None:
             on_step()
         if not event.on_stone:
@@ -144,9 +152,20 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         if estimate is not None:
             starter.start(event.actual_step_length, walked(view, estimate), event.pre_impact_q5, event.pre_impact_dq5)
     camera.close()
-    return {"seed": seed, **outcome, "steps": len(rows), "texture_pair": f"{scenery.background}/{scenery.stone}",
+    walked = sum(not row.get("fell_mid_step") for row in rows)
+    return {"seed": seed, **outcome, "steps": walked, "texture_pair": f"{scenery.background}/{scenery.stone}",
             "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
             "wall_time_s": time.perf_counter() - started}
+
+
+def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_stone: bool) -> dict:
+    return {"step": step_index, "true_step_length_m": view.step_length_m,
+            "predicted_step_length_m": estimate.step_length_m,
+            "prediction_error_m": estimate.step_length_m - view.step_length_m,
+            "predicted_sigma_m": estimate.uncertainty_m, "source": estimate.source,
+            "in_view_probability": estimate.in_view_probability, "estimate_valid": estimate.valid,
+            "camera_offset_m": view.camera_offset_m,
+            "foot_placement_error_m": foot_placement_error_m, "on_stone": on_stone}
 
 
 def mujoco_forward(sim):
@@ -173,8 +192,8 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
     for result in results:
         pair = pairs.setdefault(result["texture_pair"], {"seeds": [], "errors": []})
         pair["seeds"].append(result["seed"])
-        pair["errors"] += [row["prediction_error_m"] for row in result["rows"]]
-    calibrated = np.isfinite(sigmas) & (sigmas > 0)
+        pair["errors"] += [row["prediction_error_m"] for row in result["rows"] if math.isfinite(row["prediction_error_m"])]
+    calibrated = np.isfinite(sigmas) & (sigmas > 0) & np.isfinite(errors)
     return {
         "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
         "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
@@ -183,7 +202,8 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
         # total steps over falls; with no fall, null (the walk reached steps_walked_total without one)
         "steps_between_falls": float(sum(walked) / falls) if falls else None,
         "outcomes": {str(r["seed"]): r["state"] + (f": {r['reason']}" if r["reason"] else "") for r in results},
-        "prediction_error_m": {**_abs_stats(errors), "signed_mean": float(errors.mean()) if len(errors) else None},
+        "prediction_error_m": {**_abs_stats(errors),
+                               "signed_mean": float(errors[np.isfinite(errors)].mean()) if np.isfinite(errors).any() else None},
         "foot_placement_error_m": _abs_stats([r["foot_placement_error_m"] for r in rows]),
         "sigma_calibration": {
             "within_1_sigma": float(np.mean(np.abs(errors[calibrated]) <= sigmas[calibrated])) if calibrated.any() else None,
@@ -200,13 +220,17 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
 
 
 def seed_line(result: dict) -> str:
-    errors = [abs(r["prediction_error_m"]) for r in result["rows"]]
-    fpe = [abs(r["foot_placement_error_m"]) for r in result["rows"]]
+    errors = [abs(r["prediction_error_m"]) for r in result["rows"] if math.isfinite(r["prediction_error_m"])]
+    fpe = [abs(r["foot_placement_error_m"]) for r in result["rows"] if math.isfinite(r["foot_placement_error_m"])]
     outcome = "no fall" if result["state"] == "finished" else f"{result['state'].upper()}: {result['reason']}"
-    return (f"seed {result['seed']}: {result['steps']} steps, {outcome}; {result['texture_pair']}; "
-            f"|prediction error| mean {100 * np.mean(errors):.2f} cm max {100 * np.max(errors):.2f} cm; "
-            f"|fpe| mean {100 * np.mean(fpe):.2f} cm max {100 * np.max(fpe):.2f} cm; "
-            f"{result['wall_time_s']:.0f} s" if errors else f"seed {result['seed']}: 0 steps, {outcome}")
+    line = f"seed {result['seed']}: {result['steps']} steps, {outcome}"
+    if result.get("texture_pair"):
+        line += f"; {result['texture_pair']}"
+    if errors:
+        line += f"; |prediction error| mean {100 * np.mean(errors):.2f} cm max {100 * np.max(errors):.2f} cm"
+    if fpe:
+        line += f"; |fpe| mean {100 * np.mean(fpe):.2f} cm max {100 * np.max(fpe):.2f} cm"
+    return line + (f"; {result['wall_time_s']:.0f} s" if result["rows"] else "")
 
 
 def run_sweep(seeds: list[int], settings: WalkSettings | list[WalkSettings], workers: int = 2, address: str | None = None,
@@ -287,8 +311,12 @@ def parse_args(argv=None):
                         help="the step the walk starts after [m] (stepping.initial_state); 0: the first step's own length")
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkSettings.looks,
                         help="each picture under a random photometric look (as in sod-6)")
+    parser.add_argument("--policy-ticks", type=int, default=WalkSettings.policy_ticks,
+                        help="the control law every N ticks, its first-order expansion between (atrias_control.policy)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
+    if args.policy_ticks < 1:
+        parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:
         parser.error(f"--steps must be at least 1, got {args.steps}")
     if args.workers < 1:
@@ -313,7 +341,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
                             second_look=args.second_look, control=args.control,
-                            start_previous_step_m=args.start_previous_step, looks=args.looks)
+                            start_previous_step_m=args.start_previous_step, looks=args.looks,
+                            policy_ticks=args.policy_ticks)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

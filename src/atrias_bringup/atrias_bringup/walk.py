@@ -47,7 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--real-time-factor", type=float, default=1.0, help="with --free-run")
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkConfig.looks,
                         help="each picture under a random photometric look (the simulator's look_randomization)")
+    parser.add_argument("--policy-ticks", type=int, default=WalkConfig.policy_ticks,
+                        help="lockstep: the controller's law every N ticks, its first-order expansion between")
     args = parser.parse_args(argv)
+    if args.policy_ticks < 1:
+        parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:
         parser.error(f"--steps must be at least 1, got {args.steps}")
     if not 0 < args.real_time_factor <= 100:
@@ -73,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
                             timeout=args.timeout, progress=args.progress, video=args.video,
-                            lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks)
+                            lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks,
+                            policy_ticks=args.policy_ticks)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

@@ -65,6 +65,7 @@ class IOLinearizingController:
         self.footstep_correction = footstep_correction
         self.impact_blend = impact_blend
         self._law = control_law(self.model)
+        self._law_gain = None  # control_law_gain(model), compiled on first use
         self._gait_vector = None
         self.gait: Gait | None = None
         self.commanded_step_length = math.nan
@@ -128,6 +129,24 @@ class IOLinearizingController:
         u_sat = np.clip(u, -self.torque_limit, self.torque_limit)
         return ControlOutput(torque=u_sat, torque_unsaturated=u, y=y, dy=dy, s=float(s[0]),
                              saturated=bool(np.any(u_sat != u)))
+
+    def compute_with_gain(self, q5: np.ndarray, dq5: np.ndarray) -> tuple[ControlOutput, np.ndarray]:
+        """compute(), and the law's gain d u_unsaturated / d (q5, dq5) at this state (4 x 10): what
+        a held policy (atrias_control.policy) extrapolates the torque with between two calls."""
+        if self._law_gain is None:
+            self._law_gain = control_law_gain(self.model)
+        output = self.compute(q5, dq5)
+        return output, self._law_gain(np.asarray(q5, float), np.asarray(dq5, float), self._gait_vector)
+
+
+@functools.lru_cache(maxsize=4)
+def control_law_gain(model: PlanarAtriasModel) -> CompiledFunction:
+    """d u / d (q5, dq5) of control_law (before saturation), one compiled function."""
+    law = control_law(model).function
+    q, dq = ca.SX.sym("q5", 5), ca.SX.sym("dq5", 5)
+    gait = ca.SX.sym("gait", law.size_in(2))
+    u = law(q, dq, gait)[0]
+    return CompiledFunction(ca.Function("io_control_law_gain", [q, dq, gait], [ca.jacobian(u, ca.vertcat(q, dq))]))
 
 
 @functools.lru_cache(maxsize=4)

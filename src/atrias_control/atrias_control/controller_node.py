@@ -1,4 +1,5 @@
-"""Controller node: joint states in, motor torques out, one command per tick.
+"""Controller node: joint states in, motor torques out, one command per tick (or, with
+`policy_ticks` > 1, a policy the simulator holds for that many ticks: atrias_control.policy).
 
 At each impact it selects the gait for the next step from the gait library: in `perception`
 mode from the step-length estimate, in `truth` mode from the ground truth (the paper's
@@ -30,6 +31,7 @@ from std_msgs.msg import String
 from atrias_control.controller import NonFiniteInput
 from atrias_control.gaits.library import GaitLibrary
 from atrias_control.node_main import spin_node
+from atrias_control.policy import hold_policy
 from atrias_control.stepping import HALT, StepStarter
 from atrias_interfaces import graph
 from atrias_interfaces.joints import stance_swing_to_motors
@@ -50,6 +52,10 @@ PARAMETERS = {
     # length asked for and switch to the step's own gait when its step length comes. Lockstep: off (the
     # simulator waits, so every step starts on its own gait).
     "provisional_start": False,
+    # Lockstep: answer a joint state with the law's first-order expansion about it, held for this
+    # many ticks (atrias_control.policy; the simulator publishes the next state when it runs out).
+    # 1: a torque for the tick, the law every tick.
+    "policy_ticks": 1,
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
@@ -67,6 +73,8 @@ class ControllerNode(Node):
         self.p = {name: self.get_parameter(name).value for name in PARAMETERS}
         if self.p["mode"] not in ("perception", "truth"):
             raise ValueError(f"mode must be 'perception' or 'truth', got {self.p['mode']!r}")
+        if int(self.p["policy_ticks"]) < 1:
+            raise ValueError(f"policy_ticks must be at least 1, got {self.p['policy_ticks']}")
         self.library = GaitLibrary.load()
         self.starter = StepStarter(self.library, footstep_correction=bool(self.p["footstep_correction"]),
                                    max_retakes=int(self.p["max_retakes"]))
@@ -252,17 +260,27 @@ class ControllerNode(Node):
         self.pub_report.publish(String(data=json.dumps(report)))
 
     def _command(self, msg: JointState):
+        tick = int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / float(self.p["control_period"])))
+        hold = int(self.p["policy_ticks"])
+        policy = None
         try:
             q5, dq5 = self._pinned_state(msg, self.stance)
-            stance_swing = self.controller.compute(q5, dq5).torque
-        except (NonFiniteInput, ValueError) as error:
+            if hold > 1:
+                policy = hold_policy(self.controller, q5, dq5, self.stance, tick, self.step_index, hold)
+                motor_torque = policy.torque(q5, dq5)
+            else:
+                motor_torque = stance_swing_to_motors(self.controller.compute(q5, dq5).torque, self.stance)
+        except (NonFiniteInput, ValueError) as error:  # PolicyError is one
             self.get_logger().error(f"unusable joint state, commanding zero torque: {error}")
-            stance_swing = np.zeros(4)
-        cmd = JointTorqueCommand(tick=int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-                                                / float(self.p["control_period"]))),
-                                 step_index=self.step_index,
-                                 joint_names=graph.MOTOR_JOINTS,
-                                 motor_torque=[float(v) for v in stance_swing_to_motors(stance_swing, self.stance)])
+            motor_torque, policy = np.zeros(4), None
+        cmd = JointTorqueCommand(tick=tick, step_index=self.step_index, joint_names=graph.MOTOR_JOINTS,
+                                 motor_torque=[float(v) for v in motor_torque])
+        if policy is not None:
+            cmd.hold_ticks = policy.hold_ticks
+            cmd.feedforward_torque = [float(v) for v in policy.feedforward_torque]
+            cmd.reference_state = [float(v) for v in policy.reference_state]
+            cmd.feedback_gain = [float(v) for v in policy.feedback_gain.ravel()]
+            cmd.torque_limit = policy.torque_limit
         cmd.header.stamp = msg.header.stamp
         self.pub_torque.publish(cmd)
 

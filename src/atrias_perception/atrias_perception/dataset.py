@@ -66,6 +66,8 @@ class Randomization:
     camera_y: tuple[float, float] = (-0.10, 0.10)
     camera_z: tuple[float, float] = (0.80, 1.20)
     pitch_jitter_deg: float = 2.0
+    # stance stone centre minus stance foot along +x [m]
+    stance_offset: tuple[float, float] = (-0.03, 0.03)
     step_length: tuple[float, float] = DATASET_STEP_RANGE
     stones_ahead: tuple[int, int] = (1, 5)
     light_radius: float = 6.0
@@ -78,8 +80,14 @@ class Randomization:
 # looks, for renderer robustness; sod-4: the old distribution (its images, given its seed and
 # size), to score estimators on it.
 SOD4 = Randomization(camera_x=(-0.10, 0.20), keep_cut=False)
+# sod-4-walk: sod-4's look and in-view rule, fresh scenes for the walking estimator, with the foot
+# anywhere a walk puts it on the stance stone (walks land up to ~6 cm off its centre; sod-4 drew
+# +-3 cm, and with the stone's front 6-10 cm ahead of the foot the walking network reads it as
+# the next one) and camera offsets a little past the walks' -0.11..0.20 m at 0.45-0.85 m steps
+SOD4_WALK = Randomization(camera_x=(-0.12, 0.22), keep_cut=False, stance_offset=(-0.06, 0.06))
 PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
            "sod-6-held-out": Randomization(look=LookRanges(), texture_pools=("held_out",)),
+           "sod-4-walk": SOD4_WALK, "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
            "sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 
 
@@ -120,7 +128,7 @@ class SceneRenderer:
         stance_x = 0.0
         n_ahead = int(rng.integers(r.stones_ahead[0], r.stones_ahead[1] + 1))
         # [behind, stance (foot near its centre), next (step length from the foot), further ...]
-        xs = [stance_x - rng.uniform(*r.step_length), stance_x + rng.uniform(-0.03, 0.03),
+        xs = [stance_x - rng.uniform(*r.step_length), stance_x + rng.uniform(*r.stance_offset),
               stance_x + rng.uniform(*r.step_length)]
         for _ in range(n_ahead - 1):
             xs.append(xs[-1] + rng.uniform(*r.step_length))

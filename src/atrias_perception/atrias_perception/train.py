@@ -528,6 +528,11 @@ PRESETS = {
     "second_look_pose": {**_COORD, "pose_inputs": 2, "target": "next_but_one", "lr": 3e-4, "epochs": 5,
                          "photometric": 0.2, "bn_recalibrate": True,
                          "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
+    # the walking estimator once more, on 43,350 fresh scenes of the walks' own distribution
+    # (`make dataset-walk`: sod-4's look, the foot anywhere within 6 cm of the stance stone's
+    # centre), at a tenth of coord's first peak lr
+    "coord_walk": {**_COORD, "lr": 2e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True,
+                   "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},

@@ -3,7 +3,9 @@ impact, the torso-camera image, its CameraInfo, the joint state it was taken at,
 event and (on its own topic) the ground truth. For viewers: /robot_description and /tf_static
 (latched), /tf (every tf_period_s of sim time and at each impact) and the scene's markers (at
 each impact, and the prediction when the step's estimate comes). In lockstep (default) a tick advances only once
-that tick's torque command, computed for the current step, came.
+that tick's torque command, computed for the current step, came. A command may hold a policy for
+the next ticks (the controller's `policy_ticks`, atrias_control.policy): the simulator applies it
+and publishes the next joint state (and waits) only when it runs out, or at the next impact.
 
 The walk starts once the nodes named in `wait_for_nodes` said they are ready and their
 subscriptions are seen; other readers (a recorder, a topic echo) change nothing. The controller
@@ -16,6 +18,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import rclpy
 import rclpy.executors
 from builtin_interfaces.msg import Time
@@ -29,6 +32,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from atrias_control.gaits.library import GaitLibrary
+from atrias_control.policy import STATE_SIZE, HeldPolicy, PolicyError
 from atrias_control.stepping import initial_state
 from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
 from atrias_description.urdf_kinematics import UrdfKinematics
@@ -234,11 +238,30 @@ class SimulatorNode(Node):
         self.pub_markers.publish(markers.impact_markers(self.sim.window.slots(), step, stamp_of(self.sim.time),
                                                         self.sim.next_stone))
 
-    def _publish_state(self):
+    def _publish_state(self, joints: bool = True):
+        """/clock on its period; /joint_states when the controller is to answer this tick."""
         now = stamp_of(self.sim.time)
         if self.tick % self.clock_every_ticks == 0:
             self.pub_clock.publish(Clock(clock=now))
-        self.pub_joints.publish(self._joint_state(now))
+        if joints:
+            self.pub_joints.publish(self._joint_state(now))
+
+    def _held_policy(self) -> HeldPolicy | None:
+        """The command's held policy, if it has one (hold_ticks > 1); PolicyError if it is malformed."""
+        command = self.command
+        if command is None or command.hold_ticks <= 1:
+            return None
+        gain = np.asarray(command.feedback_gain, dtype=float)
+        if gain.size != 4 * STATE_SIZE:
+            raise PolicyError(f"feedback_gain holds {gain.size} values, not 4 x {STATE_SIZE}")
+        order = [list(command.joint_names).index(name) if name in command.joint_names else -1
+                 for name in graph.MOTOR_JOINTS]
+        if -1 in order:
+            raise PolicyError(f"joint_names {list(command.joint_names)} lack one of {graph.MOTOR_JOINTS}")
+        return HeldPolicy(tick=int(command.tick), step_index=int(command.step_index), hold_ticks=int(command.hold_ticks),
+                          feedforward_torque=np.asarray(command.feedforward_torque, dtype=float)[order],
+                          reference_state=np.asarray(command.reference_state, dtype=float),
+                          feedback_gain=gain.reshape(4, STATE_SIZE)[order], torque_limit=float(command.torque_limit))
 
     def _joint_state(self, stamp, state=None) -> JointState:
         positions, velocities, efforts = state if state is not None else self.sim.joint_state()
@@ -398,14 +421,18 @@ class SimulatorNode(Node):
         first = True
         spent = self.tick_seconds
         clock = time.perf_counter
+        policy = None  # lockstep: the held policy of the last command, while it covers the tick
         while rclpy.ok():
             t0 = clock()
+            held = lockstep and policy is not None and policy.covers(self.tick, self.sim.step_index)
             if not first:
-                self._publish_state()
+                self._publish_state(joints=not held)
             first = False
             t1 = clock()
             spent["publish_state"] += t1 - t0
-            if lockstep:
+            if held:
+                pass  # the controller answered this tick already, with its policy
+            elif lockstep:
                 if not self._wait_for_command(executor):
                     if self.halt_reason:
                         self._finish("stopped", self.halt_reason)
@@ -433,9 +460,14 @@ class SimulatorNode(Node):
                 self.tick_periods.tick(t2)
             if self.command is not None:
                 try:
-                    self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
-                                                            graph.MOTOR_JOINTS))
-                except ValueError as error:
+                    if lockstep and not held:
+                        policy = self._held_policy()
+                    if held or policy is not None:
+                        self.sim.set_motor_torque(policy.torque(*self.sim.pinned_state()))
+                    else:
+                        self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
+                                                                graph.MOTOR_JOINTS))
+                except ValueError as error:  # PolicyError is one
                     self._finish("aborted", f"unusable torque command for tick {self.tick}: {error}")
                     break
             event = self.sim.step()

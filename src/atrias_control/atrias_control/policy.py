@@ -1,0 +1,70 @@
+"""A torque policy held for several control ticks (no rclpy).
+
+The I-O linearizing law is evaluated every `hold_ticks` ticks; in between, the motor side applies
+its first-order expansion about the state it was evaluated at,
+
+    u(x) = clip(u(x0) + (du/dx)(x0) (x - x0), -limit, limit),   x = (q5, dq5) pinned,
+
+as a motor drive applies a feedforward torque plus PD gains between two commands of a slower
+planner. On the tick the law was evaluated at, x = x0 and the torque is the law's own. The
+simulator and the in-process loop both apply it through `HeldPolicy.torque`, so a lockstep walk
+through the graph and the same walk in one loop give the same numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from atrias_interfaces.joints import stance_swing_to_motors
+
+STATE_SIZE = 10  # pinned q5 and dq5
+
+
+class PolicyError(ValueError):
+    pass
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldPolicy:
+    tick: int  # the tick the law was evaluated at
+    step_index: int
+    hold_ticks: int  # applies on ticks tick .. tick + hold_ticks - 1 of the same step
+    feedforward_torque: np.ndarray  # (4,) motor order, unsaturated [N m]
+    reference_state: np.ndarray  # (10,) q5, dq5 at the tick
+    feedback_gain: np.ndarray  # (4, 10) motor order
+    torque_limit: float
+
+    def __post_init__(self):
+        if self.hold_ticks < 1:
+            raise PolicyError(f"hold_ticks must be at least 1, got {self.hold_ticks}")
+        for name, value, shape in (("feedforward_torque", self.feedforward_torque, (4,)),
+                                   ("reference_state", self.reference_state, (STATE_SIZE,)),
+                                   ("feedback_gain", self.feedback_gain, (4, STATE_SIZE))):
+            value = np.asarray(value, dtype=float)
+            if value.shape != shape:
+                raise PolicyError(f"{name} must have shape {shape}, got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise PolicyError(f"{name} holds NaN or inf")
+        if not self.torque_limit > 0:
+            raise PolicyError(f"torque_limit must be positive, got {self.torque_limit}")
+
+    def covers(self, tick: int, step_index: int) -> bool:
+        return step_index == self.step_index and self.tick <= tick < self.tick + self.hold_ticks
+
+    def torque(self, q5: np.ndarray, dq5: np.ndarray) -> np.ndarray:
+        """Motor torques (MOTOR_JOINTS order) for the pinned state (q5, dq5)."""
+        deviation = np.concatenate([q5, dq5]) - self.reference_state
+        return np.clip(self.feedforward_torque + self.feedback_gain @ deviation, -self.torque_limit, self.torque_limit)
+
+
+def hold_policy(controller, q5: np.ndarray, dq5: np.ndarray, stance: str, tick: int, step_index: int,
+                hold_ticks: int) -> HeldPolicy:
+    """Evaluate the controller's law and its gain at (q5, dq5) and hold them for hold_ticks."""
+    output, gain = controller.compute_with_gain(q5, dq5)
+    order = [0, 1, 2, 3] if stance == "left" else [2, 3, 0, 1]  # as stance_swing_to_motors
+    return HeldPolicy(tick=tick, step_index=step_index, hold_ticks=hold_ticks,
+                      feedforward_torque=stance_swing_to_motors(output.torque_unsaturated, stance),
+                      reference_state=np.concatenate([q5, dq5]).astype(float), feedback_gain=np.asarray(gain)[order],
+                      torque_limit=float(controller.torque_limit))
