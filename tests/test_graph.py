@@ -321,7 +321,7 @@ def test_a_held_policy_walks_through_the_graph_as_in_the_one_process_loop_with_a
     assert spin_until(executor, lambda: len(impacts) >= 3, timeout_s=5)
     assert result["state"] == "finished", result
     ticks = sim.tick
-    assert spin_until(executor, lambda: len(states) >= ticks // 4, timeout_s=5)
+    assert spin_until(executor, lambda: len(states) >= ticks // 4 and len(commands) >= len(states), timeout_s=5)
     assert ticks // 4 <= len(states) <= ticks // 4 + 3 * 4 and len(commands) == len(states)  # one per 4 ticks
     assert all(c.hold_ticks == 4 and len(c.feedback_gain) == 40 for c in commands)
     loop = walk_vision(3, WalkSettings(steps=3, low=0.45, high=0.85, control="truth", policy_ticks=4, second_look=""))

@@ -273,13 +273,13 @@ class ControllerNode(Node):
         except (NonFiniteInput, ValueError) as error:  # PolicyError is one
             self.get_logger().error(f"unusable joint state, commanding zero torque: {error}")
             motor_torque, policy = np.zeros(4), None
-        cmd = JointTorqueCommand(tick=tick, step_index=self.step_index, joint_names=graph.MOTOR_JOINTS,
-                                 motor_torque=[float(v) for v in motor_torque])
+        cmd = JointTorqueCommand(tick=tick, step_index=self.step_index, joint_names=graph.MOTOR_JOINTS)
+        cmd.motor_torque = graph.float64_sequence(motor_torque)
         if policy is not None:
             cmd.hold_ticks = policy.hold_ticks
-            cmd.feedforward_torque = [float(v) for v in policy.feedforward_torque]
-            cmd.reference_state = [float(v) for v in policy.reference_state]
-            cmd.feedback_gain = [float(v) for v in policy.feedback_gain.ravel()]
+            cmd.feedforward_torque = graph.float64_sequence(policy.feedforward_torque)
+            cmd.reference_state = graph.float64_sequence(policy.reference_state)
+            cmd.feedback_gain = graph.float64_sequence(policy.feedback_gain.ravel())
             cmd.torque_limit = policy.torque_limit
         cmd.header.stamp = msg.header.stamp
         self.pub_torque.publish(cmd)

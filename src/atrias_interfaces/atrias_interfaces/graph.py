@@ -5,6 +5,8 @@ recorder import it.
 
 from __future__ import annotations
 
+import array
+
 import numpy as np
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -95,6 +97,12 @@ TOPIC_QOS = {
 }
 
 # ---- joint layout (the robot's; see atrias_interfaces.joints) -----------------------------
+
+
+def float64_sequence(values) -> array.array:
+    """A float64[] message field's value without rosidl's per-element checks (it takes an
+    array.array of typecode 'd' as it is): ~4x faster to fill a command than a list of floats."""
+    return array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes())
 
 
 def joint_vectors(msg, names: list[str]):

@@ -265,7 +265,9 @@ class SimulatorNode(Node):
 
     def _joint_state(self, stamp, state=None) -> JointState:
         positions, velocities, efforts = state if state is not None else self.sim.joint_state()
-        msg = JointState(name=graph.JOINT_NAMES, position=positions, velocity=velocities, effort=efforts)
+        msg = JointState(name=graph.JOINT_NAMES)
+        msg.position, msg.velocity = graph.float64_sequence(positions), graph.float64_sequence(velocities)
+        msg.effort = graph.float64_sequence(efforts)
         msg.header.stamp = stamp
         msg.header.frame_id = "odom"
         return msg
