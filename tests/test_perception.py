@@ -289,14 +289,15 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
 # Mean |error| bound on 32 freshly rendered scenes, per shipped model (the full test-set numbers
 # come from `make eval-cnn`); each bound is ~1.5x what the model measured, so a regression or a
 # wrong file fails, and a constant guess (~20 cm) is far outside.
-SHIPPED = {"coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055}  # measured 0.84 / 3.6 cm
+SHIPPED = {"coord_walk_cnn_112x75": 0.013, "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055}  # 0.84 / 3.6 cm
 
 
-def renderer_for(dataset_version: str):
+def renderer_for(metadata: dict):
     """Scenes of the distribution a model was trained on (sod-3's images are sod-4's positives)."""
     from atrias_perception.dataset import PRESETS, SceneRenderer
 
-    return SceneRenderer(PRESETS["sod-4" if dataset_version in ("sod-3", "sod-4") else dataset_version])
+    version = metadata["dataset_version"]
+    return SceneRenderer(PRESETS[metadata.get("dataset_preset") or ("sod-4" if version in ("sod-3", "sod-4") else version)])
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -306,7 +307,7 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
 
     estimator = StepLengthEstimator(WEIGHTS_DIR / f"{name}.pt")
     assert estimator.metadata["dataset_version"].startswith("sod-")
-    renderer = renderer_for(estimator.metadata["dataset_version"])
+    renderer = renderer_for(estimator.metadata)
     truth, predicted, sigma = [], [], []
     for index in range(32):
         image, scene = renderer.sample(seed=4242, index=index)
@@ -473,7 +474,8 @@ def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose
     posed.load_state_dict(posed.widen_for_pose(old.state_dict()))
     images = (np.random.default_rng(0).random((3, *old.input_shape[1:], 3)) * 255).astype(np.uint8)
     poses = np.array([[0.1, 1.0], [0.3, 0.8], [-0.15, 1.2]])
-    assert np.array_equal(predict(posed, images, poses=poses)[0], predict(old, images)[0])
+    # the same function; a wider layer may sum in another order (float32 rounding, thread count)
+    np.testing.assert_allclose(predict(posed, images, poses=poses)[0], predict(old, images)[0], rtol=1e-6, atol=1e-6)
     with pytest.raises(WeightsError, match="pose"):
         predict(posed, images)
     save_weights(posed, tmp_path / "posed.pt", {"downsample": 2})
@@ -491,7 +493,7 @@ def test_the_second_look_reads_the_stone_after_the_next():
     from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
 
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
-    renderer = renderer_for(estimator.second_look_metadata["dataset_version"])
+    renderer = renderer_for(estimator.second_look_metadata)
     errors = []
     for index in range(12):
         image, scene = renderer.sample(41, index)

@@ -98,6 +98,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     model = PlanarAtriasModel(params)
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes,
                           start_previous_step_m=settings.start_previous_step_m)
+    if settings.policy_ticks > 1:
+        starter.controller.prepare_gain()
     rows: list[dict] = []
     outcome = {"state": "finished", "reason": ""}
 

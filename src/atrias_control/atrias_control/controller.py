@@ -130,11 +130,15 @@ class IOLinearizingController:
         return ControlOutput(torque=u_sat, torque_unsaturated=u, y=y, dy=dy, s=float(s[0]),
                              saturated=bool(np.any(u_sat != u)))
 
+    def prepare_gain(self):
+        """Build the gain's compiled function now (~0.2 s), not inside the first step."""
+        if self._law_gain is None:
+            self._law_gain = control_law_gain(self.model)
+
     def compute_with_gain(self, q5: np.ndarray, dq5: np.ndarray) -> tuple[ControlOutput, np.ndarray]:
         """compute(), and the law's gain d u_unsaturated / d (q5, dq5) at this state (4 x 10): what
         a held policy (atrias_control.policy) extrapolates the torque with between two calls."""
-        if self._law_gain is None:
-            self._law_gain = control_law_gain(self.model)
+        self.prepare_gain()
         output = self.compute(q5, dq5)
         return output, self._law_gain(np.asarray(q5, float), np.asarray(dq5, float), self._gait_vector)
 

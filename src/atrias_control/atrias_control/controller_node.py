@@ -79,6 +79,8 @@ class ControllerNode(Node):
         self.starter = StepStarter(self.library, footstep_correction=bool(self.p["footstep_correction"]),
                                    max_retakes=int(self.p["max_retakes"]))
         self.controller = self.starter.controller
+        if int(self.p["policy_ticks"]) > 1:
+            self.controller.prepare_gain()  # before the node says it is ready
         self.counters = self.starter.counters
         self.stance = self.p["initial_stance_leg"]
         self.step_index = 0  # the step being walked, or waiting for its step length

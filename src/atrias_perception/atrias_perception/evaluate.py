@@ -276,8 +276,9 @@ def main(argv=None) -> int:
         if not estimator.sees and SEEING_WEIGHTS.exists():  # the heads on the frozen trunk
             try:
                 estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
-            except WeightsError as error:
-                print(f"seeing heads not scored: {error}")
+            except WeightsError:  # trained on another trunk: score them on theirs
+                estimator = StepLengthEstimator(PREVIOUS_WEIGHTS, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
+                print(f"seeing heads on the trunk they were trained on, {PREVIOUS_WEIGHTS.name}")
         seeing = evaluate_heads(estimator, *data.seeing_split("test")) if estimator.sees else None
     if seeing:
         view, further = seeing["in_view"], seeing["next_but_one"]

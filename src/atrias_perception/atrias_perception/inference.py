@@ -18,17 +18,18 @@ from atrias_perception.network import architecture_of, build_network
 CM = 100.0  # the networks work in centimetres
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
-# The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN); the paper's
-# network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
-# In-view and next-but-one heads on DEFAULT_WEIGHTS' trunk (seeing.py): shipped, measured, and off
+# The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN), fine-tuned on
+# fresh scenes of the walks' distribution (`make train PRESET=coord_walk`); the paper's network is
+# shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_walk_cnn_112x75.pt"
+# In-view and next-but-one heads on PREVIOUS_WEIGHTS' trunk (seeing.py): shipped, measured, and off
 # by default (docs/perception.md: not good enough yet to walk on).
 SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # The second look: camera -> the stone after the next (`make train PRESET=second_look`).
 SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
-# The estimators trained on sod-4 (camera offsets to 0.20 m, no cut stones, one look), kept to
-# score beside the shipped ones.
+# The estimators trained on sod-3/sod-4 (camera offsets to 0.20 m, no cut stones, one look), kept to
+# score beside the shipped ones; PREVIOUS_WEIGHTS walked until coord_walk and is the seeing heads' trunk.
 PREVIOUS_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
 PREVIOUS_SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
 # The coordinate network fine-tuned on sod-5 with the camera pose beside the image (`make train

@@ -431,7 +431,8 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
     model = build_network(config.architecture, network, *input_hw)
     model.load_state_dict(torch.load(state_path, map_location="cpu", weights_only=True))
     save_weights(model, weights_out, {
-        "dataset_version": index["version"], "dataset_seed": index["seed"], "dataset_total": index["total"],
+        "dataset_version": index["version"], "dataset_preset": index.get("preset"), "dataset_seed": index["seed"],
+        "dataset_total": index["total"],
         "dataset_dir": str(dataset_dir), "train_config": dataclasses.asdict(config), "best": best,
         "command": "python -m atrias_perception.train " + " ".join(sys.argv[1:]), "downsample": config.downsample,
     })
