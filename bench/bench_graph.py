@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_bringup.launcher import WalkConfig, run_graph
+from atrias_control.policy import DEFAULT_HOLD_TICKS
 
 
 def without_ros(mode: str, steps: int) -> dict:
@@ -109,8 +110,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--modes", nargs="+", default=["perception", "truth"])
-    parser.add_argument("--policy-ticks", type=int, nargs="+", default=[1, 4],
-                        help="the controller's law every N ticks (a held policy between); keys of N > 1 end in _policyN")
+    parser.add_argument("--policy-ticks", type=int, nargs="+", default=[DEFAULT_HOLD_TICKS, 1],
+                        help="the controller's law every N ticks (a held policy between); keys of N other than the "
+                             f"default ({DEFAULT_HOLD_TICKS}) end in _policyN (_policy1: the law every tick)")
     parser.add_argument("--skip-round-trip", action="store_true")
     parser.add_argument("--echo-for", type=float, help=argparse.SUPPRESS)  # the round trip's far end
     cli = parser.parse_args(argv)
@@ -126,7 +128,7 @@ def main(argv=None):
             sim_time = run["result"].get("sim_time_s", float("nan"))
             lat = sorted(run["image_to_estimate_latency_s"])
             key = f"{mode}_{'one_process' if in_process else 'separate_processes'}"
-            key += f"_policy{policy_ticks}" if policy_ticks > 1 else ""
+            key += f"_policy{policy_ticks}" if policy_ticks != DEFAULT_HOLD_TICKS else ""
             results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
                             "sim_time_s": round(sim_time, 2),
                             "steps": len(run["rows"]), "state": run["result"].get("state"),

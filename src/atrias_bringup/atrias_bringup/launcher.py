@@ -19,6 +19,7 @@ import rclpy
 
 from atrias_bringup.monitor import Monitor
 from atrias_bringup.progress import progress
+from atrias_control.policy import DEFAULT_HOLD_TICKS
 from atrias_interfaces import graph
 from atrias_interfaces.executors import make_executor
 
@@ -47,7 +48,7 @@ class WalkConfig:
     lockstep: bool = True  # False: the simulator runs free at real_time_factor, as a robot would
     real_time_factor: float = 1.0  # free-running only
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
-    policy_ticks: int = 1  # lockstep: the controller's law every N ticks, a held policy between (policy.py)
+    policy_ticks: int = DEFAULT_HOLD_TICKS  # lockstep: the law every N ticks, a held policy between (policy.py)
 
 
 ESTIMATOR_NICENESS = 10  # free-running only

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from atrias_control.policy import hold_policy
+from atrias_control.policy import DEFAULT_HOLD_TICKS, hold_policy
 from atrias_control.stepping import HALT, START_PREVIOUS_STEP_M, StepStarter, initial_state
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 from atrias_perception.estimator import (
@@ -60,7 +60,7 @@ class WalkSettings:
     start_previous_step_m: float = START_PREVIOUS_STEP_M  # stepping.initial_state; 0: the first step's own
     # the controller's law every this many ticks, its first-order expansion in between
     # (atrias_control.policy, the controller node's `policy_ticks`); 1: the law every tick
-    policy_ticks: int = 1
+    policy_ticks: int = DEFAULT_HOLD_TICKS
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:

@@ -31,7 +31,7 @@ from std_msgs.msg import String
 from atrias_control.controller import NonFiniteInput
 from atrias_control.gaits.library import GaitLibrary
 from atrias_control.node_main import spin_node
-from atrias_control.policy import hold_policy
+from atrias_control.policy import DEFAULT_HOLD_TICKS, hold_policy
 from atrias_control.stepping import HALT, StepStarter
 from atrias_interfaces import graph
 from atrias_interfaces.joints import stance_swing_to_motors
@@ -54,8 +54,8 @@ PARAMETERS = {
     "provisional_start": False,
     # Lockstep: answer a joint state with the law's first-order expansion about it, held for this
     # many ticks (atrias_control.policy; the simulator publishes the next state when it runs out).
-    # 1: a torque for the tick, the law every tick.
-    "policy_ticks": 1,
+    # 1: a torque for the tick, the law every tick. Free-running sends torques only (the launcher: 1).
+    "policy_ticks": DEFAULT_HOLD_TICKS,
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)

@@ -20,6 +20,10 @@ import numpy as np
 from atrias_interfaces.joints import stance_swing_to_motors
 
 STATE_SIZE = 10  # pinned q5 and dq5
+# The law every 8 ms (125 Hz) and its expansion every 1 ms tick between: on the tuning seeds it
+# fell as often as the law every tick (8 of 15) with a lower mean prediction error (0.88 against
+# 0.91 cm), and it serves 8 ticks per lockstep round trip (docs/choices.md, held policies)
+DEFAULT_HOLD_TICKS = 8
 
 
 class PolicyError(ValueError):
