@@ -1,4 +1,4 @@
-"""Simulator node: owns MuJoCo, publishes /clock, joint states every control tick and, at each
+"""Simulator node: owns MuJoCo, publishes /clock, the joint state each command answers and, at each
 impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the impact
 event and (on its own topic) the ground truth. For viewers: /robot_description and /tf_static
 (latched), /tf (every tf_period_s of sim time and at each impact) and the scene's markers (at
