@@ -328,11 +328,13 @@ def test_a_held_policy_walks_through_the_graph_as_in_the_one_process_loop_with_a
     assert [row["foot_placement_error_m"] for row in loop["rows"]] == [i.foot_placement_error_m for i in impacts]
 
 
-def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph):
+def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph, rclpy_context):
     from atrias_msgs.msg import NodeReady
     from atrias_sim.simulator_node import SimulatorNode
 
-    executor, add, helper = graph
+    executor, add, _ = graph
+    # its own name: a latched NodeReady of the shared helper's could outlive this test in DDS
+    helper = add(rclpy_context.create_node("test_bad_policy_controller"))
     pub = helper.create_publisher(JointTorqueCommand, "/atrias/joint_torque_command", interface.STREAM)
 
     def answer(state):
@@ -342,8 +344,8 @@ def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph):
 
     helper.create_subscription(JointState, "/joint_states", answer, interface.STREAM)
     helper.create_publisher(NodeReady, "/atrias/ready", interface.LATEST).publish(
-        NodeReady(node_name="/test_graph_helper", role="controller", subscribed_topics=["/joint_states"]))
-    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="/test_graph_helper", command_timeout_s=5.0))
+        NodeReady(node_name="/test_bad_policy_controller", role="controller", subscribed_topics=["/joint_states"]))
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="/test_bad_policy_controller", command_timeout_s=5.0))
     result = sim.run(executor)
     sim.camera.close()
     assert result["state"] == "aborted" and "unusable torque command for tick 0" in result["reason"]
@@ -547,6 +549,7 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
     helper.create_subscription(JointState, interface.JOINT_STATES, on_state, interface.STREAM)
     sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=0.3, wait_for_nodes="atrias_controller"))
     controller = add(ControllerNode(mode="perception", provisional_start=True))
+    assert controller.hold_ticks == 1  # free-running: torques only, the simulator never waits
     switched = []
     switch = controller.starter.switch
     controller.starter.switch = lambda *a: (switched.append((controller.step_index, a[1])), switch(*a))

@@ -54,7 +54,8 @@ PARAMETERS = {
     "provisional_start": False,
     # Lockstep: answer a joint state with the law's first-order expansion about it, held for this
     # many ticks (atrias_control.policy; the simulator publishes the next state when it runs out).
-    # 1: a torque for the tick, the law every tick. Free-running sends torques only (the launcher: 1).
+    # 1: a torque for the tick, the law every tick. With provisional_start (free-running, where the
+    # simulator applies the latest command and never waits) the controller sends torques only.
     "policy_ticks": DEFAULT_HOLD_TICKS,
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
@@ -79,7 +80,8 @@ class ControllerNode(Node):
         self.starter = StepStarter(self.library, footstep_correction=bool(self.p["footstep_correction"]),
                                    max_retakes=int(self.p["max_retakes"]))
         self.controller = self.starter.controller
-        if int(self.p["policy_ticks"]) > 1:
+        self.hold_ticks = 1 if bool(self.p["provisional_start"]) else int(self.p["policy_ticks"])
+        if self.hold_ticks > 1:
             self.controller.prepare_gain()  # before the node says it is ready
         self.counters = self.starter.counters
         self.stance = self.p["initial_stance_leg"]
@@ -263,7 +265,7 @@ class ControllerNode(Node):
 
     def _command(self, msg: JointState):
         tick = int(round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / float(self.p["control_period"])))
-        hold = int(self.p["policy_ticks"])
+        hold = self.hold_ticks
         policy = None
         try:
             q5, dq5 = self._pinned_state(msg, self.stance)
