@@ -17,7 +17,7 @@ import dataclasses
 
 import numpy as np
 
-from atrias_interfaces.joints import stance_swing_to_motors
+from atrias_interfaces.joints import motor_order, stance_swing_to_motors
 
 STATE_SIZE = 10  # pinned q5 and dq5
 # The law every 8 ms (125 Hz) and its expansion every 1 ms tick between: on the tuning seeds it
@@ -67,8 +67,8 @@ def hold_policy(controller, q5: np.ndarray, dq5: np.ndarray, stance: str, tick: 
                 hold_ticks: int) -> HeldPolicy:
     """Evaluate the controller's law and its gain at (q5, dq5) and hold them for hold_ticks."""
     output, gain = controller.compute_with_gain(q5, dq5)
-    order = [0, 1, 2, 3] if stance == "left" else [2, 3, 0, 1]  # as stance_swing_to_motors
     return HeldPolicy(tick=tick, step_index=step_index, hold_ticks=hold_ticks,
                       feedforward_torque=stance_swing_to_motors(output.torque_unsaturated, stance),
-                      reference_state=np.concatenate([q5, dq5]).astype(float), feedback_gain=np.asarray(gain)[order],
+                      reference_state=np.concatenate([q5, dq5]).astype(float),
+                      feedback_gain=np.asarray(gain)[motor_order(stance)],
                       torque_limit=float(controller.torque_limit))

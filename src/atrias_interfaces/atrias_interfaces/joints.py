@@ -46,4 +46,9 @@ def stance_swing_to_motors(torque_stance_swing, stance: str) -> np.ndarray:
     u = np.asarray(torque_stance_swing, dtype=float)
     if u.shape != (4,):
         raise ValueError(f"need 4 motor torques, got {u.shape}")
-    return u if stance == "left" else u[[2, 3, 0, 1]]
+    return u[motor_order(stance)]
+
+
+def motor_order(stance: str) -> list[int]:
+    """The rows of [stance a, stance b, swing a, swing b] in MOTOR_JOINTS order."""
+    return [0, 1, 2, 3] if stance == "left" else [2, 3, 0, 1]
