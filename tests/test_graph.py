@@ -547,7 +547,11 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
 
     helper.create_subscription(GroundTruthStep, interface.GROUND_TRUTH, on_truth, RELIABLE)
     helper.create_subscription(JointState, interface.JOINT_STATES, on_state, interface.STREAM)
-    sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=0.3, wait_for_nodes="atrias_controller"))
+    # Slow enough that each command comes within its tick on a loaded machine: a free-running
+    # torque a tick or two late at random makes a rough impact's step marginal (a 1-in-20 fall at 0.3).
+    real_time_factor = 0.15
+    sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=real_time_factor,
+                            wait_for_nodes="atrias_controller"))
     controller = add(ControllerNode(mode="perception", provisional_start=True))
     assert controller.hold_ticks == 1  # free-running: torques only, the simulator never waits
     switched = []
@@ -562,8 +566,9 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
     assert controller.counters["provisional_starts"] == 2 and controller.counters["switches"] == 2
     assert controller.counters["steps"] == 3
     assert switched == [(1, truths[1] + 0.01), (2, truths[2] + 0.01)]  # each step switched to its own estimate
-    # paced: never faster than the real-time factor asks (slower, on a loaded machine)
-    assert result["tick_period_ms"]["p50"] >= 0.95 / 0.3
+    # paced: never faster than the real-time factor asks, over the walk (slower, on a loaded machine).
+    # Not the median tick: a tick that ran late is followed by shorter ones that catch up.
+    assert result["real_time_factor"] <= real_time_factor * 1.02, result
 
 
 def test_a_video_that_fails_is_said_and_the_walk_goes_on(graph, tmp_path):
