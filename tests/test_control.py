@@ -150,20 +150,21 @@ def test_the_step_starter_counts_the_step_lengths_the_lookup_clamped(library):
 
 
 def test_a_walk_can_start_after_a_long_step_whatever_the_first_one(library):
-    """initial_state(previous_step_m=0.8) is the orbit of (0.8, first step): its camera sits
-    behind the stance toe, so a short first step's stone is in the first picture; the default
-    (0) starts on the orbit of the first step, where after a short one it sits far ahead."""
-    from atrias_control.stepping import initial_state
+    """initial_state's default (START_PREVIOUS_STEP_M, 0.8) is the orbit of (0.8, first step):
+    its camera sits behind the stance toe, so a short first step's stone is in the first picture;
+    previous_step_m=0 starts on the orbit of the first step, where after a short one it sits far ahead."""
+    from atrias_control.stepping import START_PREVIOUS_STEP_M, initial_state
     from atrias_description.model import default_model
 
+    assert START_PREVIOUS_STEP_M == 0.8
     model = default_model()
     for first in (0.3, 0.6, 0.9):
-        q, dq = initial_state(library, first, previous_step_m=0.8)
+        q, dq = initial_state(library, first)
         np.testing.assert_allclose(q, library.start_state(0.8, first)[0])
         q7 = np.asarray(model.lift(q, dq)[0]).ravel()
         assert model.camera_offset(q7)[0] < 0.0  # the camera behind the stance toe
-        np.testing.assert_allclose(initial_state(library, first)[0], library.start_state(first, first)[0])
-    q_short, dq_short = initial_state(library, 0.3)
+        np.testing.assert_allclose(initial_state(library, first, previous_step_m=0)[0], library.start_state(first, first)[0])
+    q_short, dq_short = initial_state(library, 0.3, previous_step_m=0)
     assert model.camera_offset(np.asarray(model.lift(q_short, dq_short)[0]).ravel())[0] > 0.15
 
 

@@ -95,13 +95,16 @@ def test_a_walk_leaves_its_video_and_strip_in_the_run_folder(walks):
     of its steps (three steps here: one row of three half-size frames)."""
     import cv2
 
+    from atrias_control.gaits.library import GaitLibrary
+
     assert not (walks[0][0] / "video_perception.mp4").exists()  # --no-video
     folder, summary, rows = walks[1]
     capture = cv2.VideoCapture(str(folder / "video_perception.mp4"))
     frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
     size = capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)
     assert capture.get(cv2.CAP_PROP_FPS) == 20 and size == (640, 300)
-    assert 3 * 0.3 * 20 <= frames <= 3 * 0.6 * 20 + 2, frames  # three steps of 0.3-0.6 s
+    durations = [gait["duration"] for gait in GaitLibrary.load().raw["gaits"]]  # 0.29-0.75 s a step
+    assert 3 * min(durations) * 20 <= frames <= 3 * max(durations) * 20 + 2, frames
     strip = cv2.imread(str(folder / "video_perception_strip.png"))
     assert strip is not None and strip.shape == (150, 4 * 320, 3)
 

@@ -31,10 +31,10 @@ class FallLimits:
 FALL = FallLimits()
 
 # The step a walk starts after [m]; 0: a step as long as the first (the orbit of the first step).
-# A long previous step (e.g. 0.80 m) puts the camera behind the stance toe, so a short first
-# step's stone is in the first picture; on the tuning seeds it changed no fall (docs/choices.md,
-# First step), so by the rule for defaults it is an option (`eval-mc --start-previous-step 0.8`).
-START_PREVIOUS_STEP_M = 0.0
+# After a long one the camera sits behind the stance toe, so a short first step's stone is in the
+# first picture, which has no earlier picture to fall back on (after a 0.30 m step the camera is
+# 0.24 m ahead and a 0.30-0.42 m first stone lies below the picture; docs/choices.md, First step).
+START_PREVIOUS_STEP_M = 0.8
 
 
 def initial_state(library: GaitLibrary, first_step_length: float,
