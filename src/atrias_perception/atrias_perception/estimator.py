@@ -20,6 +20,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     CM,
     DEFAULT_WEIGHTS,
     PREVIOUS_SECOND_LOOK_WEIGHTS,
+    PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,

@@ -27,6 +27,7 @@ from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
+    SEEING_WEIGHTS,
     LookFusion,
     StepLengthEstimator,
     camera_offset_at_impact,
@@ -36,7 +37,8 @@ from atrias_perception.estimator import (
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
-    "seeing_weights": "",  # in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
+    # in-view and next-but-one heads on the weights' trunk; "" = none (every picture counts as in view)
+    "seeing_weights": str(SEEING_WEIGHTS),
     # the network that reads the stone after the next, for LookFusion; "" = none
     "second_look_weights": str(SECOND_LOOK_WEIGHTS),
     "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)

@@ -20,6 +20,7 @@ from atrias_perception.inference import (
     MIX_WEIGHTS,
     POSE_WEIGHTS,
     PREVIOUS_SECOND_LOOK_WEIGHTS,
+    PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
     downsample_images,
     predict,
@@ -276,8 +277,9 @@ def main(argv=None) -> int:
         if not estimator.sees and SEEING_WEIGHTS.exists():  # the heads on the frozen trunk
             try:
                 estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
-            except WeightsError:  # trained on another trunk: score them on theirs
-                estimator = StepLengthEstimator(PREVIOUS_WEIGHTS, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
+            except WeightsError:  # the heads are for the walking trunk: score the old ones on theirs
+                estimator = StepLengthEstimator(PREVIOUS_WEIGHTS, threads=2, mirror_average=True,
+                                                seeing=PREVIOUS_SEEING_WEIGHTS)
                 print(f"seeing heads on the trunk they were trained on, {PREVIOUS_WEIGHTS.name}")
         seeing = evaluate_heads(estimator, *data.seeing_split("test")) if estimator.sees else None
     if seeing:

@@ -22,9 +22,9 @@ WEIGHTS_DIR = Path(__file__).with_name("weights")
 # fresh scenes of the walks' distribution (`make train PRESET=coord_walk`); the paper's network is
 # shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_walk_cnn_112x75.pt"
-# In-view and next-but-one heads on PREVIOUS_WEIGHTS' trunk (seeing.py): shipped, measured, and off
-# by default (docs/perception.md: not good enough yet to walk on).
-SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"
+# In-view and next-but-one heads on DEFAULT_WEIGHTS' frozen trunk (seeing.py, `make train-seeing`,
+# trained on sod-4-walk): the walks run with them since session 11 (docs/choices.md, Seeing heads).
+SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_walk_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # The second look: camera -> the stone after the next (`make train PRESET=second_look`).
 SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
@@ -32,6 +32,7 @@ SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
 # score beside the shipped ones; PREVIOUS_WEIGHTS walked until coord_walk and is the seeing heads' trunk.
 PREVIOUS_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"
 PREVIOUS_SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_cnn_112x75.pt"
+PREVIOUS_SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on PREVIOUS_WEIGHTS' trunk, trained on sod-4
 # The coordinate network fine-tuned on sod-5 with the camera pose beside the image (`make train
 # PRESET=coord_pose`): measured beside the shipped one, not shipped (docs/perception.md).
 POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
