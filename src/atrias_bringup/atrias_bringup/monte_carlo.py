@@ -44,7 +44,7 @@ class WalkSettings:
     low: float
     high: float
     weights: str = str(DEFAULT_WEIGHTS)
-    seeing: str = str(SEEING_WEIGHTS)  # the in-view and next-but-one heads; "" = none
+    seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     second_look: str = str(SECOND_LOOK_WEIGHTS)  # the next-but-one network LookFusion folds in; "" = none
     fuse_looks: bool = True
     mirror_average: bool = True
@@ -305,8 +305,7 @@ def parse_args(argv=None):
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
     parser.add_argument("--second-look", default=str(SECOND_LOOK_WEIGHTS),
                         help='the next-but-one network LookFusion folds in; "" = none (one look per stone)')
-    parser.add_argument("--seeing", default=str(SEEING_WEIGHTS),
-                        help=f"seeing heads to walk with (default {SEEING_WEIGHTS.name}); '' for none")
+    parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS}); default none")
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--control", choices=["perception", "truth"], default="perception",
                         help="truth: walk on the true step lengths, still recording every estimate")

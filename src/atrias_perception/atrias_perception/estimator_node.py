@@ -27,7 +27,6 @@ from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
-    SEEING_WEIGHTS,
     LookFusion,
     StepLengthEstimator,
     camera_offset_at_impact,
@@ -37,8 +36,8 @@ from atrias_perception.estimator import (
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
     "weights": str(DEFAULT_WEIGHTS),
-    # in-view and next-but-one heads on the weights' trunk; "" = none (every picture counts as in view)
-    "seeing_weights": str(SEEING_WEIGHTS),
+    # in-view and next-but-one heads on the weights' trunk (estimator.SEEING_WEIGHTS); "" = none
+    "seeing_weights": "",
     # the network that reads the stone after the next, for LookFusion; "" = none
     "second_look_weights": str(SECOND_LOOK_WEIGHTS),
     "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)

@@ -23,7 +23,7 @@ WEIGHTS_DIR = Path(__file__).with_name("weights")
 # shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_walk_cnn_112x75.pt"
 # In-view and next-but-one heads on DEFAULT_WEIGHTS' frozen trunk (seeing.py, `make train-seeing`,
-# trained on sod-4-walk): the walks run with them since session 11 (docs/choices.md, Seeing heads).
+# trained on sod-4-walk): shipped and off by default (docs/choices.md, Seeing heads on the walking trunk).
 SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_walk_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # The second look: camera -> the stone after the next (`make train PRESET=second_look`).
