@@ -32,8 +32,8 @@ FALL = FallLimits()
 
 # The step a walk starts after [m]; 0: a step as long as the first (the orbit of the first step).
 # After a long one the camera sits behind the stance toe, so a short first step's stone is in the
-# first picture, which has no earlier picture to fall back on (after a 0.30 m step the camera is
-# 0.24 m ahead and a 0.30-0.42 m first stone lies below the picture; docs/choices.md, First step).
+# first picture, which has no earlier picture to fall back on (after a short step the camera is up
+# to 0.24 m ahead, and a 0.30-0.42 m first stone lies below the picture; docs/choices.md, First step).
 START_PREVIOUS_STEP_M = 0.8
 
 
