@@ -140,11 +140,11 @@ train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
 
-# The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset-walk`)
 # The Blender share by validation: three short fine-tunes of coord_mix3 (1, 3, 8 repeats per epoch)
 share-study: setup
 	@$(ENV) python -m atrias_perception.share_study
 
+# The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset-walk`)
 train-seeing: setup
 	@$(ENV) python -m atrias_perception.seeing --data $(DATA_coord_walk)
 

@@ -49,6 +49,9 @@ def stance_swing_to_motors(torque_stance_swing, stance: str) -> np.ndarray:
     return u[motor_order(stance)]
 
 
+_LEFT_STANCE_ORDER, _RIGHT_STANCE_ORDER = [0, 1, 2, 3], [2, 3, 0, 1]  # built once: called every tick
+
+
 def motor_order(stance: str) -> list[int]:
     """The rows of [stance a, stance b, swing a, swing b] in MOTOR_JOINTS order."""
-    return [0, 1, 2, 3] if stance == "left" else [2, 3, 0, 1]
+    return _LEFT_STANCE_ORDER if stance == "left" else _RIGHT_STANCE_ORDER
