@@ -129,7 +129,13 @@ def cmd_topic_hz(args) -> int:
     node = _graph_node("atrias_topic_hz")
     cls = message_class(_topic_type(node, args.topic, args.wait))
     stamps = []
-    node.create_subscription(cls, args.topic, lambda _msg: stamps.append(time.monotonic()), _qos_for(node, args.topic))
+
+    def callback(_msg, info):
+        # The publisher's source time, not the time of taking: a reader that starts late takes its backlog in
+        # one burst, which would overstate the rate.
+        stamps.append(info["source_timestamp"] * 1e-9)
+
+    node.create_subscription(cls, args.topic, callback, _qos_for(node, args.topic))
     end = time.monotonic() + args.duration
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -216,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     t_echo.add_argument("--full", action="store_true", help="print long arrays in full")
     t_echo.add_argument("--wait", type=float, default=5.0)
     t_echo.set_defaults(func=cmd_topic_echo)
-    t_hz = topic.add_parser("hz")
+    t_hz = topic.add_parser("hz", help="publish rate, from the publisher's source timestamps")
     t_hz.add_argument("topic")
     t_hz.add_argument("--duration", type=float, default=5.0)
     t_hz.add_argument("--wait", type=float, default=5.0)
