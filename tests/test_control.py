@@ -206,7 +206,10 @@ def test_a_held_policy_is_the_law_at_its_state_and_the_laws_first_order_expansio
     assert policy.covers(40, 3) and policy.covers(43, 3)
     assert not policy.covers(44, 3) and not policy.covers(39, 3) and not policy.covers(41, 4)
     # the gain is the law's derivative: central differences agree, column by column
-    _, gain = controller.compute_with_gain(q, dq)
+    with_gain, gain = controller.compute_with_gain(q, dq)
+    for field in ("torque", "torque_unsaturated", "y", "dy"):  # one compiled call, the law's own numbers
+        np.testing.assert_array_equal(getattr(with_gain, field), getattr(law, field))
+    assert with_gain.s == law.s
     for k in range(10):
         step = np.zeros(10)
         step[k] = 1e-6

@@ -60,7 +60,8 @@ class HeldPolicy:
     def torque(self, q5: np.ndarray, dq5: np.ndarray) -> np.ndarray:
         """Motor torques (MOTOR_JOINTS order) for the pinned state (q5, dq5)."""
         deviation = np.concatenate([q5, dq5]) - self.reference_state
-        return np.clip(self.feedforward_torque + self.feedback_gain @ deviation, -self.torque_limit, self.torque_limit)
+        torque = self.feedforward_torque + self.feedback_gain @ deviation
+        return np.minimum(np.maximum(torque, -self.torque_limit), self.torque_limit)  # np.clip, without its overhead
 
 
 def hold_policy(controller, q5: np.ndarray, dq5: np.ndarray, stance: str, tick: int, step_index: int,

@@ -20,6 +20,12 @@ class JointMap:
         self.base = [adr(n) for n in ("base_x", "base_z", "base_pitch")]
         self.legs = {side: {j: adr(f"{side}_{j}") for j in LEG_JOINTS} for side in ("left", "right")}
         self.nq, self.nv = model.nq, model.nv
+        # floating()'s gather, per stance leg: [x, z, pitch, qa_st, qb_st, qa_sw, qb_sw]
+        self._floating_index = {}
+        for stance in ("left", "right"):
+            swing = "right" if stance == "left" else "left"
+            pairs = list(self.base) + [self.legs[side][motor] for side in (stance, swing) for motor in ("motor_a", "motor_b")]
+            self._floating_index[stance] = (np.array([a for a, _ in pairs]), np.array([d for _, d in pairs]))
 
     def floating_to_qpos_matrix(self, stance: str) -> np.ndarray:
         """J with qvel = J @ dq7 for q7 = [x, z, pitch, qa_st, qb_st, qa_sw, qb_sw]."""
@@ -42,11 +48,5 @@ class JointMap:
         data.qvel[:] = jac @ np.asarray(dq7, dtype=float)
 
     def floating(self, data: mujoco.MjData, stance: str):
-        swing = "right" if stance == "left" else "left"
-        q = [data.qpos[a] for a, _ in self.base]
-        dq = [data.qvel[d] for _, d in self.base]
-        for side in (stance, swing):
-            leg = self.legs[side]
-            q += [data.qpos[leg["motor_a"][0]], data.qpos[leg["motor_b"][0]]]
-            dq += [data.qvel[leg["motor_a"][1]], data.qvel[leg["motor_b"][1]]]
-        return np.array(q), np.array(dq)
+        qpos_index, qvel_index = self._floating_index[stance]
+        return data.qpos[qpos_index], data.qvel[qvel_index]  # copies, not views

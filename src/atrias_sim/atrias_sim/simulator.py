@@ -65,6 +65,10 @@ class AtriasSimulator:
             raise ValueError(f"control period {control_period} is not a multiple of the physics step "
                              f"{self.model.opt.timestep}")
         self.joints = JointMap(self.model)
+        (_, _), (self._hip_z_qpos, _), (self._pitch_qpos, _) = self.joints.base
+        # joint_state()'s gather: the base, then each side's two motors
+        entries = list(self.joints.base) + [self.joints.legs[side][motor] for side in SIDES for motor in ("motor_a", "motor_b")]
+        self._state_qpos, self._state_qvel = np.array([a for a, _ in entries]), np.array([d for _, d in entries])
         self.robot = default_model()
         self._foot_geom = {side: self.model.geom(f"{side}_foot").id for side in SIDES}
         self._ground_geom = self.model.geom("ground").id
@@ -114,12 +118,8 @@ class AtriasSimulator:
     def joint_state(self):
         """(positions, velocities, efforts) in robot.joints.JOINT_NAMES order: what the encoders
         and motor drivers report (the planar base is measured too, as in the paper's simulation)."""
-        data, joints = self.data, self.joints
-        entries = list(joints.base) + [joints.legs[side][motor] for side in SIDES for motor in ("motor_a", "motor_b")]
-        positions = [float(data.qpos[adr]) for adr, _ in entries]
-        velocities = [float(data.qvel[dof]) for _, dof in entries]
-        efforts = [0.0, 0.0, 0.0] + [float(u) for u in data.ctrl[self._actuators]]
-        return positions, velocities, efforts
+        return (self.data.qpos[self._state_qpos].tolist(), self.data.qvel[self._state_qvel].tolist(),
+                [0.0, 0.0, 0.0] + self.data.ctrl[self._actuators].tolist())
 
     def base_pose(self) -> tuple[float, float, float]:
         """The planar base (x, z, pitch): the torso origin (hip) in the world, pitch leaning back."""
@@ -141,7 +141,7 @@ class AtriasSimulator:
     def set_motor_torque(self, torque: np.ndarray):
         """Motor torques [left a, left b, right a, right b] (joints.MOTOR_JOINTS) in N m, motor side."""
         u = np.asarray(torque, dtype=float)
-        if u.shape != (4,) or not np.all(np.isfinite(u)):
+        if u.shape != (4,) or not np.isfinite(u).all():
             raise ValueError(f"torque must be 4 finite numbers, got {u}")
         self.data.ctrl[self._actuators] = u
 
@@ -151,12 +151,10 @@ class AtriasSimulator:
             mujoco.mj_step(self.model, self.data)
         return self._check_events()
 
-    def _contacts(self):
-        contacts = []
-        for i in range(self.data.ncon):
-            c = self.data.contact[i]
-            contacts.append((int(c.geom1), int(c.geom2)))
-        return contacts
+    def _contacts(self) -> list[tuple[int, int]]:
+        if not self.data.ncon:
+            return []
+        return [(int(g1), int(g2)) for g1, g2 in self.data.contact.geom.tolist()]
 
     def _check_events(self):
         t = self.time
@@ -165,12 +163,12 @@ class AtriasSimulator:
         stone = self.terrain.stones[self.target_stone - 1] if self.target_stone >= 1 else None
         if stone is not None:
             self._penetration = max(self._penetration, stone.height - (float(stance_toe[2]) - FOOT_RADIUS))
-        q7, _ = self.floating_state()
-        if not np.all(np.isfinite(self.data.qpos)):
+        if not np.isfinite(self.data.qpos).all():
             return Fall(t, self.step_index, "simulation diverged (non-finite state)")
-        if abs(q7[2]) > FALL.torso_pitch_rad:
-            return Fall(t, self.step_index, f"torso pitch {math.degrees(q7[2]):.0f} deg")
-        hip_height = q7[1] - float(stance_toe[2]) + FOOT_RADIUS
+        pitch = float(self.data.qpos[self._pitch_qpos])
+        if abs(pitch) > FALL.torso_pitch_rad:
+            return Fall(t, self.step_index, f"torso pitch {math.degrees(pitch):.0f} deg")
+        hip_height = float(self.data.qpos[self._hip_z_qpos]) - float(stance_toe[2]) + FOOT_RADIUS
         if hip_height < FALL.hip_height_m:
             return Fall(t, self.step_index, f"hip height {hip_height:.2f} m above the stance foot")
         swing = other(self.stance)

@@ -226,6 +226,8 @@ class SimulatorNode(Node):
                                                                 msg.header.stamp, msg.status))
 
     def _publish_tf(self):
+        if not self.pub_tf.get_subscription_count():
+            return  # nine transforms cost a lockstep walk ~8 % of its time; a viewer or a recorder turns them on
         self.pub_tf.publish(self.frames.moving_message(self.sim.base_pose(), self.sim.hinge_angles(),
                                                        stamp_of(self.sim.time)))
 
