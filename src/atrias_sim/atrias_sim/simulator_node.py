@@ -23,6 +23,7 @@ import rclpy
 import rclpy.executors
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -311,6 +312,17 @@ class SimulatorNode(Node):
         if reason:
             self.get_logger().warning(f"{state}: {reason}")
 
+    def flush(self, timeout_s: float = 2.0) -> bool:
+        """Wait until the readers acknowledged the walk's events and its status: a process that
+        exits right after publishing them can take unsent samples with it (a finished walk then
+        read as one without a status, seen once in a benchmark run)."""
+        deadline = time.monotonic() + timeout_s
+        acked = True
+        for publisher in (self.pub_impact, self.pub_truth, self.pub_status):
+            left = max(0.0, deadline - time.monotonic())
+            acked &= publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        return acked
+
     def close(self):
         """Release the renderers (and finish the video of a walk that was interrupted)."""
         if self.video is not None:
@@ -505,6 +517,8 @@ def main(args=None):
     try:
         result = node.run(executor)
         node.get_logger().info(json.dumps(result))
+        if not node.flush():
+            node.get_logger().warning("a reader did not acknowledge the walk's last events within 2 s")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass  # Ctrl-C, or the walk entrypoint terminating its child processes
     except RuntimeError:  # RCLError: the signal shut the context down between waits
