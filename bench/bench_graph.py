@@ -7,7 +7,8 @@ processes: the round trip of the tick's own message pair (joint state out, torqu
 the graph's QoS and executor, no physics and no control law). Last line: JSON.
 
 In one process the monitor's image callback may run after the estimator's, so its
-image -> estimate figure there is not a transport latency; read the separate-process one."""
+image -> estimate figure there is not a transport latency; read the separate-process one.
+Each configuration walks --repeats times (3); its figures are the median walk's."""
 
 import argparse
 import json
@@ -113,9 +114,14 @@ def main(argv=None):
     parser.add_argument("--policy-ticks", type=int, nargs="+", default=[DEFAULT_HOLD_TICKS, 1],
                         help="the controller's law every N ticks (a held policy between); keys of N other than the "
                              f"default ({DEFAULT_HOLD_TICKS}) end in _policyN (_policy1: the law every tick)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="walks per configuration; the figures are the median walk's (this machine's "
+                             "neighbours move single runs by +-30 %%), every walk's factor is listed")
     parser.add_argument("--skip-round-trip", action="store_true")
     parser.add_argument("--echo-for", type=float, help=argparse.SUPPRESS)  # the round trip's far end
     cli = parser.parse_args(argv)
+    if cli.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {cli.repeats}")
     if cli.echo_for:
         _echo(cli.echo_for)
         return 0
@@ -124,12 +130,17 @@ def main(argv=None):
         for policy_ticks, in_process in ((n, p) for n in cli.policy_ticks for p in (False, True)):
             args = WalkConfig(seed=0, steps=cli.steps, in_process=in_process, timeout=900.0, progress=False,
                               policy_ticks=policy_ticks)
-            run = run_graph(args, mode, Path("runs/bench_graph"))
+            runs = [run_graph(args, mode, Path("runs/bench_graph")) for _ in range(cli.repeats)]
+            factors = [r["result"].get("real_time_factor", float("nan")) for r in runs]
+            # the median walk (a walk without a factor, one that aborted, sorts last)
+            order = sorted(range(len(runs)), key=lambda i: (not np.isfinite(factors[i]), factors[i]))
+            run = runs[order[(len(order) - 1) // 2]]
             sim_time = run["result"].get("sim_time_s", float("nan"))
             lat = sorted(run["image_to_estimate_latency_s"])
             key = f"{mode}_{'one_process' if in_process else 'separate_processes'}"
             key += f"_policy{policy_ticks}" if policy_ticks != DEFAULT_HOLD_TICKS else ""
             results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
+                            "real_time_factor_of_each_walk": [round(f, 3) for f in factors],
                             "sim_time_s": round(sim_time, 2),
                             "steps": len(run["rows"]), "state": run["result"].get("state"),
                             "image_to_estimate_ms_median": round(1e3 * lat[len(lat) // 2], 2) if lat else None,
@@ -138,7 +149,9 @@ def main(argv=None):
             print(f"{key}: RTF {results[key]['real_time_factor']} over {sim_time:.2f} sim s "
                   f"({results[key]['steps']} steps, {results[key]['state']}), image->estimate "
                   f"{results[key]['image_to_estimate_ms_median']} ms median", flush=True)
-        results[f"{mode}_without_ros"] = without_ros(mode, cli.steps)
+        walks = sorted((without_ros(mode, cli.steps) for _ in range(cli.repeats)), key=lambda w: w["real_time_factor"])
+        results[f"{mode}_without_ros"] = {**walks[(len(walks) - 1) // 2],
+                                          "real_time_factor_of_each_walk": [w["real_time_factor"] for w in walks]}
         print(f"{mode}_without_ros: RTF {results[f'{mode}_without_ros']['real_time_factor']}", flush=True)
     if cli.skip_round_trip:
         print(json.dumps(results))

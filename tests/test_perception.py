@@ -218,6 +218,42 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
 
 
+def test_the_stone_map_steps_onto_a_hidden_stone_an_earlier_picture_saw():
+    """Stones at odom 1.0 (the toe's), 1.5, 2.0, 2.35. Standing on 1.0 (camera 1.1), the picture
+    sees 1.5 and 2.0. A short step later, standing on 1.5 with the camera 0.2 m ahead, the next
+    stone (2.0) is below the picture: it reads 2.35 and beyond. The map still steps onto 2.0."""
+    from atrias_perception.estimator import StoneMap, make_fusion
+
+    stones = StoneMap()
+    first = stones.fuse(0, _estimate(0.51, sigma=0.01, further=0.9, further_sigma=0.02), camera_x_m=1.1)
+    assert first.step_length_m == pytest.approx(0.51) and first.source == "stone map (1 looks)"
+    hidden = stones.fuse(1, _estimate(0.85, sigma=0.01, further=1.3, further_sigma=0.03, offset=0.2),
+                         camera_x_m=1.7)
+    assert hidden.step_length_m == pytest.approx(0.50) and hidden.uncertainty_m == pytest.approx(0.02)
+    # the picture's own look (2.35) and the one after (3.0) are two more stones, kept for later
+    assert [round(x, 3) for x, _, _ in stones.stones] == [2.0, 2.35, 3.0]
+    # Two looks at one stone are fused by their sigmas; the stance stone leaves the map.
+    seen_twice = StoneMap()
+    seen_twice.fuse(0, _estimate(0.6, sigma=0.02, further=1.2, further_sigma=0.02), camera_x_m=1.0)
+    both = seen_twice.fuse(1, _estimate(0.72, sigma=0.01), camera_x_m=1.6)  # toe 1.5: 2.22 against 2.2
+    assert both.step_length_m == pytest.approx((0.72 / 0.01**2 + 0.70 / 0.02**2) / (1 / 0.01**2 + 1 / 0.02**2))
+    assert both.source == "stone map (2 looks)" and both.uncertainty_m < 0.01
+    # A look the network calls uncertain (6 cm) founds no stone beyond a mapped one, but may be
+    # the only one there is; a stone nearer the toe than the shortest gait (0.20 m) is no target.
+    doubtful = StoneMap()
+    doubtful.fuse(0, _estimate(0.5, sigma=0.06, further=1.2, further_sigma=0.06), camera_x_m=1.0)
+    assert [round(x, 3) for x, _, _ in doubtful.stones] == [1.4]
+    near = StoneMap()
+    near.fuse(0, _estimate(0.5, sigma=0.01, further=0.58, further_sigma=0.01), camera_x_m=1.0)  # 1.4 and 1.58
+    assert near.fuse(1, _estimate(0.45, sigma=0.01), camera_x_m=1.5).step_length_m == pytest.approx(0.45)  # toe 1.4
+    # No look at all (an invalid picture, nothing mapped): the estimate as it came, still invalid.
+    blind = StoneMap().fuse(0, _estimate(1.1, in_view=0.1), camera_x_m=1.6)
+    assert not blind.valid
+    assert make_fusion("none") is None and isinstance(make_fusion("map"), StoneMap)
+    with pytest.raises(ValueError, match="fusion must be one of"):
+        make_fusion("kalman")
+
+
 def test_the_lowest_visible_point_follows_the_camera_mount():
     """At the 0.6 m orbit's start the camera is ~1.14 m above the stones, the lowest row looks
     80 deg below the horizon (50 deg pitch + half the 60 deg field of view): ~0.20 m ahead."""

@@ -49,6 +49,7 @@ class WalkConfig:
     real_time_factor: float = 1.0  # free-running only
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
     policy_ticks: int = DEFAULT_HOLD_TICKS  # lockstep: the law every N ticks, a held policy between (policy.py)
+    fusion: str = ""  # the estimator's `fusion` (estimator.make_fusion: looks, map, none); "": its default
 
 
 ESTIMATOR_NICENESS = 10  # free-running only
@@ -113,7 +114,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             sim = SimulatorNode(**sim_params)
             nodes = [ControllerNode(**ctl_params)]
             if mode == "perception":
-                nodes.append(EstimatorNode())
+                nodes.append(EstimatorNode(**({"fusion": args.fusion} if args.fusion else {})))
             for node in (sim, *nodes):
                 executor.add_node(node)
             result = sim.run(executor)
@@ -137,7 +138,8 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                 # as on a robot whose vision has its own computer (docs/choices.md: tick period p99).
                 niceness = ESTIMATOR_NICENESS if not args.lockstep else 0
                 estimator = subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
-                                              *ros_args({"use_sim_time": False})], env=env,
+                                              *ros_args({"use_sim_time": False,
+                                                         **({"fusion": args.fusion} if args.fusion else {})})], env=env,
                                              preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
                 processes.append(estimator)
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)

@@ -28,12 +28,13 @@ from atrias_control.policy import DEFAULT_HOLD_TICKS, hold_policy
 from atrias_control.stepping import HALT, START_PREVIOUS_STEP_M, StepStarter, initial_state
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 from atrias_perception.estimator import (
+    DEFAULT_FUSION,
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
-    LookFusion,
     StepLengthEstimator,
     estimate_step,
+    make_fusion,
 )
 from atrias_sim.terrain import TerrainConfig
 
@@ -46,7 +47,7 @@ class WalkSettings:
     weights: str = str(DEFAULT_WEIGHTS)
     seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     second_look: str = str(SECOND_LOOK_WEIGHTS)  # the next-but-one network LookFusion folds in; "" = none
-    fuse_looks: bool = True
+    fusion: str = DEFAULT_FUSION  # estimator.make_fusion: looks, map, none
     mirror_average: bool = True
     max_retakes: int = 2
     footstep_correction: bool = True
@@ -94,7 +95,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     camera = TorsoCamera(sim.model, params.camera)
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
                                     seeing=settings.seeing or None, second_look=settings.second_look or None)
-    fusion = LookFusion() if settings.fuse_looks else None
+    fusion = make_fusion(settings.fusion)
     model = PlanarAtriasModel(params)
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes,
                           start_previous_step_m=settings.start_previous_step_m)
@@ -315,6 +316,9 @@ def parse_args(argv=None):
                         help="each picture under a random photometric look (as in sod-6)")
     parser.add_argument("--policy-ticks", type=int, default=WalkSettings.policy_ticks,
                         help="the control law every N ticks, its first-order expansion between (atrias_control.policy)")
+    parser.add_argument("--fusion", choices=["looks", "map", "none"], default=WalkSettings.fusion,
+                        help="looks: the previous picture's look at the next stone (LookFusion); map: every look "
+                             "at every stone, by place in odom (StoneMap); none: each picture alone")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:
@@ -344,7 +348,7 @@ def main(argv=None) -> int:
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
                             second_look=args.second_look, control=args.control,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
-                            policy_ticks=args.policy_ticks)
+                            policy_ticks=args.policy_ticks, fusion=args.fusion)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

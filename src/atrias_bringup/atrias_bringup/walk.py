@@ -49,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="each picture under a random photometric look (the simulator's look_randomization)")
     parser.add_argument("--policy-ticks", type=int, default=WalkConfig.policy_ticks,
                         help="lockstep: the controller's law every N ticks, its first-order expansion between")
+    parser.add_argument("--fusion", choices=["looks", "map", "none"], default=WalkConfig.fusion,
+                        help="the estimator's fusion of looks: the previous picture's (looks), every look by place "
+                             "in odom (map), none; default: the estimator's own (estimator.DEFAULT_FUSION)")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
@@ -78,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
                             timeout=args.timeout, progress=args.progress, video=args.video,
                             lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks,
-                            policy_ticks=args.policy_ticks)
+                            policy_ticks=args.policy_ticks, fusion=args.fusion)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

@@ -285,6 +285,75 @@ class LookFusion:
                                    uncertainty_m=(w_this + w_prior) ** -0.5, source="fused with the previous picture")
 
 
+class StoneMap:
+    """Every look at every stone, kept in odom: the stones a walk has seen ahead of it.
+
+    Each picture gives two looks (the first visible stone and, from the second-look network, the
+    one after it), each placed in odom at camera x plus its distance. A look within
+    ASSOCIATION_RADIUS_M of a stone already in the map is another look at that stone (fused by
+    inverse variance); farther, it is a new stone. The step's target is the nearest stone more
+    than AHEAD_MARGIN_M ahead of the stance toe. So a picture whose next stone is hidden below
+    its lower edge (it reads the stone after) still steps onto the hidden one, if any earlier
+    picture saw it, and no look is tied to being "the next" or "the next but one" of its picture.
+    The same interface as LookFusion."""
+
+    # Stones are at least one step apart, and the shortest step walked (the issue's 0.30-0.90 m)
+    # is 0.30 m: two looks nearer than half of it are at one stone.
+    ASSOCIATION_RADIUS_M = 0.15
+    # A stone nearer the toe than the gait library's shortest step (0.20 m) is no step's target.
+    AHEAD_MARGIN_M = 0.20
+    # A look the network itself calls this uncertain may join a mapped stone or found the nearest
+    # one, but not found a stone beyond a mapped one: on the tuning seeds (0.30-0.90 m) the wrong
+    # stones the walks stepped toward came from looks of 3.8-6.3 cm sigma, the hidden stones'
+    # only looks had 3.0-3.6 cm.
+    FOUND_SIGMA_M = 0.04
+
+    def __init__(self):
+        self.stones: list[list[float]] = []  # [x in odom, sigma, looks], ordered by x
+
+    def _add(self, x: float, sigma: float):
+        if not (math.isfinite(x) and math.isfinite(sigma) and sigma > 0):
+            return
+        nearest = min(self.stones, key=lambda stone: abs(stone[0] - x), default=None)
+        if nearest is None or abs(nearest[0] - x) > self.ASSOCIATION_RADIUS_M:
+            if sigma <= self.FOUND_SIGMA_M or not any(stone[0] < x for stone in self.stones):
+                self.stones.append([x, sigma, 1])
+                self.stones.sort(key=lambda stone: stone[0])
+            return
+        w_map, w_look = nearest[1] ** -2, sigma**-2
+        nearest[0] = (w_map * nearest[0] + w_look * x) / (w_map + w_look)
+        nearest[1] = (w_map + w_look) ** -0.5
+        nearest[2] += 1
+
+    def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:
+        del step_index, lowest_visible_m  # the map needs neither: association is by place
+        toe_x = camera_x_m - estimate.camera_offset_m
+        if not math.isfinite(toe_x):
+            return estimate
+        self.stones = [stone for stone in self.stones if stone[0] > toe_x + self.AHEAD_MARGIN_M]
+        if estimate.valid:
+            self._add(camera_x_m + estimate.camera_to_stone_m, estimate.uncertainty_m)
+        self._add(camera_x_m + estimate.next_but_one_camera_to_stone_m, estimate.next_but_one_uncertainty_m)
+        if not self.stones:
+            return estimate
+        x, sigma, looks = self.stones[0]
+        step = x - toe_x
+        return dataclasses.replace(estimate, step_length_m=step, camera_to_stone_m=step - estimate.camera_offset_m,
+                                   uncertainty_m=sigma, valid=True, source=f"stone map ({looks} looks)",
+                                   status="ok" if estimate.valid else f"ok: {estimate.status}; the stone map's look")
+
+
+# LookFusion, not StoneMap: on the tuning seeds the map did not fall less often (docs/choices.md, stone map)
+DEFAULT_FUSION = "looks"
+
+
+def make_fusion(kind: str) -> LookFusion | StoneMap | None:
+    """'looks': LookFusion; 'map': StoneMap; 'none': each picture alone."""
+    kinds = {"looks": LookFusion, "map": StoneMap, "none": lambda: None}
+    if kind not in kinds:
+        raise ValueError(f"fusion must be one of {sorted(kinds)}, got {kind!r}")
+    return kinds[kind]()
+
 
 def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | None, model, step_index: int, image: np.ndarray,
                   joint_names, joint_positions) -> Estimate:

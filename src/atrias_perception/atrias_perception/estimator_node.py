@@ -25,12 +25,13 @@ from atrias_description.model import default_model
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
+    DEFAULT_FUSION,
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
-    LookFusion,
     StepLengthEstimator,
     camera_offset_at_impact,
     estimate_step,
+    make_fusion,
 )
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
@@ -40,7 +41,9 @@ PARAMETERS = {
     "seeing_weights": "",
     # the network that reads the stone after the next, for LookFusion; "" = none
     "second_look_weights": str(SECOND_LOOK_WEIGHTS),
-    "fuse_looks": True,  # fold in the previous picture's look at the next stone (LookFusion)
+    # looks: fold in the previous picture's look at the next stone (LookFusion); map: every look at
+    # every stone, associated by place in odom (StoneMap); none: each picture alone
+    "fusion": DEFAULT_FUSION,
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
@@ -72,7 +75,7 @@ class EstimatorNode(Node):
         self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]),
                                              seeing=p["seeing_weights"] or None,
                                              second_look=p["second_look_weights"] or None)
-        self.fusion = LookFusion() if p["fuse_looks"] else None
+        self.fusion = make_fusion(str(p["fusion"]))  # ValueError for an unknown kind
         self.model = default_model()
         self.snapshot_timeout_s = float(p["snapshot_timeout_s"])
         # image and joint state come on two topics in either order: pair them by time stamp
