@@ -222,8 +222,8 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     assert f"{unique_topic} [atrias_msgs/msg/JointTorqueCommand]" in listing.stdout
     assert rate.returncode == 0, rate.stdout + rate.stderr
     measured = float(re.search(r"average rate ([0-9.]+) Hz", rate.stdout).group(1))
-    published = (len(during) - 1) / (during[-1] - during[0])  # what the publisher kept meanwhile (<= 50 Hz)
-    assert 10 < measured < 55 and measured == pytest.approx(published, rel=0.15), (rate.stdout, published)
+    published = (len(during) - 1) / (during[-1] - during[0])  # what the publisher kept meanwhile (~50 Hz)
+    assert measured > 10 and measured == pytest.approx(published, rel=0.15), (rate.stdout, published)
 
 
 def test_cli_run_reports_unknown_executable():

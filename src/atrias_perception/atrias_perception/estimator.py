@@ -303,9 +303,9 @@ class StoneMap:
     # A stone nearer the toe than the gait library's shortest step (0.20 m) is no step's target.
     AHEAD_MARGIN_M = 0.20
     # A look the network itself calls this uncertain may join a mapped stone or found the nearest
-    # one, but not found a stone beyond a mapped one: on the tuning seeds (0.30-0.90 m) the wrong
-    # stones the walks stepped toward came from looks of 3.8-6.3 cm sigma, the hidden stones'
-    # only looks had 3.0-3.6 cm.
+    # one, but not found a stone beyond a mapped one: on the tuning seeds the wrong stones the
+    # walks stepped toward came from looks of 3.8-6.3 cm sigma, the right single looks of the
+    # walks traced had 3.0-3.6 cm (docs/choices.md, stone map).
     FOUND_SIGMA_M = 0.04
 
     def __init__(self):
