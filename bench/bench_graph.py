@@ -29,7 +29,8 @@ def without_ros(mode: str, steps: int) -> dict:
         from atrias_bringup.monte_carlo import WalkSettings, walk_vision
 
         result = walk_vision(0, WalkSettings(steps=steps, low=0.45, high=0.85))
-        return {"real_time_factor": round(result["sim_time_s"] / result["wall_time_s"], 3), "steps": result["steps"],
+        # the loop's own time, like the graph's factor (set-up, weights and renderer excluded)
+        return {"real_time_factor": round(result["sim_time_s"] / result["loop_wall_time_s"], 3), "steps": result["steps"],
                 "state": result["state"]}
     from atrias_control.gaits.library import GaitLibrary
     from atrias_sim.blind_walk import walk

@@ -226,6 +226,16 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     assert measured > 10 and measured == pytest.approx(published, rel=0.15), (rate.stdout, published)
 
 
+@pytest.mark.parametrize("package, node, parameter, says", [
+    ("atrias_perception", "step_length_estimator", "fusion:=kalman", "fusion must be one of"),
+    ("atrias_sim", "simulator_node", "steps:=-3", "steps must be at least 1"),
+    ("atrias_control", "controller_node", "mode:=blind", "mode must be 'perception' or 'truth'"),
+])
+def test_a_node_with_a_bad_parameter_says_which_and_exits_2(package, node, parameter, says):
+    result = _cli("run", package, node, "--ros-args", "-p", parameter)
+    assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
 def test_cli_run_reports_unknown_executable():
     result = _cli("run", "atrias_control", "no_such_node")
     assert result.returncode != 0

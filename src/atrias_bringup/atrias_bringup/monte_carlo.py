@@ -120,6 +120,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     def walked(view, estimate):
         return view.step_length_m if settings.control == "truth" else estimate.step_length_m
 
+    loop_started = time.perf_counter()  # the loop alone, as the simulator node times its own
     view, estimate = perceive()
     if estimate is not None:
         starter.first_step(walked(view, estimate))
@@ -158,7 +159,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     walked = sum(not row.get("fell_mid_step") for row in rows)
     return {"seed": seed, **outcome, "steps": walked, "texture_pair": f"{scenery.background}/{scenery.stone}",
             "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
-            "wall_time_s": time.perf_counter() - started}
+            "wall_time_s": time.perf_counter() - started, "loop_wall_time_s": time.perf_counter() - loop_started}
 
 
 def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_stone: bool) -> dict:

@@ -8,15 +8,28 @@ executor is between waits (rclpy then raises RCLError "context is not valid").
 
 from __future__ import annotations
 
+import sys
+
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
 from atrias_interfaces.executors import make_executor
 
 
+def make_or_exit(make_node):
+    """The node, or exit 2 with the reason in one line: a bad parameter (the nodes raise ValueError
+    for each, naming it) is the user's to mend, not a traceback to read."""
+    try:
+        return make_node()
+    except ValueError as error:
+        print(f"{getattr(make_node, '__name__', 'node')}: cannot start: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        raise SystemExit(2) from None
+
+
 def spin_node(make_node, args=None):
     rclpy.init(args=args)
-    node = make_node()
+    node = make_or_exit(make_node)
     executor = make_executor()
     executor.add_node(node)
     try:

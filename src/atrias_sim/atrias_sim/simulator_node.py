@@ -33,6 +33,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from atrias_control.gaits.library import GaitLibrary
+from atrias_control.node_main import make_or_exit
 from atrias_control.policy import STATE_SIZE, HeldPolicy, PolicyError
 from atrias_control.stepping import initial_state
 from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
@@ -134,6 +135,8 @@ class SimulatorNode(Node):
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.p = p
+        if int(p["steps"]) < 1:
+            raise ValueError(f"steps must be at least 1, got {p['steps']}")
         terrain = generate(int(p["steps"]) + 2, int(p["seed"]),
                            TerrainConfig(step_length_range=(p["step_length_min"], p["step_length_max"]),
                                          first_side=p["initial_stance_leg"]))
@@ -511,7 +514,7 @@ class SimulatorNode(Node):
 
 def main(args=None):
     rclpy.init(args=args)
-    node = SimulatorNode()
+    node = make_or_exit(SimulatorNode)
     executor = make_executor()
     executor.add_node(node)
     try:
