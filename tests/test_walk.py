@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -220,3 +221,27 @@ def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_info:
         parse_args(argv)
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_graphs_step_that_fell_before_its_impact_has_its_row(rclpy_context):
+    """As eval-mc's: the estimate of the step that fell is in steps.csv, and it is not walked."""
+    from atrias_bringup.monitor import Monitor
+    from atrias_msgs.msg import GroundTruthStep, ImpactEvent, StepLengthEstimate
+
+    monitor = Monitor()
+    try:
+        for step in (0, 1):
+            monitor.impacts[step] = ImpactEvent(step_index=step, on_stone=True, foot_placement_error_m=0.01,
+                                                step_length_actual_m=0.5)
+        for step in (0, 1, 2):
+            monitor.truths[step] = GroundTruthStep(step_index=step, step_length_m=0.5)
+            monitor.estimates[step] = StepLengthEstimate(step_length_m=0.5 + 0.3 * (step == 2), valid=True,
+                                                         uncertainty_m=0.01)
+        monitor.status = {"state": "fell", "reason": "torso pitch -34 deg"}
+        rows = monitor.rows()
+        assert [r["fell_mid_step"] for r in rows] == [False, False, True]
+        assert rows[2]["prediction_error_m"] == pytest.approx(0.3) and math.isnan(rows[2]["foot_placement_error_m"])
+        monitor.status = {"state": "finished"}
+        assert len(monitor.rows()) == 2  # the stone after the last: no step was walked toward it
+    finally:
+        monitor.destroy_node()

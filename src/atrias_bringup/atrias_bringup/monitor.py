@@ -89,9 +89,17 @@ class Monitor(Node):
         self.report = json.loads(msg.data)
 
     def rows(self):
+        """One row a step that ended in an impact, and, after a fall before its impact, one row of
+        the step that fell (its estimate is often what felled it; `fell_mid_step`, as eval-mc)."""
         rows = []
-        for step in sorted(self.impacts):
-            impact = self.impacts[step]
+        steps = sorted(self.impacts)
+        fell_mid_step = None
+        if (self.status or {}).get("state") == "fell" and (not steps or self.impacts[steps[-1]].on_stone):
+            fell_mid_step = steps[-1] + 1 if steps else 0
+            if fell_mid_step in self.truths or fell_mid_step in self.estimates:
+                steps.append(fell_mid_step)
+        for step in steps:
+            impact = self.impacts.get(step)
             truth = self.truths.get(step)  # ground truth of the step that ended here
             estimate = self.estimates.get(step)
             true_length = truth.step_length_m if truth else math.nan
@@ -107,8 +115,9 @@ class Monitor(Node):
                 "in_view_probability": estimate.in_view_probability if estimate else math.nan,
                 "inference_latency_s": estimate.inference_latency_s if estimate else math.nan,
                 "image_to_estimate_latency_s": self._latency(estimate),
-                "actual_step_length_m": impact.step_length_actual_m,
-                "foot_placement_error_m": impact.foot_placement_error_m,
-                "on_stone": bool(impact.on_stone),
+                "actual_step_length_m": impact.step_length_actual_m if impact else math.nan,
+                "foot_placement_error_m": impact.foot_placement_error_m if impact else math.nan,
+                "on_stone": bool(impact.on_stone) if impact else False,
+                "fell_mid_step": impact is None,
             })
         return rows

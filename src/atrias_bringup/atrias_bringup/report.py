@@ -36,7 +36,9 @@ def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
         summary[mode] = {
             # finished: all steps; fell; stopped: ended before a step it had no step length for;
             # aborted: the graph did not start or went silent
-            "steps": len(rows), "fell": state == "fell", "completed": state == "finished", "state": state,
+            # the steps walked; a step that fell before its impact has a row, but was not walked
+            "steps": sum(not r.get("fell_mid_step") for r in rows),
+            "fell": state == "fell", "completed": state == "finished", "state": state,
             "reason": run["result"].get("reason", ""), "retakes": run["result"].get("retakes", 0),
             "prediction_error_m": stats([r["prediction_error_m"] for r in rows]),
             "foot_placement_error_m": stats([r["foot_placement_error_m"] for r in rows]),
