@@ -28,12 +28,13 @@ walk: setup
 eval-walk: setup
 	@$(ENV) python -m atrias_bringup.walk --steps $${STEPS:-100} --seeds $(SEEDS)
 
-# Vision in the loop without ROS, seeds in parallel (Ray; ADDRESS=ray://... for a cluster).
+# Vision in the loop without ROS, seeds in parallel (Ray; ADDRESS=ray://... for a cluster);
+# ARGS="--fusion map ..." passes options on (python -m atrias_bringup.monte_carlo --help).
 # Default seeds 100-109, chosen before any figure was seen (seeds 0-2 are the graph's examples).
 MC_SEEDS := $(if $(filter command line environment,$(origin SEEDS)),$(SEEDS),100 101 102 103 104 105 106 107 108 109)
 eval-mc: setup
 	@$(ENV) python -m atrias_bringup.monte_carlo --seeds $(MC_SEEDS) --steps $${STEPS:-1000} --low $${LOW:-0.45} \
-	  --high $${HIGH:-0.85} --workers $${WORKERS:-2} $${ADDRESS:+--address $$ADDRESS}
+	  --high $${HIGH:-0.85} --workers $${WORKERS:-2} $${ADDRESS:+--address $$ADDRESS} $${ARGS}
 
 # The paper's sensitivity study: error vs step length (0.20-0.90 m) and vs camera shift, walking on truth
 sensitivity: setup
