@@ -117,7 +117,7 @@ def main(argv=None):
                              f"default ({DEFAULT_HOLD_TICKS}) end in _policyN (_policy1: the law every tick)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="walks per configuration; the figures are the median walk's (this machine's "
-                             "neighbours move single runs by +-30 %%), every walk's factor is listed")
+                             "neighbours move single runs by up to 60 %%), every walk's factor is listed")
     parser.add_argument("--skip-round-trip", action="store_true")
     parser.add_argument("--echo-for", type=float, help=argparse.SUPPRESS)  # the round trip's far end
     cli = parser.parse_args(argv)
@@ -143,16 +143,16 @@ def main(argv=None):
             results[key] = {"real_time_factor": round(run["result"].get("real_time_factor", float("nan")), 3),
                             "real_time_factor_of_each_walk": [round(f, 3) for f in factors],
                             "sim_time_s": round(sim_time, 2),
-                            "steps": len(run["rows"]), "state": run["result"].get("state"),
+                            "steps": sum(not r.get("fell_mid_step") for r in run["rows"]), "state": run["result"].get("state"),
                             "image_to_estimate_ms_median": round(1e3 * lat[len(lat) // 2], 2) if lat else None,
                             "image_to_estimate_ms_max": round(1e3 * lat[-1], 2) if lat else None,
                             "tick_breakdown_us": run["result"].get("tick_breakdown_us")}
             print(f"{key}: RTF {results[key]['real_time_factor']} over {sim_time:.2f} sim s "
                   f"({results[key]['steps']} steps, {results[key]['state']}), image->estimate "
                   f"{results[key]['image_to_estimate_ms_median']} ms median", flush=True)
-        walks = sorted((without_ros(mode, cli.steps) for _ in range(cli.repeats)), key=lambda w: w["real_time_factor"])
-        results[f"{mode}_without_ros"] = {**walks[(len(walks) - 1) // 2],
-                                          "real_time_factor_of_each_walk": [w["real_time_factor"] for w in walks]}
+        walks = [without_ros(mode, cli.steps) for _ in range(cli.repeats)]
+        median = sorted(walks, key=lambda w: w["real_time_factor"])[(len(walks) - 1) // 2]
+        results[f"{mode}_without_ros"] = {**median, "real_time_factor_of_each_walk": [w["real_time_factor"] for w in walks]}
         print(f"{mode}_without_ros: RTF {results[f'{mode}_without_ros']['real_time_factor']}", flush=True)
     if cli.skip_round_trip:
         print(json.dumps(results))

@@ -226,7 +226,7 @@ def test_the_stone_map_steps_onto_a_hidden_stone_an_earlier_picture_saw():
 
     stones = StoneMap()
     first = stones.fuse(0, _estimate(0.51, sigma=0.01, further=0.9, further_sigma=0.02), camera_x_m=1.1)
-    assert first.step_length_m == pytest.approx(0.51) and first.source == "stone map (1 looks)"
+    assert first.step_length_m == pytest.approx(0.51) and first.source == "stone map (1 look)"
     hidden = stones.fuse(1, _estimate(0.85, sigma=0.01, further=1.3, further_sigma=0.03, offset=0.2),
                          camera_x_m=1.7)
     assert hidden.step_length_m == pytest.approx(0.50) and hidden.uncertainty_m == pytest.approx(0.02)
@@ -246,6 +246,19 @@ def test_the_stone_map_steps_onto_a_hidden_stone_an_earlier_picture_saw():
     near = StoneMap()
     near.fuse(0, _estimate(0.5, sigma=0.01, further=0.58, further_sigma=0.01), camera_x_m=1.0)  # 1.4 and 1.58
     assert near.fuse(1, _estimate(0.45, sigma=0.01), camera_x_m=1.5).step_length_m == pytest.approx(0.45)  # toe 1.4
+    # A retake of a picture replaces its looks (the sigma does not shrink by counting one twice);
+    # its own look nearer the toe than 0.20 m is no target either.
+    retaken = StoneMap()
+    once = retaken.fuse(0, _estimate(0.5, sigma=0.02), camera_x_m=1.0)
+    again = retaken.fuse(0, _estimate(0.5, sigma=0.02), camera_x_m=1.0)
+    assert again.uncertainty_m == once.uncertainty_m == pytest.approx(0.02) and again.source == "stone map (1 look)"
+    assert StoneMap().fuse(0, _estimate(0.15, sigma=0.01), camera_x_m=1.0).valid  # the picture alone, as it came
+    assert StoneMap().fuse(0, _estimate(0.15, sigma=0.01), camera_x_m=1.0).source == "picture"
+    # An invalid picture still walks onto a stone an earlier picture mapped.
+    blind_now = StoneMap()
+    blind_now.fuse(0, _estimate(0.5, sigma=0.01, further=1.0, further_sigma=0.02), camera_x_m=1.0)
+    mapped = blind_now.fuse(1, _estimate(1.1, in_view=0.1), camera_x_m=1.6)  # toe 1.5; the stone at 2.0
+    assert mapped.valid and mapped.step_length_m == pytest.approx(0.5) and "the stone map's look" in mapped.status
     # No look at all (an invalid picture, nothing mapped): the estimate as it came, still invalid.
     blind = StoneMap().fuse(0, _estimate(1.1, in_view=0.1), camera_x_m=1.6)
     assert not blind.valid

@@ -223,9 +223,11 @@ def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
-def test_the_graphs_step_that_fell_before_its_impact_has_its_row(rclpy_context):
+def test_the_graphs_step_that_fell_before_its_impact_has_its_row(rclpy_context, tmp_path):
     """As eval-mc's: the estimate of the step that fell is in steps.csv, and it is not walked."""
+    from atrias_bringup.launcher import WalkConfig
     from atrias_bringup.monitor import Monitor
+    from atrias_bringup.report import write_outputs
     from atrias_msgs.msg import GroundTruthStep, ImpactEvent, StepLengthEstimate
 
     monitor = Monitor()
@@ -241,6 +243,14 @@ def test_the_graphs_step_that_fell_before_its_impact_has_its_row(rclpy_context):
         rows = monitor.rows()
         assert [r["fell_mid_step"] for r in rows] == [False, False, True]
         assert rows[2]["prediction_error_m"] == pytest.approx(0.3) and math.isnan(rows[2]["foot_placement_error_m"])
+        run = {"result": monitor.status, "rows": rows, "controller": {}, "wall_time_s": 1.0,
+               "image_to_estimate_latency_s": []}
+        summary = write_outputs(tmp_path, {"perception": run}, WalkConfig(seed=1, steps=5))["perception"]
+        assert summary["steps"] == 2 and summary["fell"] and summary["prediction_error_m"]["max"] == pytest.approx(0.3)
+        with open(tmp_path / "steps_perception.csv", encoding="utf-8") as stream:
+            assert [row["fell_mid_step"] for row in csv.DictReader(stream)] == ["False", "False", "True"]
+        monitor.impacts[1].on_stone = False  # the fall was that landing: no step after it
+        assert len(monitor.rows()) == 2
         monitor.status = {"state": "finished"}
         assert len(monitor.rows()) == 2  # the stone after the last: no step was walked toward it
     finally:

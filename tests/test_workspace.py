@@ -230,6 +230,8 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     ("atrias_perception", "step_length_estimator", "fusion:=kalman", "fusion must be one of"),
     ("atrias_sim", "simulator_node", "steps:=-3", "steps must be at least 1"),
     ("atrias_control", "controller_node", "mode:=blind", "mode must be 'perception' or 'truth'"),
+    ("atrias_sim", "simulator_node", "steps:=abc", "expecting type 'INTEGER'"),  # rclpy's own refusal
+    ("atrias_perception", "step_length_estimator", "weights:=/no/such.pt", "weights"),
 ])
 def test_a_node_with_a_bad_parameter_says_which_and_exits_2(package, node, parameter, says):
     result = _cli("run", package, node, "--ros-args", "-p", parameter)

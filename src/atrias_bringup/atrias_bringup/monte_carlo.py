@@ -155,11 +155,12 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         view, estimate = perceive()
         if estimate is not None:
             starter.start(event.actual_step_length, walked(view, estimate), event.pre_impact_q5, event.pre_impact_dq5)
+    loop_wall_time_s = time.perf_counter() - loop_started
     camera.close()
     walked = sum(not row.get("fell_mid_step") for row in rows)
     return {"seed": seed, **outcome, "steps": walked, "texture_pair": f"{scenery.background}/{scenery.stone}",
             "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
-            "wall_time_s": time.perf_counter() - started, "loop_wall_time_s": time.perf_counter() - loop_started}
+            "wall_time_s": time.perf_counter() - started, "loop_wall_time_s": loop_wall_time_s}
 
 
 def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_stone: bool) -> dict:

@@ -42,7 +42,8 @@ def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
             "reason": run["result"].get("reason", ""), "retakes": run["result"].get("retakes", 0),
             "prediction_error_m": stats([r["prediction_error_m"] for r in rows]),
             "foot_placement_error_m": stats([r["foot_placement_error_m"] for r in rows]),
-            "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"]) if mode == "perception" else 0,
+            "invalid_estimates": sum(1 for r in rows if not r["estimate_valid"] and not r.get("fell_mid_step"))
+            if mode == "perception" else 0,
             "controller": run["controller"], "wall_time_s": run["wall_time_s"],
             "image_to_estimate_latency_ms": stats([1e3 * v for v in run["image_to_estimate_latency_s"]]),
             "real_time_factor": run["result"].get("real_time_factor", math.nan),  # stepping loop only

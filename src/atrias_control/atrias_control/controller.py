@@ -152,7 +152,7 @@ class IOLinearizingController:
 @functools.lru_cache(maxsize=4)
 def control_law_gain(model: PlanarAtriasModel) -> CompiledFunction:
     """control_law's outputs and d u / d (q5, dq5) (before saturation), one compiled function: the
-    same numbers as control_law, bit for bit, in a third of two calls' time."""
+    same numbers as control_law, bit for bit, in less than half the time of two calls (28 against 66 us)."""
     law = control_law(model).function
     q, dq = ca.SX.sym("q5", 5), ca.SX.sym("dq5", 5)
     gait = ca.SX.sym("gait", law.size_in(2))

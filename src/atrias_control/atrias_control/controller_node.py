@@ -30,7 +30,7 @@ from std_msgs.msg import String
 
 from atrias_control.controller import NonFiniteInput
 from atrias_control.gaits.library import GaitLibrary
-from atrias_control.node_main import spin_node
+from atrias_control.node_main import ParameterError, spin_node
 from atrias_control.policy import DEFAULT_HOLD_TICKS, hold_policy
 from atrias_control.stepping import HALT, StepStarter
 from atrias_interfaces import graph
@@ -73,9 +73,9 @@ class ControllerNode(Node):
             self.declare_parameter(name, overrides.get(name, default))
         self.p = {name: self.get_parameter(name).value for name in PARAMETERS}
         if self.p["mode"] not in ("perception", "truth"):
-            raise ValueError(f"mode must be 'perception' or 'truth', got {self.p['mode']!r}")
+            raise ParameterError(f"mode must be 'perception' or 'truth', got {self.p['mode']!r}")
         if int(self.p["policy_ticks"]) < 1:
-            raise ValueError(f"policy_ticks must be at least 1, got {self.p['policy_ticks']}")
+            raise ParameterError(f"policy_ticks must be at least 1, got {self.p['policy_ticks']}")
         self.library = GaitLibrary.load()
         self.starter = StepStarter(self.library, footstep_correction=bool(self.p["footstep_correction"]),
                                    max_retakes=int(self.p["max_retakes"]))
@@ -107,7 +107,7 @@ class ControllerNode(Node):
         self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.READER)
         durability = str(self.p["estimate_durability"])
         if durability not in ("transient_local", "volatile"):
-            raise ValueError(f"estimate_durability must be 'transient_local' or 'volatile', got {durability!r}")
+            raise ParameterError(f"estimate_durability must be 'transient_local' or 'volatile', got {durability!r}")
         # transient local: an estimate published before the estimator's writer matched this reader
         # (the simulator checks only its own links) still comes
         self.create_subscription(StepLengthEstimate, graph.ESTIMATE, self._on_estimate,

@@ -11,17 +11,23 @@ from __future__ import annotations
 import sys
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 from atrias_interfaces.executors import make_executor
 
 
+class ParameterError(ValueError):
+    """A node parameter the node cannot run with; the message names the parameter."""
+
+
 def make_or_exit(make_node):
-    """The node, or exit 2 with the reason in one line: a bad parameter (the nodes raise ValueError
-    for each, naming it) is the user's to mend, not a traceback to read."""
+    """The node, or exit 2 with the reason in one line: a bad parameter (ParameterError, or rclpy's
+    refusal of a value of the wrong type) is the user's to mend, not a traceback to read. Any other
+    error keeps its traceback."""
     try:
         return make_node()
-    except ValueError as error:
+    except (ParameterError, ParameterException) as error:
         print(f"{getattr(make_node, '__name__', 'node')}: cannot start: {error}", file=sys.stderr)
         rclpy.try_shutdown()
         raise SystemExit(2) from None

@@ -286,15 +286,15 @@ class LookFusion:
 
 
 class StoneMap:
-    """Every look at every stone, kept in odom: the stones a walk has seen ahead of it.
+    """The looks at the stones ahead, kept in odom: the stones a walk has seen ahead of it.
 
-    Each picture gives two looks (the first visible stone and, from the second-look network, the
-    one after it), each placed in odom at camera x plus its distance. A look within
+    Each picture gives two looks (the first visible stone, if the picture is valid, and, from the
+    second-look network, the one after it), each placed in odom at camera x plus its distance. A look within
     ASSOCIATION_RADIUS_M of a stone already in the map is another look at that stone (fused by
     inverse variance); farther, it is a new stone. The step's target is the nearest stone more
     than AHEAD_MARGIN_M ahead of the stance toe. So a picture whose next stone is hidden below
-    its lower edge (it reads the stone after) still steps onto the hidden one, if any earlier
-    picture saw it, and no look is tied to being "the next" or "the next but one" of its picture.
+    its lower edge (it reads the stone after) still steps onto the hidden one, if an earlier
+    picture mapped it, and no look is tied to being "the next" or "the next but one" of its picture.
     The same interface as LookFusion."""
 
     # Stones are at least one step apart, and the shortest step walked (the issue's 0.30-0.90 m)
@@ -310,6 +310,8 @@ class StoneMap:
 
     def __init__(self):
         self.stones: list[list[float]] = []  # [x in odom, sigma, looks], ordered by x
+        # the map before the last picture's looks: a retake of that picture replaces them
+        self._before_last: tuple[int, list[list[float]]] | None = None
 
     def _add(self, x: float, sigma: float):
         if not (math.isfinite(x) and math.isfinite(sigma) and sigma > 0):
@@ -326,20 +328,24 @@ class StoneMap:
         nearest[2] += 1
 
     def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:
-        del step_index, lowest_visible_m  # the map needs neither: association is by place
+        del lowest_visible_m  # association is by place: the map needs no visibility test
         toe_x = camera_x_m - estimate.camera_offset_m
         if not math.isfinite(toe_x):
             return estimate
+        if self._before_last is not None and self._before_last[0] == step_index:
+            self.stones = [list(stone) for stone in self._before_last[1]]  # a retake: its picture's looks again
         self.stones = [stone for stone in self.stones if stone[0] > toe_x + self.AHEAD_MARGIN_M]
+        self._before_last = (step_index, [list(stone) for stone in self.stones])
         if estimate.valid:
             self._add(camera_x_m + estimate.camera_to_stone_m, estimate.uncertainty_m)
         self._add(camera_x_m + estimate.next_but_one_camera_to_stone_m, estimate.next_but_one_uncertainty_m)
-        if not self.stones:
+        ahead = [stone for stone in self.stones if stone[0] > toe_x + self.AHEAD_MARGIN_M]  # this picture's too
+        if not ahead:
             return estimate
-        x, sigma, looks = self.stones[0]
+        x, sigma, looks = ahead[0]
         step = x - toe_x
         return dataclasses.replace(estimate, step_length_m=step, camera_to_stone_m=step - estimate.camera_offset_m,
-                                   uncertainty_m=sigma, valid=True, source=f"stone map ({looks} looks)",
+                                   uncertainty_m=sigma, valid=True, source=f"stone map ({looks} look{'s' if looks > 1 else ''})",
                                    status="ok" if estimate.valid else f"ok: {estimate.status}; the stone map's look")
 
 
@@ -355,7 +361,7 @@ def make_fusion(kind: str) -> LookFusion | StoneMap | None:
     return kinds[kind]()
 
 
-def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | None, model, step_index: int, image: np.ndarray,
+def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap | None, model, step_index: int, image: np.ndarray,
                   joint_names, joint_positions) -> Estimate:
     """One step's estimate from its picture and the encoders at the exposure: what the estimator
     node publishes and the Monte Carlo loop walks on."""

@@ -20,7 +20,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
-from atrias_control.node_main import spin_node
+from atrias_control.node_main import ParameterError, spin_node
 from atrias_description.model import default_model
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
@@ -29,6 +29,7 @@ from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
     StepLengthEstimator,
+    WeightsError,
     camera_offset_at_impact,
     estimate_step,
     make_fusion,
@@ -72,10 +73,17 @@ class EstimatorNode(Node):
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, overrides.get(name, default))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]), mirror_average=bool(p["mirror_average"]),
-                                             seeing=p["seeing_weights"] or None,
-                                             second_look=p["second_look_weights"] or None)
-        self.fusion = make_fusion(str(p["fusion"]))  # ValueError for an unknown kind
+        try:
+            self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]),
+                                                 mirror_average=bool(p["mirror_average"]),
+                                                 seeing=p["seeing_weights"] or None,
+                                                 second_look=p["second_look_weights"] or None)
+        except WeightsError as error:
+            raise ParameterError(f"weights / seeing_weights / second_look_weights: {error}") from error
+        try:
+            self.fusion = make_fusion(str(p["fusion"]))
+        except ValueError as error:
+            raise ParameterError(str(error)) from error
         self.model = default_model()
         self.snapshot_timeout_s = float(p["snapshot_timeout_s"])
         # image and joint state come on two topics in either order: pair them by time stamp
@@ -89,7 +97,7 @@ class EstimatorNode(Node):
         self.pub = self.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
         durability = str(p["image_durability"])
         if durability not in ("transient_local", "volatile"):
-            raise ValueError(f"image_durability must be 'transient_local' or 'volatile', got {durability!r}")
+            raise ParameterError(f"image_durability must be 'transient_local' or 'volatile', got {durability!r}")
         picture = graph.PICTURE if durability == "transient_local" else graph.READER
         # kept impacts (transient local): a reader matched late still learns each picture's step
         self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.EVENTS)

@@ -33,7 +33,7 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from atrias_control.gaits.library import GaitLibrary
-from atrias_control.node_main import make_or_exit
+from atrias_control.node_main import ParameterError, make_or_exit
 from atrias_control.policy import STATE_SIZE, HeldPolicy, PolicyError
 from atrias_control.stepping import initial_state
 from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
@@ -45,7 +45,7 @@ from atrias_sim import markers
 from atrias_sim.camera import TorsoCamera
 from atrias_sim.look import LookRanges
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
-from atrias_sim.terrain import TerrainConfig, generate
+from atrias_sim.terrain import TerrainConfig, TerrainError, generate
 from atrias_sim.textures import Scenery, TextureSet
 from atrias_sim.tf_frames import RobotFrames
 from atrias_sim.view import take_view
@@ -136,10 +136,13 @@ class SimulatorNode(Node):
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.p = p
         if int(p["steps"]) < 1:
-            raise ValueError(f"steps must be at least 1, got {p['steps']}")
-        terrain = generate(int(p["steps"]) + 2, int(p["seed"]),
-                           TerrainConfig(step_length_range=(p["step_length_min"], p["step_length_max"]),
-                                         first_side=p["initial_stance_leg"]))
+            raise ParameterError(f"steps must be at least 1, got {p['steps']}")
+        try:
+            terrain = generate(int(p["steps"]) + 2, int(p["seed"]),
+                               TerrainConfig(step_length_range=(p["step_length_min"], p["step_length_max"]),
+                                             first_side=p["initial_stance_leg"]))
+        except TerrainError as error:
+            raise ParameterError(f"step_length_min / step_length_max / initial_stance_leg: {error}") from error
         textures = TextureSet()
         self.sim = AtriasSimulator(terrain, control_period=float(p["control_period"]), textures=textures)
         self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"],
