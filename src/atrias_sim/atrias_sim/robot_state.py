@@ -21,11 +21,11 @@ class JointMap:
         self.legs = {side: {j: adr(f"{side}_{j}") for j in LEG_JOINTS} for side in ("left", "right")}
         self.nq, self.nv = model.nq, model.nv
         # floating()'s gather, per stance leg: [x, z, pitch, qa_st, qb_st, qa_sw, qb_sw]
-        self._floating_index = {}
+        self.floating_index: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for stance in ("left", "right"):
             swing = "right" if stance == "left" else "left"
             pairs = list(self.base) + [self.legs[side][motor] for side in (stance, swing) for motor in ("motor_a", "motor_b")]
-            self._floating_index[stance] = (np.array([a for a, _ in pairs]), np.array([d for _, d in pairs]))
+            self.floating_index[stance] = (np.array([a for a, _ in pairs]), np.array([d for _, d in pairs]))
 
     def floating_to_qpos_matrix(self, stance: str) -> np.ndarray:
         """J with qvel = J @ dq7 for q7 = [x, z, pitch, qa_st, qb_st, qa_sw, qb_sw]."""
@@ -48,5 +48,5 @@ class JointMap:
         data.qvel[:] = jac @ np.asarray(dq7, dtype=float)
 
     def floating(self, data: mujoco.MjData, stance: str):
-        qpos_index, qvel_index = self._floating_index[stance]
+        qpos_index, qvel_index = self.floating_index[stance]
         return data.qpos[qpos_index], data.qvel[qvel_index]  # copies, not views

@@ -66,9 +66,8 @@ class AtriasSimulator:
                              f"{self.model.opt.timestep}")
         self.joints = JointMap(self.model)
         (_, _), (self._hip_z_qpos, _), (self._pitch_qpos, _) = self.joints.base
-        # joint_state()'s gather: the base, then each side's two motors
-        entries = list(self.joints.base) + [self.joints.legs[side][motor] for side in SIDES for motor in ("motor_a", "motor_b")]
-        self._state_qpos, self._state_qvel = np.array([a for a, _ in entries]), np.array([d for _, d in entries])
+        # joint_state()'s gather: JOINT_NAMES (the base, left a, b, right a, b) is the left-stance floating order
+        self._state_qpos, self._state_qvel = self.joints.floating_index["left"]
         self.robot = default_model()
         self._foot_geom = {side: self.model.geom(f"{side}_foot").id for side in SIDES}
         self._ground_geom = self.model.geom("ground").id
