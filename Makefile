@@ -135,8 +135,10 @@ WEIGHTS_coord_mix5 := coord_mix5_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75
+WEIGHTS_second_look_walk := second_look_walk_cnn_112x75
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
+DATA_second_look_walk := data/sod_walk
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

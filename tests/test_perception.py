@@ -218,6 +218,29 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
 
 
+def test_a_picture_whose_next_stone_is_hidden_keeps_its_first_look_for_the_stone_after():
+    """As above: picture 5 (camera 1.6) cannot see the stone at 2.2 and reads 1.2 m ahead of the
+    camera (odom 2.8): the stone after the hidden one. Step 6 stands on 2.2 (camera 2.3), where
+    that look says 0.6 m; the second look of picture 5 (the stone after 2.8) is not used."""
+    from atrias_perception.estimator import LookFusion, make_fusion
+
+    def step_six(fusion, further=3.4, picture_5_first_look=1.3, picture_6=0.9):
+        fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+        fusion.fuse(5, _estimate(picture_5_first_look, sigma=0.015, in_view=math.nan, further=further - 1.6,
+                                 further_sigma=0.03), camera_x_m=1.6, lowest_visible_m=0.7)
+        return fusion.fuse(6, _estimate(picture_6, sigma=0.01, in_view=math.nan), camera_x_m=2.3)
+
+    kept = step_six(make_fusion("looks_hidden"))
+    assert kept.source == "previous picture" and kept.step_length_m == pytest.approx(0.60)
+    assert kept.uncertainty_m == pytest.approx(0.015)
+    agreeing = step_six(LookFusion(first_look_past_hidden=True), picture_6=0.61)
+    assert agreeing.source == "fused with the previous picture" and 0.60 < agreeing.step_length_m < 0.61
+    # by default the second look (the stone at 3.4, 1.1 m from the toe) is the previous look: 0.9 is nearer
+    assert step_six(LookFusion()).source == "picture"
+    # a first look less than a step past the hidden stone is no look at the stone after it
+    assert step_six(LookFusion(first_look_past_hidden=True), picture_5_first_look=0.65).source == "picture"
+
+
 def test_the_stone_map_steps_onto_a_hidden_stone_an_earlier_picture_saw():
     """Stones at odom 1.0 (the toe's), 1.5, 2.0, 2.35. Standing on 1.0 (camera 1.1), the picture
     sees 1.5 and 2.0. A short step later, standing on 1.5 with the camera 0.2 m ahead, the next

@@ -30,6 +30,7 @@ from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 from atrias_perception.estimator import (
     DEFAULT_FUSION,
     DEFAULT_WEIGHTS,
+    FUSION_KINDS,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
     StepLengthEstimator,
@@ -47,7 +48,7 @@ class WalkSettings:
     weights: str = str(DEFAULT_WEIGHTS)
     seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     second_look: str = str(SECOND_LOOK_WEIGHTS)  # the next-but-one network LookFusion folds in; "" = none
-    fusion: str = DEFAULT_FUSION  # estimator.make_fusion: looks, map, none
+    fusion: str = DEFAULT_FUSION  # estimator.make_fusion: estimator.FUSION_KINDS
     mirror_average: bool = True
     max_retakes: int = 2
     footstep_correction: bool = True
@@ -318,9 +319,10 @@ def parse_args(argv=None):
                         help="each picture under a random photometric look (as in sod-6)")
     parser.add_argument("--policy-ticks", type=int, default=WalkSettings.policy_ticks,
                         help="the control law every N ticks, its first-order expansion between (atrias_control.policy)")
-    parser.add_argument("--fusion", choices=["looks", "map", "none"], default=WalkSettings.fusion,
+    parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkSettings.fusion,
                         help="looks: the previous picture's look at the next stone (LookFusion); map: every look "
-                             "at every stone, by place in odom (StoneMap); none: each picture alone")
+                             "at every stone, by place in odom (StoneMap); none: each picture alone; looks_hidden: LookFusion "
+                             "that keeps a hidden-next picture's first look as the look at the stone after it")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:

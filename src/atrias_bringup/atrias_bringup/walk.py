@@ -21,6 +21,9 @@ from pathlib import Path
 from atrias_bringup.launcher import WalkConfig, run_graph
 from atrias_bringup.report import stats, write_outputs
 
+# estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
+FUSION_KINDS = ("looks", "looks_hidden", "map", "none")
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -49,9 +52,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="each picture under a random photometric look (the simulator's look_randomization)")
     parser.add_argument("--policy-ticks", type=int, default=WalkConfig.policy_ticks,
                         help="lockstep: the controller's law every N ticks, its first-order expansion between")
-    parser.add_argument("--fusion", choices=["looks", "map", "none"], default=WalkConfig.fusion,
+    parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkConfig.fusion,
                         help="the estimator's fusion of looks: the previous picture's (looks), every look by place "
-                             "in odom (map), none; default: the estimator's own (estimator.DEFAULT_FUSION)")
+                             "in odom (map), none; looks_hidden: looks, and a picture whose next stone is hidden keeps "
+                             "its first look as the look at the stone after it; default: the estimator's own "
+                             "(estimator.DEFAULT_FUSION)")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")

@@ -244,9 +244,15 @@ class LookFusion:
     # half the shortest stone (the terrain's 0.10-0.20 m): a stone whose centre is this close to
     # the lowest visible point has its near edge out of the picture
     NEAR_EDGE_M = 0.05
+    # the gait library's shortest step: two stones are at least this far apart
+    MIN_STONE_SPACING_M = 0.20
 
-    def __init__(self):
+    def __init__(self, first_look_past_hidden: bool = False):
+        """first_look_past_hidden: when the next stone is below the picture, the picture's first
+        look is at the stone after it, so that look (not the second look's, which reads the stone
+        after that one) is what the next picture fuses with."""
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
+        self.first_look_past_hidden = first_look_past_hidden
 
     def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:
         """The estimate for step `step_index` with the previous picture's look folded in;
@@ -263,6 +269,10 @@ class LookFusion:
         below = prior[0] - camera_x_m - self.NEAR_EDGE_M < lowest_visible_m
         if below or not estimate.next_in_view:
             why = "the next stone is below the picture" if below else estimate.status
+            first_look_x = camera_x_m + estimate.camera_to_stone_m
+            if (self.first_look_past_hidden and math.isfinite(first_look_x) and math.isfinite(estimate.uncertainty_m)
+                    and first_look_x - prior[0] >= self.MIN_STONE_SPACING_M):
+                self.further[step_index] = (first_look_x, estimate.uncertainty_m)
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
                                        uncertainty_m=prior_sigma, valid=True, source="previous picture",
@@ -353,12 +363,17 @@ class StoneMap:
 DEFAULT_FUSION = "looks"
 
 
+_FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True), "map": StoneMap,
+            "none": lambda: None}
+FUSION_KINDS = tuple(_FUSIONS)
+
+
 def make_fusion(kind: str) -> LookFusion | StoneMap | None:
-    """'looks': LookFusion; 'map': StoneMap; 'none': each picture alone."""
-    kinds = {"looks": LookFusion, "map": StoneMap, "none": lambda: None}
-    if kind not in kinds:
-        raise ValueError(f"fusion must be one of {sorted(kinds)}, got {kind!r}")
-    return kinds[kind]()
+    """'looks': LookFusion; 'looks_hidden': LookFusion(first_look_past_hidden=True); 'map':
+    StoneMap; 'none': each picture alone."""
+    if kind not in _FUSIONS:
+        raise ValueError(f"fusion must be one of {sorted(_FUSIONS)}, got {kind!r}")
+    return _FUSIONS[kind]()
 
 
 def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap | None, model, step_index: int, image: np.ndarray,

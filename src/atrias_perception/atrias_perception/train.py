@@ -534,6 +534,11 @@ PRESETS = {
     # centre), at a tenth of coord's first peak lr
     "coord_walk": {**_COORD, "lr": 2e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True,
                    "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt")},
+    # the second look once more, on the walks' own distribution (the same 43,350 scenes as
+    # coord_walk, 80 % of them with the stone after the next wholly in view): a warm restart from
+    # the shipped second look, whose validation mean was still falling when its schedule ended
+    "second_look_walk": {**_COORD, "target": "next_but_one", "lr": 2e-4, "epochs": 12, "photometric": 0.2,
+                         "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},
