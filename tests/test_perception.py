@@ -224,9 +224,9 @@ def test_a_picture_whose_next_stone_is_hidden_keeps_its_first_look_for_the_stone
     that look says 0.6 m; the second look of picture 5 (the stone after 2.8) is not used."""
     from atrias_perception.estimator import LookFusion, make_fusion
 
-    def step_six(fusion, further=3.4, picture_5_first_look=1.3, picture_6=0.9):
+    def step_six(fusion, further=3.4, picture_5_first_look=1.3, picture_5_sigma=0.015, picture_6=0.9):
         fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
-        fusion.fuse(5, _estimate(picture_5_first_look, sigma=0.015, in_view=math.nan, further=further - 1.6,
+        fusion.fuse(5, _estimate(picture_5_first_look, sigma=picture_5_sigma, in_view=math.nan, further=further - 1.6,
                                  further_sigma=0.03), camera_x_m=1.6, lowest_visible_m=0.7)
         return fusion.fuse(6, _estimate(picture_6, sigma=0.01, in_view=math.nan), camera_x_m=2.3)
 
@@ -237,6 +237,8 @@ def test_a_picture_whose_next_stone_is_hidden_keeps_its_first_look_for_the_stone
     assert agreeing.source == "fused with the previous picture" and 0.60 < agreeing.step_length_m < 0.61
     # by default the second look (the stone at 3.4, 1.1 m from the toe) is the previous look: 0.9 is nearer
     assert step_six(LookFusion()).source == "picture"
+    # an uncertain first look read a stone cut by the picture's edge
+    assert step_six(LookFusion(first_look_past_hidden=True), picture_5_sigma=0.05).source == "picture"
     # a first look less than a step past the hidden stone is no look at the stone after it
     assert step_six(LookFusion(first_look_past_hidden=True), picture_5_first_look=0.65).source == "picture"
 
@@ -471,6 +473,16 @@ def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_datas
     after = torch.load(second / "best_model.pt", weights_only=True)
     weights = [k for k in before if k.endswith("weight")]
     assert weights and all(torch.equal(before[k], after[k]) for k in weights)
+    # a second look started from the next-stone network is shifted by the mean step to the stone
+    # after; one started from a second look is not shifted again
+    shifted, kept = tmp_path / "second_look", tmp_path / "second_look_again"
+    train(small_dataset, shifted, config(lr=0.0, target="next_but_one", init_from=str(first / "best_model.pt")), {},
+          resume=False)
+    train(small_dataset, kept, config(lr=0.0, target="next_but_one", init_from=str(shifted / "best_model.pt"),
+                                      init_target="next_but_one"), {}, resume=False)
+    bias = {run: torch.load(run / "best_model.pt", weights_only=True)["output.bias"][0].item() for run in (first, shifted, kept)}
+    assert bias[shifted] > bias[first] + 20  # cm: the stone after is a step (>= 0.15 m) farther
+    assert bias[kept] == bias[shifted]
 
 
 def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(small_dataset, tmp_path):
@@ -563,6 +575,7 @@ def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose
 def test_the_second_look_reads_the_stone_after_the_next():
     """The shipped second-look network (camera -> the stone after the next), as LookFusion uses it."""
     from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
+    from atrias_perception.inference import downsample_images, predict
 
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
     renderer = renderer_for(estimator.second_look_metadata)
@@ -574,4 +587,11 @@ def test_the_second_look_reads_the_stone_after_the_next():
         estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
         assert estimate.valid and estimate.next_but_one_uncertainty_m > 0
         errors.append(abs(estimate.next_but_one_camera_to_stone_m - scene["next_but_one_label"]))
-    assert len(errors) >= 6 and np.median(errors) < 0.05  # validation: mean 2.3 cm
+        # the two networks run side by side, on two threads: the same numbers as one after the other
+        small = downsample_images(image[None], estimator.downsample)
+        first, first_sigma = predict(estimator.model, small, bf16=estimator.bf16, mirror_average=True)
+        second, second_sigma = predict(estimator.second_look, small, bf16=estimator.bf16, mirror_average=True)
+        assert (estimate.camera_to_stone_m, estimate.uncertainty_m) == (float(first[0]), float(first_sigma[0]))
+        assert (estimate.next_but_one_camera_to_stone_m, estimate.next_but_one_uncertainty_m) == (
+            float(second[0]), float(second_sigma[0]))
+    assert len(errors) >= 6 and np.median(errors) < 0.05  # validation: mean 2.1 cm

@@ -9,7 +9,8 @@ camera's orientation (plus a +-2 deg torso pitch jitter); a light on a 6 m dome 
 stance stone; a random (background, stone) texture pair; the walks' (neutral) look, or with
 preset sod-5-looks a random photometric look of the same scenes (`atrias_sim.look`: shadows,
 light colour and intensity, ambient, specular, texture scale, exposure, gamma, blur, sensor
-noise). Label: next stone centre minus camera, along +x [m].
+noise). Label: next stone centre minus camera, along +x [m] (sod-4-walk-wide: the first stone
+ahead wholly in view).
 
 The next stone's visibility: "whole" (near and far edge of its top face inside the cropped
 image), "cut" (only its far edge inside: a short step seen from a camera far ahead of the
@@ -74,6 +75,10 @@ class Randomization:
     keep_cut: bool = True  # a cut next stone is a labelled positive (sod-4: redrawn)
     look: LookRanges | None = None  # None: the neutral look, the walks' (sod-4, sod-5)
     texture_pools: tuple[str, ...] = ("walk",)  # atrias_sim.textures.POOLS
+    # "next": the label is camera -> the next stone; "first_whole": camera -> the first stone ahead
+    # wholly in view, which is the next one unless that is cut or below the picture (then kept,
+    # with the label of the one after: what the walks' fusion expects a picture to read)
+    label: str = "next"
 
 
 # sod-5: the walks' look; sod-5-looks: the same scenes (geometry, labels, splits) under random
@@ -85,9 +90,12 @@ SOD4 = Randomization(camera_x=(-0.10, 0.20), keep_cut=False)
 # +-3 cm, and with the stone's front 6-10 cm ahead of the foot the walking network reads it as
 # the next one) and camera offsets a little past the walks' -0.11..0.20 m at 0.45-0.85 m steps
 SOD4_WALK = Randomization(camera_x=(-0.12, 0.22), keep_cut=False, stance_offset=(-0.06, 0.06))
+# sod-4-walk-wide: the same, with the camera offsets of 0.30-0.90 m walks (to 0.30 m ahead of the
+# foot after a short step) and every scene kept, labelled with its first wholly visible stone
+SOD4_WALK_WIDE = dataclasses.replace(SOD4_WALK, camera_x=(-0.12, 0.30), label="first_whole")
 PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
            "sod-6-held-out": Randomization(look=LookRanges(), texture_pools=("held_out",)),
-           "sod-4-walk": SOD4_WALK, "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
+           "sod-4-walk": SOD4_WALK, "sod-4-walk-wide": SOD4_WALK_WIDE, "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
            "sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 
 
@@ -225,7 +233,14 @@ class SceneRenderer:
             scene["look"] = dataclasses.asdict(look)
             self.apply(scene)
             scene["visibility"] = self.visibility(scene)
-            keep = scene["visibility"] in accepted
+            if self.rand.label == "first_whole":
+                whole = next((i for i in range(2, len(scene["stones"])) if self._in_view(scene, i)), None)
+                keep = whole is not None
+                if keep:
+                    scene["label_stone"] = whole
+                    scene["label"] = float(scene["stones"][whole]["x"] - scene["camera"][0])
+            else:
+                keep = scene["visibility"] in accepted
             if negatives and negative is None and not keep:
                 scene["in_view"] = False
                 self._label(scene)

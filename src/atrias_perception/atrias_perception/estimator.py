@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -152,12 +153,20 @@ class StepLengthEstimator:
             self.second_look = self.second_look.to(memory_format=torch.channels_last)
             if int(meta.get("downsample", 1)) != self.downsample:
                 raise WeightsError(f"{second_look} sees other images than {weights}: downsample {meta.get('downsample')}")
+            # The second network runs on a thread of its own beside the first (torch releases the
+            # GIL): the same arithmetic, on the core the waiting simulator leaves free.
+            self._second_look_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="second_look")
         self.warm_up()
 
     def warm_up(self, n: int = 5):
         blank = np.zeros((1, *self.model.input_shape[1:], 3), np.uint8)
         for _ in range(n):
             self._forward(blank, np.array([[0.0, 1.0]]))
+            if self.second_look is not None:
+                self._second_look_thread.submit(self._second_look, blank).result()
+
+    def _second_look(self, small: np.ndarray):
+        return predict(self.second_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
 
     @property
     def sees(self) -> bool:
@@ -207,9 +216,10 @@ class StepLengthEstimator:
         except ImageError as error:
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
         small = downsample_images(image[None], self.downsample)
+        second_look = self._second_look_thread.submit(self._second_look, small) if self.second_look is not None else None
         mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m]]))
-        if self.second_look is not None:
-            further, further_sigma = predict(self.second_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
+        if second_look is not None:
+            further, further_sigma = second_look.result()
             seen = (seen[0] if seen is not None else np.array([math.nan]), further, further_sigma)
         distance = float(mean[0])
         sigma = float(sigma[0]) if sigma is not None else self.default_sigma
@@ -246,6 +256,9 @@ class LookFusion:
     NEAR_EDGE_M = 0.05
     # the gait library's shortest step: two stones are at least this far apart
     MIN_STONE_SPACING_M = 0.20
+    # a first look this uncertain, in a picture whose next stone is hidden, read a stone cut by
+    # the picture's edge, not the one after it (twice the sigma of a usual first look)
+    HIDDEN_FIRST_LOOK_SIGMA_M = 0.03
 
     def __init__(self, first_look_past_hidden: bool = False):
         """first_look_past_hidden: when the next stone is below the picture, the picture's first
@@ -270,7 +283,8 @@ class LookFusion:
         if below or not estimate.next_in_view:
             why = "the next stone is below the picture" if below else estimate.status
             first_look_x = camera_x_m + estimate.camera_to_stone_m
-            if (self.first_look_past_hidden and math.isfinite(first_look_x) and math.isfinite(estimate.uncertainty_m)
+            if (self.first_look_past_hidden and math.isfinite(first_look_x)
+                    and estimate.uncertainty_m <= self.HIDDEN_FIRST_LOOK_SIGMA_M
                     and first_look_x - prior[0] >= self.MIN_STONE_SPACING_M):
                 self.further[step_index] = (first_look_x, estimate.uncertainty_m)
             return dataclasses.replace(estimate, step_length_m=prior_step,
@@ -359,8 +373,9 @@ class StoneMap:
                                    status="ok" if estimate.valid else f"ok: {estimate.status}; the stone map's look")
 
 
-# LookFusion, not StoneMap: on the tuning seeds the map did not fall less often (docs/choices.md, stone map)
-DEFAULT_FUSION = "looks"
+# LookFusion keeping a hidden-next picture's first look: on the tuning seeds it fell less often
+# than LookFusion alone; StoneMap did not (docs/choices.md, a stone map; a hidden next stone)
+DEFAULT_FUSION = "looks_hidden"
 
 
 _FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True), "map": StoneMap,

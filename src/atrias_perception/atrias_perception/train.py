@@ -58,6 +58,8 @@ class TrainConfig:
     # "next": camera -> the next stone (the step length); "next_but_one": camera -> the stone
     # after it, trained on the images where that stone is wholly in view (sod-4): the second look
     target: str = "next"
+    # the target of the run init_from names, when its file does not say (a best_model.pt)
+    init_target: str = "next"
     # camera pose numbers (forward, up) beside the image (network.CoordNetConfig.pose_inputs)
     pose_inputs: int = 0
     # "whole": train and validate on the positives whose next stone is wholly in view (Table
@@ -234,12 +236,14 @@ def initial_model(config: TrainConfig, network: dict, data: SODataset, training:
         model.output.bias[0] = float(np.nanmean(training.train_y) * CM)
     if config.init_from:
         state = torch.load(config.init_from, map_location="cpu", weights_only=True)
+        # what the network started from reads: a shipped file says; a run's best_model.pt is its preset's
+        init_target = state.get("metadata", {}).get("train_config", {}).get("target", config.init_target)
         state = state.get("state_dict", state)  # a best_model.pt, or a shipped weights file
         if config.pose_inputs:
             state = model.widen_for_pose(state)  # a network without pose inputs starts this one
         missing, _ = model.load_state_dict(state, strict=not seeing)
         print(f"initialised from {config.init_from}" + (f" ({len(missing)} tensors of the seeing heads new)" if missing else ""))
-        if config.target == "next_but_one":
+        if config.target == "next_but_one" and init_target != "next_but_one":
             with torch.no_grad():  # a network that found the next stone, shifted by the mean step to the one after
                 model.output.bias[0] += float((np.mean(training.train_y) - np.mean(data.split("train")[1])) * CM)
     if seeing and config.init_heads_from:
@@ -539,6 +543,10 @@ PRESETS = {
     # the shipped second look, whose validation mean was still falling when its schedule ended
     "second_look_walk": {**_COORD, "target": "next_but_one", "lr": 2e-4, "epochs": 12, "photometric": 0.2,
                          "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
+    # the walking estimator on sod-4-walk-wide (camera offsets to 0.30 m, cut and hidden next
+    # stones kept, each picture labelled with its first wholly visible stone): a short warm restart
+    "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
+                        "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},
@@ -577,6 +585,7 @@ def main(argv=None) -> int:
             if main(stage_args + (["--limit", str(args.limit)] if args.limit else [])) != 0:
                 return 1
         preset["init_from"] = str(first / "best_model.pt")
+        preset["init_target"] = PRESETS[after].get("target", "next")
     network = {}
     if preset["architecture"] == "paper" and args.uncertainty:
         network, preset["loss"] = {"predict_uncertainty": True}, "gaussian_nll"
