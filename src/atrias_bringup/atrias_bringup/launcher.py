@@ -172,6 +172,9 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
         report = dict(monitor.report)
         latencies = monitor.latencies()
         executor.shutdown()
+        # Gone with the walk: a monitor left alive keeps its readers (and its word "ready", transient
+        # local) in the graph, and the next walk's simulator would take it for the new one.
+        monitor.destroy_node()
         rclpy.try_shutdown()
     return {"mode": mode, "result": result, "rows": rows, "controller": report, "wall_time_s": wall,
             "image_to_estimate_latency_s": latencies}
