@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide train train-seeing share-study eval-cnn bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -160,6 +160,10 @@ train-seeing: setup
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod
+
+# the second looks on the test split of the walks' distribution (`make dataset-walk`)
+eval-second-look: setup
+	@$(ENV) python -m atrias_perception.evaluate --second-look-only --data $(DATA_coord_walk)
 
 bench-cnn: setup
 	@$(ENV) python bench/bench_cnn.py

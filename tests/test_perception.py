@@ -347,6 +347,24 @@ def test_a_next_stone_is_whole_cut_or_out_of_view():
     assert PRESETS["sod-5"].keep_cut and not PRESETS["sod-4"].keep_cut  # sod-4 redrew cut stones
 
 
+def test_the_wide_walk_preset_labels_each_picture_with_its_first_wholly_visible_stone():
+    """sod-4-walk-wide keeps scenes whose next stone is cut or below the picture, labelled with
+    the stone after it: what a walk's picture reads there."""
+    from atrias_perception.dataset import PRESETS, SceneRenderer
+
+    renderer = SceneRenderer(PRESETS["sod-4-walk-wide"])
+    kinds = set()
+    for index in range(40):
+        _, scene = renderer.sample(11, index)
+        renderer.apply(scene)
+        whole = scene["label_stone"]
+        assert scene["label"] == pytest.approx(scene["stones"][whole]["x"] - scene["camera"][0])
+        assert renderer.visibility(scene, whole) == "whole"
+        assert all(renderer.visibility(scene, i) != "whole" for i in range(2, whole))
+        assert (whole == 2) == (scene["visibility"] == "whole")
+        kinds.add(scene["visibility"])
+    assert kinds >= {"whole", "cut"}  # both kinds, at camera offsets to 0.30 m
+
 def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
     import shutil
 

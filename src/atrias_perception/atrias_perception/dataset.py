@@ -95,7 +95,8 @@ SOD4_WALK = Randomization(camera_x=(-0.12, 0.22), keep_cut=False, stance_offset=
 SOD4_WALK_WIDE = dataclasses.replace(SOD4_WALK, camera_x=(-0.12, 0.30), label="first_whole")
 PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
            "sod-6-held-out": Randomization(look=LookRanges(), texture_pools=("held_out",)),
-           "sod-4-walk": SOD4_WALK, "sod-4-walk-wide": SOD4_WALK_WIDE, "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
+           "sod-4-walk": SOD4_WALK, "sod-4-walk-wide": SOD4_WALK_WIDE,
+           "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
            "sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 
 

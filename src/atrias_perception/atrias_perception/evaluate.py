@@ -212,6 +212,26 @@ def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> di
     return tables
 
 
+def second_look_tables(data: SODataset) -> dict:
+    """Table II of the shipped second look and the one before it, camera -> the stone after the
+    next, on the test images where that stone is wholly in view (mirror averaged, as they walk)."""
+    tables = {}
+    images, labels = data.next_but_one_split("test")
+    for weights in (SECOND_LOOK_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS):
+        if not weights.exists() or not len(labels) or weights.stem in tables:
+            continue
+        model, meta = load_weights(weights)
+        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=True)
+        row = {**error_table(pred, labels), "uncertainty": calibration(pred, sigma, labels)}
+        tables[weights.stem] = row
+        print(f"second look {weights.stem} (camera -> the stone after the next, {row['n']} test images with it in view): "
+              f"mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
+              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm; "
+              f"{row['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
+              f"{row['uncertainty']['pct_within_2_sigma']:.1f} % within 2", flush=True)
+    return tables
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--images", type=Path, default=None,
@@ -230,9 +250,17 @@ def main(argv=None) -> int:
                         default=[MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
+    parser.add_argument("--second-look-only", action="store_true",
+                        help="only the second looks' Table II on DATA's test split (`make eval-second-look`)")
     args = parser.parse_args(argv)
     if args.images is not None:
         return main_images(args)
+    if args.second_look_only:
+        data = SODataset(args.data)
+        tables = second_look_tables(data)
+        print(json.dumps({"data": str(args.data), "dataset_version": data.index.get("version"),
+                          "preset": data.index.get("preset"), "second_look": tables}))
+        return 0
     from atrias_description.params import load_robot_params
 
     mount = load_robot_params().camera
@@ -289,20 +317,7 @@ def main(argv=None) -> int:
         print(f"next but one ({further['n']} test images with it wholly in view): mean |error| {further['mean_cm']:.3f} cm, "
               f"std {further['std_cm']:.3f} cm, {further['pct_above_5cm']:.3f} % above 5 cm, max {further['max_cm']:.2f} cm; "
               f"{further['pct_within_1_sigma']:.1f} % within 1 sigma, {further['pct_within_2_sigma']:.1f} % within 2")
-    second_look = {}
-    images2, labels2 = data.next_but_one_split("test")
-    for weights in (SECOND_LOOK_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS):
-        if not weights.exists() or not len(labels2) or weights.stem in second_look:
-            continue
-        model2, meta2 = load_weights(weights)
-        pred2, sigma2 = predict(model2, downsample_images(images2, int(meta2.get("downsample", 1))), mirror_average=True)
-        row = {**error_table(pred2, labels2), "uncertainty": calibration(pred2, sigma2, labels2)}
-        second_look[weights.stem] = row
-        print(f"second look {weights.stem} (camera -> the stone after the next, {row['n']} test images with it in view): "
-              f"mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
-              f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm; "
-              f"{row['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
-              f"{row['uncertainty']['pct_within_2_sigma']:.1f} % within 2")
+    second_look = second_look_tables(data)
     main_set = next(iter(test_sets.values()))
     top_name = Path(args.weights).stem + " + mirror average"
     top = main_set["models"][top_name]["whole"]
