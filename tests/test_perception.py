@@ -239,6 +239,17 @@ def test_a_picture_whose_next_stone_is_hidden_keeps_its_first_look_for_the_stone
     assert step_six(LookFusion()).source == "picture"
     # an uncertain first look read a stone cut by the picture's edge
     assert step_six(LookFusion(first_look_past_hidden=True), picture_5_sigma=0.05).source == "picture"
+    # a picture that reads farther than the previous look's next stone (one cut by its edge): by
+    # default its second look is kept, with first_look_past_farther its first
+    def after_a_farther_reading(fusion):
+        fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+        farther = fusion.fuse(5, _estimate(1.0, sigma=0.015, in_view=math.nan, further=1.8, further_sigma=0.03),
+                              camera_x_m=1.6, lowest_visible_m=0.3)
+        assert farther.source == "previous picture" and farther.step_length_m == pytest.approx(0.70)
+        return fusion.fuse(6, _estimate(0.31, sigma=0.01, in_view=math.nan), camera_x_m=2.3)
+
+    assert after_a_farther_reading(make_fusion("looks_hidden_farther")).source == "fused with the previous picture"
+    assert after_a_farther_reading(make_fusion("looks_hidden")).source == "picture"  # its second look, 1.2 m: longer
     # a first look less than a step past the hidden stone is no look at the stone after it
     assert step_six(LookFusion(first_look_past_hidden=True), picture_5_first_look=0.65).source == "picture"
 

@@ -322,7 +322,8 @@ def parse_args(argv=None):
     parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkSettings.fusion,
                         help="looks: the previous picture's look at the next stone (LookFusion); map: every look "
                              "at every stone, by place in odom (StoneMap); none: each picture alone; looks_hidden: LookFusion "
-                             "that keeps a hidden-next picture's first look as the look at the stone after it")
+                             "that keeps a hidden-next picture's first look as the look at the stone after it; "
+                             "looks_hidden_farther: and that of a picture reading past the previous look's stone")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:

@@ -22,7 +22,7 @@ from atrias_bringup.launcher import WalkConfig, run_graph
 from atrias_bringup.report import stats, write_outputs
 
 # estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
-FUSION_KINDS = ("looks", "looks_hidden", "map", "none")
+FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "map", "none")
 
 
 def main(argv: list[str] | None = None) -> int:

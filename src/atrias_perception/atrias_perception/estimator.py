@@ -260,12 +260,22 @@ class LookFusion:
     # the picture's edge, not the one after it (twice the sigma of a usual first look)
     HIDDEN_FIRST_LOOK_SIGMA_M = 0.03
 
-    def __init__(self, first_look_past_hidden: bool = False):
+    def __init__(self, first_look_past_hidden: bool = False, first_look_past_farther: bool = False):
         """first_look_past_hidden: when the next stone is below the picture, the picture's first
         look is at the stone after it, so that look (not the second look's, which reads the stone
-        after that one) is what the next picture fuses with."""
+        after that one) is what the next picture fuses with. first_look_past_farther: the same
+        when the picture reads a stone farther than the previous look's next one (the next stone
+        cut by the picture's lower edge, which the estimator skips)."""
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
         self.first_look_past_hidden = first_look_past_hidden
+        self.first_look_past_farther = first_look_past_farther
+
+    def _keep_first_look(self, step_index: int, estimate: Estimate, camera_x_m: float, prior_x_m: float):
+        """The picture's first look as the look at the stone after the next, if it can be one."""
+        first_look_x = camera_x_m + estimate.camera_to_stone_m
+        if (math.isfinite(first_look_x) and estimate.uncertainty_m <= self.HIDDEN_FIRST_LOOK_SIGMA_M
+                and first_look_x - prior_x_m >= self.MIN_STONE_SPACING_M):
+            self.further[step_index] = (first_look_x, estimate.uncertainty_m)
 
     def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:
         """The estimate for step `step_index` with the previous picture's look folded in;
@@ -282,11 +292,8 @@ class LookFusion:
         below = prior[0] - camera_x_m - self.NEAR_EDGE_M < lowest_visible_m
         if below or not estimate.next_in_view:
             why = "the next stone is below the picture" if below else estimate.status
-            first_look_x = camera_x_m + estimate.camera_to_stone_m
-            if (self.first_look_past_hidden and math.isfinite(first_look_x)
-                    and estimate.uncertainty_m <= self.HIDDEN_FIRST_LOOK_SIGMA_M
-                    and first_look_x - prior[0] >= self.MIN_STONE_SPACING_M):
-                self.further[step_index] = (first_look_x, estimate.uncertainty_m)
+            if self.first_look_past_hidden:
+                self._keep_first_look(step_index, estimate, camera_x_m, prior[0])
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
                                        uncertainty_m=prior_sigma, valid=True, source="previous picture",
@@ -299,6 +306,8 @@ class LookFusion:
             # stone after its own (the nearer one cut by the picture's lower edge): the shorter wins.
             if estimate.step_length_m <= prior_step:
                 return dataclasses.replace(estimate, status="ok; the previous picture's look disagrees (longer), not used")
+            if self.first_look_past_farther:
+                self._keep_first_look(step_index, estimate, camera_x_m, prior[0])
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
                                        uncertainty_m=prior_sigma, source="previous picture",
@@ -378,14 +387,15 @@ class StoneMap:
 DEFAULT_FUSION = "looks_hidden"
 
 
-_FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True), "map": StoneMap,
-            "none": lambda: None}
+_FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True),
+            "looks_hidden_farther": lambda: LookFusion(first_look_past_hidden=True, first_look_past_farther=True),
+            "map": StoneMap, "none": lambda: None}
 FUSION_KINDS = tuple(_FUSIONS)
 
 
 def make_fusion(kind: str) -> LookFusion | StoneMap | None:
-    """'looks': LookFusion; 'looks_hidden': LookFusion(first_look_past_hidden=True); 'map':
-    StoneMap; 'none': each picture alone."""
+    """'looks': LookFusion; 'looks_hidden': LookFusion(first_look_past_hidden=True);
+    'looks_hidden_farther': also first_look_past_farther; 'map': StoneMap; 'none': each picture alone."""
     if kind not in _FUSIONS:
         raise ValueError(f"fusion must be one of {sorted(_FUSIONS)}, got {kind!r}")
     return _FUSIONS[kind]()
