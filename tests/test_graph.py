@@ -221,6 +221,18 @@ def test_estimator_answers_a_published_image(graph):
     assert est.inference_latency_s > 0
 
 
+def test_estimator_publishes_an_estimate_too_uncertain_to_step_on_as_invalid(graph):
+    """The same picture under a limit below its sigma: no step length the controller may trust
+    (it retakes, then halts); the status says why."""
+    executor, estimates, pub_image, pub_state, msg, state = estimator_under_test(graph, max_uncertainty_m=0.001)
+    pub_state.publish(state)
+    pub_image.publish(msg)
+    assert spin_until(executor, lambda: estimates)
+    est = estimates[0]
+    assert not est.valid and est.status.startswith("too uncertain to step on: sigma")
+    assert " cm > 0.1 cm (picture)" in est.status and math.isnan(est.step_length_m)
+
+
 def test_estimator_takes_a_pictures_step_from_its_impact_even_when_the_impact_comes_late(graph):
     """Topics promise no order: a picture (and its joint state) that comes before its impact
     waits for it, so the estimate carries the impact's step, not a guess from the last one heard

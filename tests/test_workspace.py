@@ -232,6 +232,7 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     ("atrias_control", "controller_node", "mode:=blind", "mode must be 'perception' or 'truth'"),
     ("atrias_sim", "simulator_node", "steps:=abc", "expecting type 'INTEGER'"),  # rclpy's own refusal
     ("atrias_perception", "step_length_estimator", "weights:=/no/such.pt", "weights"),
+    ("atrias_perception", "step_length_estimator", "max_uncertainty_m:=0.0", "max_uncertainty_m must be positive"),
 ])
 def test_a_node_with_a_bad_parameter_says_which_and_exits_2(package, node, parameter, says):
     result = _cli("run", package, node, "--ros-args", "-p", parameter)

@@ -31,6 +31,7 @@ from atrias_perception.estimator import (
     DEFAULT_FUSION,
     DEFAULT_WEIGHTS,
     FUSION_KINDS,
+    MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
     StepLengthEstimator,
@@ -49,6 +50,7 @@ class WalkSettings:
     seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     second_look: str = str(SECOND_LOOK_WEIGHTS)  # the next-but-one network LookFusion folds in; "" = none
     fusion: str = DEFAULT_FUSION  # estimator.make_fusion: estimator.FUSION_KINDS
+    max_sigma_m: float = MAX_USABLE_SIGMA_M  # estimator.estimate_step: a less certain estimate is invalid
     mirror_average: bool = True
     max_retakes: int = 2
     footstep_correction: bool = True
@@ -110,7 +112,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         view = take_view(sim, scenery, camera)
         while True:  # a retake shows the estimator the same picture: in lockstep nothing moved
             estimate = estimate_step(estimator, fusion, model, view.step_index, view.image, JOINT_NAMES,
-                                     view.joint_positions)
+                                     view.joint_positions, max_sigma_m=settings.max_sigma_m)
             if settings.control == "truth" or (estimate.valid and math.isfinite(estimate.step_length_m)):
                 return view, estimate
             action, reason = starter.without_step_length(view.step_index, f"invalid estimate: {estimate.status}", late=False)
@@ -324,8 +326,13 @@ def parse_args(argv=None):
                              "at every stone, by place in odom (StoneMap); none: each picture alone; looks_hidden: LookFusion "
                              "that keeps a hidden-next picture's first look as the look at the stone after it; "
                              "looks_hidden_farther: and that of a picture reading past the previous look's stone")
+    parser.add_argument("--max-sigma", type=float, default=WalkSettings.max_sigma_m,
+                        help="an estimate with a larger sigma [m] is invalid: the walk retakes, then stops before "
+                             "the step (inf: none is refused)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
+    if not args.max_sigma > 0:
+        parser.error(f"--max-sigma must be positive (inf: none refused), got {args.max_sigma}")
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:
@@ -353,7 +360,7 @@ def main(argv=None) -> int:
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
                             second_look=args.second_look, control=args.control,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
-                            policy_ticks=args.policy_ticks, fusion=args.fusion)
+                            policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

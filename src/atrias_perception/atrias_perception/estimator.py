@@ -401,13 +401,24 @@ def make_fusion(kind: str) -> LookFusion | StoneMap | None:
     return _FUSIONS[kind]()
 
 
+# An estimate less certain than this is no number to step on: at a 4 cm sigma a landing misses the
+# shortest stone's half length (5 cm) one time in five by the estimate's own word, and on the
+# tuning walks every estimate above it was 15-24 cm off and felled its walk (docs/choices.md)
+MAX_USABLE_SIGMA_M = 0.04
+
+
 def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap | None, model, step_index: int, image: np.ndarray,
-                  joint_names, joint_positions) -> Estimate:
+                  joint_names, joint_positions, max_sigma_m: float = MAX_USABLE_SIGMA_M) -> Estimate:
     """One step's estimate from its picture and the encoders at the exposure: what the estimator
-    node publishes and the Monte Carlo loop walks on."""
+    node publishes and the Monte Carlo loop walks on. One whose sigma exceeds max_sigma_m is
+    marked invalid (the controller retakes, then ends the walk before the step); inf: none is."""
     offset, height = camera_pose_at_impact(model, joint_names, joint_positions)
     estimate = estimator.estimate(image, offset, height)
     if fusion is not None and math.isfinite(offset):
         estimate = fusion.fuse(step_index, estimate, camera_x(model, joint_names, joint_positions),
                                lowest_visible_ahead(model, joint_names, joint_positions))
+    if estimate.valid and estimate.uncertainty_m > max_sigma_m:
+        estimate = dataclasses.replace(estimate, valid=False, status=(
+            f"too uncertain to step on: sigma {100 * estimate.uncertainty_m:.1f} cm > {100 * max_sigma_m:.1f} cm "
+            f"({estimate.source})"))
     return estimate

@@ -27,6 +27,7 @@ from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
     DEFAULT_FUSION,
     DEFAULT_WEIGHTS,
+    MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
     StepLengthEstimator,
     WeightsError,
@@ -45,6 +46,8 @@ PARAMETERS = {
     # looks: fold in the previous picture's look at the next stone (LookFusion); map: every look at
     # every stone, associated by place in odom (StoneMap); none: each picture alone
     "fusion": DEFAULT_FUSION,
+    # an estimate whose sigma exceeds this is published invalid: the controller retakes, then halts
+    "max_uncertainty_m": MAX_USABLE_SIGMA_M,
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
@@ -84,6 +87,9 @@ class EstimatorNode(Node):
             self.fusion = make_fusion(str(p["fusion"]))
         except ValueError as error:
             raise ParameterError(str(error)) from error
+        self.max_uncertainty_m = float(p["max_uncertainty_m"])
+        if not self.max_uncertainty_m > 0:
+            raise ParameterError(f"max_uncertainty_m must be positive (inf: none refused), got {self.max_uncertainty_m}")
         self.model = default_model()
         self.snapshot_timeout_s = float(p["snapshot_timeout_s"])
         # image and joint state come on two topics in either order: pair them by time stamp
@@ -185,7 +191,7 @@ class EstimatorNode(Node):
             self._publish(msg, offset, None, f"joint state unusable for the camera offset: {list(state.position)}")
             return
         result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
-                               image, state.name, state.position)
+                               image, state.name, state.position, max_sigma_m=self.max_uncertainty_m)
         self._publish(msg, offset, result, result.status)
 
     def _publish(self, msg: Image, offset: float, result, status: str):
