@@ -257,28 +257,27 @@ def test_the_graphs_step_that_fell_before_its_impact_has_its_row(rclpy_context, 
         monitor.destroy_node()
 
 
-def test_a_walk_leaves_none_of_its_nodes_behind_for_the_next_one(tmp_path, monkeypatch):
+def test_a_walk_leaves_none_of_its_nodes_behind_for_the_next_one(tmp_path):
     """bench-graph walks again and again in one process. A monitor left alive after its walk kept
     its readers and its word "ready" (transient local) in the graph, and the next walk's simulator
     took that for the new monitor's and started before the new one listened: the walk then read
-    as "simulator exited without a status" (2 of 3 truth walks of one bench run)."""
-    import time
-
-    import rclpy
-
-    from atrias_bringup.launcher import WalkConfig, run_graph
-    from atrias_interfaces import graph
-
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN_BASE + 3))
-    walked = run_graph(WalkConfig(seed=3, steps=2, in_process=True, timeout=120.0, progress=False), "truth", tmp_path)
-    assert walked["result"]["state"] == "finished" and len(walked["rows"]) == 2
-    rclpy.init()
-    probe = rclpy.create_node("leftover_probe")
-    try:
-        deadline = time.monotonic() + 2.0  # discovery of anything still alive in this domain
-        while time.monotonic() < deadline:
-            rclpy.spin_once(probe, timeout_sec=0.1)
-        assert graph.MONITOR not in probe.get_node_names()
-    finally:
-        probe.destroy_node()
-        rclpy.shutdown()
+    as "simulator exited without a status" (2 of 3 truth walks of one bench run). In a process of
+    its own (this session's rclpy context is taken): a walk, then a look at the graph."""
+    probe = f"""
+import json, time, rclpy
+from pathlib import Path
+from atrias_bringup.launcher import WalkConfig, run_graph
+walked = run_graph(WalkConfig(seed=3, steps=2, in_process=True, timeout=120.0, progress=False), "truth", Path({str(tmp_path)!r}))
+rclpy.init()
+node = rclpy.create_node("leftover_probe")
+deadline = time.monotonic() + 2.0  # discovery of anything still alive in this domain
+while time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print(json.dumps({{"state": walked["result"]["state"], "rows": len(walked["rows"]), "nodes": node.get_node_names()}}))
+"""
+    env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_BASE + 3)}
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=180, env=env)
+    assert result.returncode == 0, result.stderr[-2000:]
+    seen = json.loads(result.stdout.strip().splitlines()[-1])
+    assert seen["state"] == "finished" and seen["rows"] == 2
+    assert "atrias_walk_monitor" not in seen["nodes"], seen["nodes"]
