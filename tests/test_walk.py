@@ -163,6 +163,14 @@ def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
             assert mine[key] == float(theirs[key]), key  # bit for bit: both are lockstep and deterministic
 
 
+def test_the_walk_offers_the_estimators_fusions():
+    """walk.py writes the list out (importing the estimator would load torch in the launcher)."""
+    from atrias_bringup.walk import FUSION_KINDS
+    from atrias_perception.estimator import FUSION_KINDS as ESTIMATOR_FUSION_KINDS
+
+    assert FUSION_KINDS == ESTIMATOR_FUSION_KINDS
+
+
 def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path, capsys):
     from atrias_bringup.walk import main
 

@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkConfig.fusion,
                         help="the estimator's fusion of looks: the previous picture's (looks), every look by place "
                              "in odom (map), none; looks_hidden: looks, and a picture whose next stone is hidden keeps "
-                             "its first look as the look at the stone after it; default: the estimator's own "
+                             "its first look as the look at the stone after it; looks_hidden_farther: and one reading past "
+                             "the previous look's stone; default: the estimator's own "
                              "(estimator.DEFAULT_FUSION)")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:
