@@ -220,8 +220,14 @@ def test_a_held_policy_is_the_law_at_its_state_and_the_laws_first_order_expansio
     dq_dt = 1e-3 * dq
     near = stance_swing_to_motors(controller.compute(q + dq_dt, dq).torque_unsaturated, "right")
     assert np.max(np.abs(policy.torque(q + dq_dt, dq) - near)) < 1e-3 * max(1.0, np.max(np.abs(near)))
+    np.testing.assert_array_equal(policy.torque_at(np.concatenate([q + dq_dt, dq])), policy.torque(q + dq_dt, dq))
+    huge = np.zeros((4, 10))
+    huge[0, :2] = 1e308  # finite, though its sum overflows: not refused
+    HeldPolicy(tick=0, step_index=0, hold_ticks=4, feedforward_torque=np.zeros(4), reference_state=np.zeros(10),
+               feedback_gain=huge, torque_limit=1.0)
     for bad in ({"hold_ticks": 0}, {"feedback_gain": np.zeros((4, 9))}, {"reference_state": np.full(10, np.nan)},
-                {"torque_limit": 0.0}):
+                {"torque_limit": 0.0}, {"feedforward_torque": np.array([0.0, np.inf, 0.0, 0.0])},
+                {"feedback_gain": np.where(np.eye(4, 10) > 0, -np.inf, 0.0)}):
         fields = {"tick": 0, "step_index": 0, "hold_ticks": 4, "feedforward_torque": np.zeros(4),
                   "reference_state": np.zeros(10), "feedback_gain": np.zeros((4, 10)), "torque_limit": 1.0, **bad}
         with pytest.raises(PolicyError):

@@ -340,6 +340,28 @@ def test_a_held_policy_walks_through_the_graph_as_in_the_one_process_loop_with_a
     assert [row["foot_placement_error_m"] for row in loop["rows"]] == [i.foot_placement_error_m for i in impacts]
 
 
+def test_a_command_without_a_policy_carries_none_of_the_previous_ones(graph):
+    """The controller refills one command message: a zero-torque answer to an unusable state,
+    after a held policy, must not hand the simulator that policy's gain."""
+    from atrias_control.controller_node import ControllerNode
+
+    _, add, _ = graph
+    controller = add(ControllerNode(mode="truth", policy_ticks=4))
+    sent = []
+    controller.pub_torque = type("Capture", (), {"publish": lambda self, cmd: sent.append(
+        (cmd.hold_ticks, list(cmd.motor_torque), len(cmd.feedback_gain), len(cmd.reference_state), cmd.torque_limit))})()
+    controller.starter.first_step(0.6)
+    controller.started = True
+    good, _, _ = start_state_joint_message()
+    bad, _, _ = start_state_joint_message()
+    bad.position = [math.nan] * 7
+    for msg in (good, bad, good):
+        controller._command(msg)
+    assert sent[0][0] == 4 and sent[0][2] == 40 and sent[0][4] > 0
+    assert sent[1] == (0, [0.0] * 4, 0, 0, 0.0)
+    assert sent[2][:1] + sent[2][2:4] == (4, 40, 10)
+
+
 def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph, rclpy_context):
     from atrias_msgs.msg import NodeReady
     from atrias_sim.simulator_node import SimulatorNode

@@ -132,6 +132,24 @@ def test_blind_walk_on_stones_places_every_foot():
     assert all(i.stone_index == i.target_stone_index for i in log.impacts)
 
 
+def test_motor_torques_are_written_only_when_they_are_four_finite_numbers():
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_sim.simulator import AtriasSimulator
+
+    sim = AtriasSimulator(generate(4, seed=2))
+    sim.reset(*GaitLibrary.load().start_state(0.6, 0.6))
+    sim.set_motor_torque(np.array([1.0, -2.0, 3.0, 1e308]))
+    np.testing.assert_array_equal(sim.data.ctrl[sim._actuators], [1.0, -2.0, 3.0, 1e308])
+    sim.set_motor_torque([1e308, 1e308, 0.0, 0.0])  # finite, though their sum is not
+    for bad in ([0.0, np.nan, 0.0, 0.0], [np.inf, 0.0, 0.0, -np.inf], [0.0, 0.0, 0.0], np.zeros((2, 2))):
+        with pytest.raises(ValueError, match="4 finite numbers"):
+            sim.set_motor_torque(bad)
+    np.testing.assert_array_equal(sim.data.ctrl[sim._actuators], [1e308, 1e308, 0.0, 0.0])  # left as it was
+    for stance in ("left", "right"):
+        sim.stance = stance
+        np.testing.assert_array_equal(sim.pinned_vector(), np.concatenate(sim.pinned_state()))
+
+
 def test_a_foot_that_misses_the_stone_ends_the_walk():
     """Perception that reports 12 cm too short a step makes the foot land before the stone."""
     from atrias_control.gaits.library import GaitLibrary

@@ -59,6 +59,7 @@ PARAMETERS = {
     "policy_ticks": DEFAULT_HOLD_TICKS,
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
+EMPTY_SEQUENCE = graph.float64_sequence([])
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
 
 
@@ -99,6 +100,7 @@ class ControllerNode(Node):
         self.estimates: dict[tuple[int, int], StepLengthEstimate] = {}
         self.truths: dict[tuple[int, int], GroundTruthStep] = {}
         self.pub_torque = self.create_publisher(JointTorqueCommand, graph.TORQUE, graph.STREAM)
+        self._torque_command = JointTorqueCommand(joint_names=graph.MOTOR_JOINTS)
         self.pub_report = self.create_publisher(String, graph.CONTROLLER_REPORT, graph.LATEST)
         self.pub_request = self.create_publisher(ControllerRequest, graph.CONTROLLER_REQUEST, graph.REQUESTS)
         self.pub_ready = self.create_publisher(NodeReady, graph.READY, graph.LATEST)
@@ -277,7 +279,10 @@ class ControllerNode(Node):
         except (NonFiniteInput, ValueError) as error:  # PolicyError is one
             self.get_logger().error(f"unusable joint state, commanding zero torque: {error}")
             motor_torque, policy = np.zeros(4), None
-        cmd = JointTorqueCommand(tick=tick, step_index=self.step_index, joint_names=graph.MOTOR_JOINTS)
+        # One message refilled every time (publish serializes it at once): its names are set once,
+        # and every other field is written below, the policy's emptied when there is none.
+        cmd = self._torque_command
+        cmd.tick, cmd.step_index = tick, self.step_index
         cmd.motor_torque = graph.float64_sequence(motor_torque)
         if policy is not None:
             cmd.hold_ticks = policy.hold_ticks
@@ -285,6 +290,10 @@ class ControllerNode(Node):
             cmd.reference_state = graph.float64_sequence(policy.reference_state)
             cmd.feedback_gain = graph.float64_sequence(policy.feedback_gain.ravel())
             cmd.torque_limit = policy.torque_limit
+        else:
+            cmd.hold_ticks = 0
+            cmd.feedforward_torque = cmd.reference_state = cmd.feedback_gain = EMPTY_SEQUENCE
+            cmd.torque_limit = 0.0
         cmd.header.stamp = msg.header.stamp
         self.pub_torque.publish(cmd)
 

@@ -14,6 +14,7 @@ through the graph and the same walk in one loop give the same numbers.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -30,6 +31,14 @@ class PolicyError(ValueError):
     pass
 
 
+_SHAPES = (("feedforward_torque", (4,)), ("reference_state", (STATE_SIZE,)), ("feedback_gain", (4, STATE_SIZE)))
+
+
+def _all_finite(values: np.ndarray) -> bool:
+    # A finite sum has no NaN or inf among its terms; only an overflowing one needs the full test.
+    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
+
+
 @dataclasses.dataclass(frozen=True)
 class HeldPolicy:
     tick: int  # the tick the law was evaluated at
@@ -43,13 +52,11 @@ class HeldPolicy:
     def __post_init__(self):
         if self.hold_ticks < 1:
             raise PolicyError(f"hold_ticks must be at least 1, got {self.hold_ticks}")
-        for name, value, shape in (("feedforward_torque", self.feedforward_torque, (4,)),
-                                   ("reference_state", self.reference_state, (STATE_SIZE,)),
-                                   ("feedback_gain", self.feedback_gain, (4, STATE_SIZE))):
-            value = np.asarray(value, dtype=float)
+        for name, shape in _SHAPES:
+            value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
                 raise PolicyError(f"{name} must have shape {shape}, got {value.shape}")
-            if not np.all(np.isfinite(value)):
+            if not _all_finite(value):
                 raise PolicyError(f"{name} holds NaN or inf")
         if not self.torque_limit > 0:
             raise PolicyError(f"torque_limit must be positive, got {self.torque_limit}")
@@ -59,9 +66,14 @@ class HeldPolicy:
 
     def torque(self, q5: np.ndarray, dq5: np.ndarray) -> np.ndarray:
         """Motor torques (MOTOR_JOINTS order) for the pinned state (q5, dq5)."""
-        deviation = np.concatenate([q5, dq5]) - self.reference_state
-        torque = self.feedforward_torque + self.feedback_gain @ deviation
-        return np.minimum(np.maximum(torque, -self.torque_limit), self.torque_limit)  # np.clip, without its overhead
+        return self.torque_at(np.concatenate([q5, dq5]))
+
+    def torque_at(self, state: np.ndarray) -> np.ndarray:
+        """torque() of the pinned state as one 10-vector (q5, dq5): what the simulator applies every tick."""
+        torque = self.feedforward_torque + self.feedback_gain @ (state - self.reference_state)
+        # np.clip, without its overhead (in place: the sum above is a new array)
+        np.maximum(torque, -self.torque_limit, out=torque)
+        return np.minimum(torque, self.torque_limit, out=torque)
 
 
 def hold_policy(controller, q5: np.ndarray, dq5: np.ndarray, stance: str, tick: int, step_index: int,

@@ -75,6 +75,11 @@ class AtriasSimulator:
         self._toe_site = {side: self.model.site(f"{side}_toe").id for side in SIDES}
         self._camera = self.model.camera("torso_camera").id
         self._actuators = [self.model.actuator(f"{side}_motor_{m}").id for side in SIDES for m in "ab"]
+        # set_motor_torque's write: a slice when the motors are ctrl[0:4] in order (the MJCF's), cheaper
+        self._ctrl_index = slice(0, 4) if self._actuators == [0, 1, 2, 3] else self._actuators
+        # pinned_vector()'s gather per stance leg: pitch and the four motors, positions then velocities
+        self._pinned_index = {stance: (qpos_index[2:], qvel_index[2:])
+                              for stance, (qpos_index, qvel_index) in self.joints.floating_index.items()}
         self.stance = "left"
         self.step_index = 0
         self.target_stone = 1
@@ -136,13 +141,19 @@ class AtriasSimulator:
         q7, dq7 = self.floating_state()
         return q7[2:], dq7[2:]
 
+    def pinned_vector(self) -> np.ndarray:
+        """pinned_state() as one 10-vector (q5, dq5): what a held policy reads every tick."""
+        qpos_index, qvel_index = self._pinned_index[self.stance]
+        return np.concatenate((self.data.qpos[qpos_index], self.data.qvel[qvel_index]))
+
     # ---- stepping -------------------------------------------------------------------------
     def set_motor_torque(self, torque: np.ndarray):
         """Motor torques [left a, left b, right a, right b] (joints.MOTOR_JOINTS) in N m, motor side."""
         u = np.asarray(torque, dtype=float)
-        if u.shape != (4,) or not np.isfinite(u).all():
+        # a finite sum has no NaN or inf among its terms (the full test only when it overflowed)
+        if u.shape != (4,) or not (math.isfinite(u.sum()) or np.isfinite(u).all()):
             raise ValueError(f"torque must be 4 finite numbers, got {u}")
-        self.data.ctrl[self._actuators] = u
+        self.data.ctrl[self._ctrl_index] = u
 
     def step(self):
         """Advance one control period. Returns an Impact, a Fall, or None."""

@@ -73,9 +73,10 @@ PARAMETERS = {
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
     "look_randomization": False,
-    # /clock every this much sim time (rounded to whole ticks; at least every tick). Every
-    # message of the graph carries its own stamp and no node of it runs a sim-time timer, so
-    # 100 Hz serves use_sim_time; across processes each publish costs ~0.1 ms of the 1 ms tick.
+    # /clock every this much sim time (rounded to whole ticks; at least every tick), while a reader
+    # is matched (a use_sim_time node, a recorder, an echo). Every message of the graph carries its
+    # own stamp and no node of it runs a sim-time timer, so 100 Hz serves use_sim_time; across
+    # processes each publish costs ~0.1 ms of the 1 ms tick.
     "clock_period_s": 0.01,
     # /tf of the moving frames every this much sim time (and at each impact, whatever it is);
     # 0: at the impacts only. 10 ms is smooth in a viewer and ~1 % of the ticks.
@@ -197,6 +198,7 @@ class SimulatorNode(Node):
                 self.get_logger().error(f"no video: {error}")
         self.tick = 0
         self.command: JointTorqueCommand | None = None
+        self._motor_order: dict[tuple, list[int]] = {}  # the commands' joint_names -> MOTOR_JOINTS order
         self.ready: dict[str, NodeReady] = {}
         self.view: tuple | None = None  # the current step's ground truth and picture messages, for a retake
         self.halt_reason = ""
@@ -249,8 +251,12 @@ class SimulatorNode(Node):
 
     def _publish_state(self, joints: bool = True):
         """/clock on its period; /joint_states when the controller is to answer this tick."""
+        # /clock only while something reads it (a use_sim_time node, a recorder, an echo), as /tf
+        clock = self.tick % self.clock_every_ticks == 0 and self.pub_clock.get_subscription_count() > 0
+        if not (clock or joints):
+            return  # most held-policy ticks publish nothing: no stamp to build
         now = stamp_of(self.sim.time)
-        if self.tick % self.clock_every_ticks == 0:
+        if clock:
             self.pub_clock.publish(Clock(clock=now))
         if joints:
             self.pub_joints.publish(self._joint_state(now))
@@ -263,10 +269,13 @@ class SimulatorNode(Node):
         gain = np.asarray(command.feedback_gain, dtype=float)
         if gain.size != 4 * STATE_SIZE:
             raise PolicyError(f"feedback_gain holds {gain.size} values, not 4 x {STATE_SIZE}")
-        order = [list(command.joint_names).index(name) if name in command.joint_names else -1
-                 for name in graph.MOTOR_JOINTS]
-        if -1 in order:
-            raise PolicyError(f"joint_names {list(command.joint_names)} lack one of {graph.MOTOR_JOINTS}")
+        names = tuple(command.joint_names)
+        order = self._motor_order.get(names)
+        if order is None:  # once per naming of the motors (the controller's is the same every tick)
+            order = [names.index(name) if name in names else -1 for name in graph.MOTOR_JOINTS]
+            if -1 in order:
+                raise PolicyError(f"joint_names {list(names)} lack one of {graph.MOTOR_JOINTS}")
+            self._motor_order = {names: order}
         return HeldPolicy(tick=int(command.tick), step_index=int(command.step_index), hold_ticks=int(command.hold_ticks),
                           feedforward_torque=np.asarray(command.feedforward_torque, dtype=float)[order],
                           reference_state=np.asarray(command.reference_state, dtype=float),
@@ -485,7 +494,7 @@ class SimulatorNode(Node):
                     if lockstep and not held:
                         policy = self._held_policy()
                     if held or policy is not None:
-                        self.sim.set_motor_torque(policy.torque(*self.sim.pinned_state()))
+                        self.sim.set_motor_torque(policy.torque_at(self.sim.pinned_vector()))
                     else:
                         self.sim.set_motor_torque(graph.by_name(self.command.joint_names, self.command.motor_torque,
                                                                 graph.MOTOR_JOINTS))
