@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide dataset-walk-snow train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -119,6 +119,11 @@ dataset-walk: setup
 dataset-walk-wide: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk_wide --preset sod-4-walk-wide --total 40000 --seed 2024 --workers 2
 
+# sod-4-walk on the snow background alone (the walking network's worst background): a training
+# slice of coord_walk_snow (`make train PRESET=coord_walk_snow`)
+dataset-walk-snow: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk_snow --preset sod-4-walk-snow --total 10000 --seed 2025 --workers 2
+
 # PRESET=coord (the shipped estimator; first runs, or resumes, its earlier cycles coord_stage1-3),
 # paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);
 # resumes from data/train/<PRESET>
@@ -142,10 +147,12 @@ WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75
 WEIGHTS_second_look_walk := second_look_walk_cnn_112x75
 WEIGHTS_coord_walk_wide := coord_walk_wide_cnn_112x75
+WEIGHTS_coord_walk_snow := coord_walk_snow_cnn_112x75
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
 DATA_second_look_walk := data/sod_walk
 DATA_coord_walk_wide := data/sod_walk_wide
+DATA_coord_walk_snow := data/sod_walk
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

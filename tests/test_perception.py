@@ -218,6 +218,29 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
 
 
+def test_a_first_look_that_agrees_with_the_previous_one_shows_the_stone_is_in_view():
+    """The previous look puts the next stone at odom 2.2 (0.6 m ahead of camera 1.6), its near
+    edge short of the lowest row's 0.60 m: below the picture, by that look alone. This picture
+    reads 0.67 m, in view and within the gate of the previous look: with agreeing_look_in_view
+    the two are fused; a reading of the stone after (1.3 m) is not in the gate, and the previous
+    look stays."""
+    from atrias_perception.estimator import LookFusion, make_fusion
+
+    def step_five(fusion, first_look):
+        fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.03, in_view=math.nan), camera_x_m=1.0)
+        return fusion.fuse(5, _estimate(first_look + 0.1, sigma=0.012, in_view=math.nan), camera_x_m=1.6,
+                           lowest_visible_m=0.60)
+
+    assert step_five(make_fusion("looks_hidden"), 0.67).source == "previous picture"
+    fused = step_five(make_fusion("looks_hidden_agree"), 0.67)
+    assert fused.source == "fused with the previous picture" and 0.70 < fused.step_length_m < 0.77
+    assert fused.uncertainty_m < 0.012
+    past = step_five(LookFusion(first_look_past_hidden=True, agreeing_look_in_view=True), 1.3)
+    assert past.source == "previous picture" and past.step_length_m == pytest.approx(0.70)
+    # a first look that agrees but itself lies at the picture's edge does not show the stone whole
+    assert step_five(make_fusion("looks_hidden_farther_agree"), 0.64).source == "previous picture"
+
+
 def test_a_picture_whose_next_stone_is_hidden_keeps_its_first_look_for_the_stone_after():
     """As above: picture 5 (camera 1.6) cannot see the stone at 2.2 and reads 1.2 m ahead of the
     camera (odom 2.8): the stone after the hidden one. Step 6 stands on 2.2 (camera 2.3), where
@@ -375,6 +398,26 @@ def test_the_wide_walk_preset_labels_each_picture_with_its_first_wholly_visible_
         assert (whole == 2) == (scene["visibility"] == "whole")
         kinds.add(scene["visibility"])
     assert kinds >= {"whole", "cut"}  # both kinds, at camera offsets to 0.30 m
+
+def test_the_snow_slice_draws_the_walk_presets_scenes_on_snow_alone():
+    """sod-4-walk-snow is sod-4-walk with one background: the same geometry draws, snow under
+    every one (the textures after it are drawn otherwise), and a background no pool holds is
+    refused by name."""
+    import dataclasses
+
+    from atrias_perception.dataset import PRESETS, DatasetError, SceneRenderer
+
+    snow, walk = SceneRenderer(PRESETS["sod-4-walk-snow"]), SceneRenderer(PRESETS["sod-4-walk"])
+    names = [entry["name"] for entry in walk.textures.background]
+    for index in range(20):
+        rng_seed = [5, index]
+        drawn, plain = snow.draw(np.random.default_rng(rng_seed)), walk.draw(np.random.default_rng(rng_seed))
+        assert names[drawn["background"]] == "snow"
+        geometry = ("stones", "camera", "label", "step_length", "pitch_jitter")  # drawn before the textures
+        assert {k: drawn[k] for k in geometry} == {k: plain[k] for k in geometry}
+    with pytest.raises(DatasetError, match="moon_dust"):
+        SceneRenderer(dataclasses.replace(PRESETS["sod-4-walk"], backgrounds=("moon_dust",)))
+
 
 def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
     import shutil

@@ -161,6 +161,32 @@ def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
     for mine, theirs in zip(result["rows"], graph_rows):
         for key in ("true_step_length_m", "predicted_step_length_m", "predicted_sigma_m", "foot_placement_error_m"):
             assert mine[key] == float(theirs[key]), key  # bit for bit: both are lockstep and deterministic
+    assert all(row["next_stone_view"] in ("whole", "cut", "hidden") for row in result["rows"])
+
+
+def test_the_next_stones_place_in_the_picture_is_told_from_the_true_geometry():
+    """eval-mc's next_stone_view: whole, cut by the picture's lowest row, or below it."""
+    from types import SimpleNamespace
+
+    from atrias_bringup.monte_carlo import next_stone_view
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_description.model import default_model
+    from atrias_interfaces.joints import JOINT_NAMES
+    from atrias_perception.estimator import camera_offset_at_impact, lowest_visible_ahead
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.terrain import generate
+
+    sim = AtriasSimulator(generate(4, seed=2))
+    sim.reset(*GaitLibrary.load().start_state(0.6, 0.6))
+    model = default_model()
+    positions = sim.joint_state()[0]
+    offset = camera_offset_at_impact(model, JOINT_NAMES, positions)
+    lowest = lowest_visible_ahead(model, JOINT_NAMES, positions) + offset  # ahead of the toe
+    assert 0.05 < lowest < 0.6
+    half = sim.terrain.stones[1].length / 2
+    for step, expected in ((lowest + half + 0.01, "whole"), (lowest, "cut"), (lowest - half - 0.01, "hidden")):
+        view = SimpleNamespace(joint_positions=positions, camera_offset_m=offset, step_length_m=step, next_stone_index=1)
+        assert next_stone_view(sim, view, model) == expected
 
 
 def test_the_walk_offers_the_estimators_fusions():
@@ -209,12 +235,18 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
         return {"prediction_error_m": error, "predicted_sigma_m": 0.01, "foot_placement_error_m": fpe, **extra}
 
     fell = {"seed": 3, "state": "fell", "reason": "torso pitch -34 deg", "steps": 2, "texture_pair": "snow/rock",
-            "rows": [row(0.01, 0.012), row(-0.02, -0.018), row(0.31, float("nan"), fell_mid_step=True)],
+            "rows": [row(0.01, 0.012, next_stone_view="whole", on_stone=True),
+                     row(-0.02, -0.018, next_stone_view="whole", on_stone=True),
+                     row(0.31, float("nan"), fell_mid_step=True, next_stone_view="cut", on_stone=False)],
             "controller": {"retakes": 0, "clamped": 0}, "wall_time_s": 1.0}
     figures = pooled_figures([fell], WalkSettings(steps=10, low=0.45, high=0.85))
     assert figures["steps_walked"] == [2] and figures["falls"] == 1
     assert figures["prediction_error_m"]["max"] == pytest.approx(0.31)  # the error that felled it is counted
     assert figures["foot_placement_error_m"]["max"] == pytest.approx(0.018)  # no landing, no placement error
+    views = figures["per_next_stone_view"]
+    assert (views["whole"]["steps"], views["cut"]["steps"], views["hidden"]["steps"]) == (2, 1, 0)
+    assert views["cut"]["above_4cm"] == 1 and views["cut"]["off_the_stone"] == 1 and views["whole"]["above_4cm"] == 0
+    assert views["hidden"]["mean_abs_error_m"] is None
     line = seed_line(fell)
     assert "2 steps, FELL" in line and "max 31.00 cm" in line and "nan" not in line
 

@@ -36,6 +36,7 @@ from atrias_perception.estimator import (
     SEEING_WEIGHTS,
     StepLengthEstimator,
     estimate_step,
+    lowest_visible_ahead,
     make_fusion,
 )
 from atrias_sim.terrain import TerrainConfig
@@ -142,11 +143,13 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         if isinstance(event, Fall):
             outcome.update(state="fell", reason=event.reason)
             # the step that fell before its impact: its estimate is often the error that felled it
-            rows.append(step_row(sim.step_index, view, estimate, math.nan, on_stone=False) | {"fell_mid_step": True})
+            rows.append(step_row(sim.step_index, view, estimate, math.nan, on_stone=False)
+                        | {"next_stone_view": next_stone_view(sim, view, model), "fell_mid_step": True})
             break
         if not isinstance(event, Impact):
             continue
-        rows.append(step_row(event.step_index, view, estimate, event.foot_placement_error, event.on_stone))
+        rows.append(step_row(event.step_index, view, estimate, event.foot_placement_error, event.on_stone)
+                    | {"next_stone_view": next_stone_view(sim, view, model)})
         if on_step is not None:
             on_step()
         if not event.on_stone:
@@ -176,6 +179,20 @@ def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_
             "foot_placement_error_m": foot_placement_error_m, "on_stone": on_stone}
 
 
+NEXT_STONE_VIEWS = ("whole", "cut", "hidden")
+
+
+def next_stone_view(sim, view, model) -> str:
+    """Where the step's next stone lay in its picture, from the true geometry at the stone tops'
+    level: "whole" (its near edge above the picture's lowest row), "cut" (only its far edge
+    above it) or "hidden" (below the picture). The estimator sees none of this."""
+    lowest = lowest_visible_ahead(model, JOINT_NAMES, view.joint_positions) + view.camera_offset_m  # ahead of the toe
+    half = sim.terrain.stones[view.next_stone_index].length / 2
+    if view.step_length_m - half >= lowest:
+        return "whole"
+    return "cut" if view.step_length_m + half >= lowest else "hidden"
+
+
 def mujoco_forward(sim):
     import mujoco
 
@@ -188,6 +205,13 @@ def _abs_stats(values) -> dict:
     if not len(a):
         return {"mean": None, "std": None, "p99": None, "max": None}
     return {"mean": float(a.mean()), "std": float(a.std()), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _view_figures(rows: list[dict], total: int) -> dict:
+    errors = [r["prediction_error_m"] for r in rows if math.isfinite(r["prediction_error_m"])]
+    return {"steps": len(rows), "share": len(rows) / total if total else None, **{
+        f"{name}_abs_error_m": value for name, value in _abs_stats(errors).items() if name in ("mean", "max")},
+        "above_4cm": int(sum(abs(e) > 0.04 for e in errors)), "off_the_stone": sum(not r["on_stone"] for r in rows)}
 
 
 def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
@@ -222,6 +246,9 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
                                     "signed_mean_m": float(np.mean(p["errors"])) if p["errors"] else None,
                                     "max_abs_error_m": float(np.max(np.abs(p["errors"]))) if p["errors"] else None}
                              for name, p in sorted(pairs.items())},
+        # the walk's pictures by where their next stone lay (next_stone_view): the blind zone's share of the errors
+        "per_next_stone_view": {view: _view_figures([r for r in rows if r.get("next_stone_view") == view], len(rows))
+                                for view in NEXT_STONE_VIEWS},
         "retakes": sum(r["controller"]["retakes"] for r in results),
         "clamped": sum(r["controller"]["clamped"] for r in results),
     }
@@ -325,7 +352,8 @@ def parse_args(argv=None):
                         help="looks: the previous picture's look at the next stone (LookFusion); map: every look "
                              "at every stone, by place in odom (StoneMap); none: each picture alone; looks_hidden: LookFusion "
                              "that keeps a hidden-next picture's first look as the look at the stone after it; "
-                             "looks_hidden_farther: and that of a picture reading past the previous look's stone")
+                             "looks_hidden_farther: and that of a picture reading past the previous look's stone; "
+                             "..._agree: a first look that agrees with the previous look is taken as in view, and fused")
     parser.add_argument("--max-sigma", type=float, default=WalkSettings.max_sigma_m,
                         help="an estimate with a larger sigma [m] is invalid: the walk retakes, then stops before "
                              "the step (inf: none is refused)")

@@ -22,7 +22,8 @@ from atrias_bringup.launcher import WalkConfig, run_graph
 from atrias_bringup.report import stats, write_outputs
 
 # estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
-FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "map", "none")
+FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "looks_hidden_agree", "looks_hidden_farther_agree",
+                "map", "none")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the estimator's fusion of looks: the previous picture's (looks), every look by place "
                              "in odom (map), none; looks_hidden: looks, and a picture whose next stone is hidden keeps "
                              "its first look as the look at the stone after it; looks_hidden_farther: and one reading past "
-                             "the previous look's stone; default: the estimator's own "
+                             "the previous look's stone; ..._agree: a first look agreeing with the previous look "
+                             "is in view, fused; default: the estimator's own "
                              "(estimator.DEFAULT_FUSION)")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:

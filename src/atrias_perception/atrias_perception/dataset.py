@@ -79,6 +79,8 @@ class Randomization:
     # wholly in view, which is the next one unless that is cut or below the picture (then kept,
     # with the label of the one after: what the walks' fusion expects a picture to read)
     label: str = "next"
+    # the backgrounds drawn from, by name (textures.json); () = every background of the pools
+    backgrounds: tuple[str, ...] = ()
 
 
 # sod-5: the walks' look; sod-5-looks: the same scenes (geometry, labels, splits) under random
@@ -93,9 +95,13 @@ SOD4_WALK = Randomization(camera_x=(-0.12, 0.22), keep_cut=False, stance_offset=
 # sod-4-walk-wide: the same, with the camera offsets of 0.30-0.90 m walks (to 0.30 m ahead of the
 # foot after a short step) and every scene kept, labelled with its first wholly visible stone
 SOD4_WALK_WIDE = dataclasses.replace(SOD4_WALK, camera_x=(-0.12, 0.30), label="first_whole")
+# sod-4-walk-snow: sod-4-walk on the snow background only, the one whose test error stood out
+# (1.36 cm mean and 9.1 % above 3 cm on sod-4-walk's test split, against 0.74-1.00 cm and 1-5 %
+# for the other eleven): a slice the walking network trains on beside sod-4-walk
+SOD4_WALK_SNOW = dataclasses.replace(SOD4_WALK, backgrounds=("snow",))
 PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
            "sod-6-held-out": Randomization(look=LookRanges(), texture_pools=("held_out",)),
-           "sod-4-walk": SOD4_WALK, "sod-4-walk-wide": SOD4_WALK_WIDE,
+           "sod-4-walk": SOD4_WALK, "sod-4-walk-wide": SOD4_WALK_WIDE, "sod-4-walk-snow": SOD4_WALK_SNOW,
            "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
            "sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 
@@ -127,6 +133,13 @@ class SceneRenderer:
         self.light = self.model.light("dome").id
         self.rig_mocap = int(self.model.body_mocapid[self.model.body(DATASET_RIG).id])
         self.background_ids, self.stone_ids = self.textures.material_ids(self.model)
+        names = [entry["name"] for entry in self.textures.background]
+        unknown = sorted(set(self.rand.backgrounds) - set(names))
+        if unknown:
+            raise DatasetError(f"backgrounds {unknown} are not in the texture pools {self.rand.texture_pools} "
+                               f"(they have {', '.join(names)})")
+        # draw() picks among these indices (of background_ids, the scene records' numbering)
+        self.allowed_backgrounds = [names.index(name) for name in self.rand.backgrounds] or list(range(len(names)))
         self.base_quat = self.model.cam_quat[self.model.camera(DATASET_CAMERA).id].copy()
         self.model.cam_quat[self.model.camera(DATASET_CAMERA).id] = self.base_quat
         self.looks = LookSetter(self.model, self.light, self.background_ids, self.stone_ids)
@@ -157,7 +170,7 @@ class SceneRenderer:
             "camera_offset": (camera - np.array([stance_x, 0.0, c.stone_height])).tolist(),
             "label": float(xs[2] - camera[0]),
             "pitch_jitter": float(math.radians(rng.uniform(-r.pitch_jitter_deg, r.pitch_jitter_deg))),
-            "background": int(rng.integers(len(self.background_ids))),
+            "background": self.allowed_backgrounds[int(rng.integers(len(self.allowed_backgrounds)))],
             "stone_texture": int(rng.integers(len(self.stone_ids))),
             "light_seed": int(rng.integers(2**31)),
         }

@@ -260,15 +260,20 @@ class LookFusion:
     # the picture's edge, not the one after it (twice the sigma of a usual first look)
     HIDDEN_FIRST_LOOK_SIGMA_M = 0.03
 
-    def __init__(self, first_look_past_hidden: bool = False, first_look_past_farther: bool = False):
+    def __init__(self, first_look_past_hidden: bool = False, first_look_past_farther: bool = False,
+                 agreeing_look_in_view: bool = False):
         """first_look_past_hidden: when the next stone is below the picture, the picture's first
         look is at the stone after it, so that look (not the second look's, which reads the stone
         after that one) is what the next picture fuses with. first_look_past_farther: the same
         when the picture reads a stone farther than the previous look's next one (the next stone
-        cut by the picture's lower edge, which the estimator skips)."""
+        cut by the picture's lower edge, which the estimator skips). agreeing_look_in_view: a
+        first look that agrees with the previous look (within the gate) and lies in view shows
+        the stone is in view, though the previous look alone would put it below the picture:
+        the two are fused."""
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
         self.first_look_past_hidden = first_look_past_hidden
         self.first_look_past_farther = first_look_past_farther
+        self.agreeing_look_in_view = agreeing_look_in_view
 
     def _keep_first_look(self, step_index: int, estimate: Estimate, camera_x_m: float, prior_x_m: float):
         """The picture's first look as the look at the stone after the next, if it can be one."""
@@ -289,7 +294,12 @@ class LookFusion:
         if prior is None or not math.isfinite(toe_x):
             return estimate
         prior_step, prior_sigma = prior[0] - toe_x, prior[1]
+        sigma = estimate.uncertainty_m
+        agrees = abs(estimate.step_length_m - prior_step) <= self.GATE_SIGMAS * math.hypot(sigma, prior_sigma)
         below = prior[0] - camera_x_m - self.NEAR_EDGE_M < lowest_visible_m
+        if (below and self.agreeing_look_in_view and estimate.valid and agrees
+                and estimate.camera_to_stone_m - self.NEAR_EDGE_M >= lowest_visible_m):
+            below = False
         if below or not estimate.next_in_view:
             why = "the next stone is below the picture" if below else estimate.status
             if self.first_look_past_hidden:
@@ -300,8 +310,7 @@ class LookFusion:
                                        status=f"ok: {why}; the previous picture's look")
         if not estimate.valid:
             return estimate
-        sigma = estimate.uncertainty_m
-        if abs(estimate.step_length_m - prior_step) > self.GATE_SIGMAS * math.hypot(sigma, prior_sigma):
+        if not agrees:
             # One of the two read another stone, and the mistake either look makes is to read the
             # stone after its own (the nearer one cut by the picture's lower edge): the shorter wins.
             if estimate.step_length_m <= prior_step:
@@ -389,13 +398,17 @@ DEFAULT_FUSION = "looks_hidden"
 
 _FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True),
             "looks_hidden_farther": lambda: LookFusion(first_look_past_hidden=True, first_look_past_farther=True),
+            "looks_hidden_agree": lambda: LookFusion(first_look_past_hidden=True, agreeing_look_in_view=True),
+            "looks_hidden_farther_agree": lambda: LookFusion(first_look_past_hidden=True, first_look_past_farther=True,
+                                                             agreeing_look_in_view=True),
             "map": StoneMap, "none": lambda: None}
 FUSION_KINDS = tuple(_FUSIONS)
 
 
 def make_fusion(kind: str) -> LookFusion | StoneMap | None:
     """'looks': LookFusion; 'looks_hidden': LookFusion(first_look_past_hidden=True);
-    'looks_hidden_farther': also first_look_past_farther; 'map': StoneMap; 'none': each picture alone."""
+    'looks_hidden_farther': also first_look_past_farther; '..._agree': also agreeing_look_in_view;
+    'map': StoneMap; 'none': each picture alone."""
     if kind not in _FUSIONS:
         raise ValueError(f"fusion must be one of {sorted(_FUSIONS)}, got {kind!r}")
     return _FUSIONS[kind]()

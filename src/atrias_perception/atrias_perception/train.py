@@ -66,7 +66,8 @@ class TrainConfig:
     # II's subset); "all": the cut ones too (sod-5 on)
     visibility: str = "all"
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
-    # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate
+    # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
+    # dataset folder (index.json) adds its train split and validates on its val split instead.
     extra_folders: tuple[str, ...] = ()
     extra_repeat: int = 1
     extra_val: int = 0
@@ -208,6 +209,14 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
 
     extra_train, extra_val = [], []
     for folder in config.extra_folders:
+        if (Path(folder) / "index.json").exists():
+            # a dataset of shards (a slice such as sod-4-walk-snow): its train split trains, its val
+            # split validates, and its test split stays unseen
+            slice_ = SODataset(Path(folder))
+            for split, into in (("train", extra_train), ("val", extra_val)):
+                images, labels = slice_.split(split)
+                into.append((images, labels.astype(np.float32), slice_.poses(split)))
+            continue
         images, labels, poses, _ = image_folder.load(Path(folder), need_poses=True)
         if len(labels) <= config.extra_val:
             raise ValueError(f"{folder}: {len(labels)} pictures, fewer than extra_val {config.extra_val} + 1")
@@ -543,6 +552,11 @@ PRESETS = {
     # the shipped second look, whose validation mean was still falling when its schedule ended
     "second_look_walk": {**_COORD, "target": "next_but_one", "lr": 2e-4, "epochs": 12, "photometric": 0.2,
                          "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_cnn_112x75.pt")},
+    # the walking estimator once more, beside a slice on its worst background (`make
+    # dataset-walk-snow`: its 7,225 training pictures take snow from a twelfth of an epoch to a
+    # fifth): a short warm restart at half coord_walk's lr
+    "coord_walk_snow": {**_COORD, "lr": 1e-4, "epochs": 4, "photometric": 0.2, "bn_recalibrate": True,
+                        "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt"), "extra_folders": ("data/sod_walk_snow",)},
     # the walking estimator on sod-4-walk-wide (camera offsets to 0.30 m, cut and hidden next
     # stones kept, each picture labelled with its first wholly visible stone): a short warm restart
     "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
