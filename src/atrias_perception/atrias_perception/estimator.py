@@ -391,9 +391,11 @@ class StoneMap:
                                    status="ok" if estimate.valid else f"ok: {estimate.status}; the stone map's look")
 
 
-# LookFusion keeping a hidden-next picture's first look: on the tuning seeds it fell less often
-# than LookFusion alone; StoneMap did not (docs/choices.md, a stone map; a hidden next stone)
-DEFAULT_FUSION = "looks_hidden"
+# LookFusion keeping the first look of a picture whose next stone is hidden or read past, and
+# fusing a first look that agrees with the previous one: on the tuning seeds looks_hidden fell less
+# often than LookFusion alone (StoneMap did not), and this one as often as looks_hidden with a lower
+# pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees)
+DEFAULT_FUSION = "looks_hidden_farther_agree"
 
 
 _FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True),

@@ -44,9 +44,11 @@ PARAMETERS = {
     # the network that reads the stone after the next, for LookFusion; "" = none
     "second_look_weights": str(SECOND_LOOK_WEIGHTS),
     # estimator.FUSION_KINDS. looks: fold in the previous picture's look at the next stone
-    # (LookFusion); looks_hidden (the default): and a picture whose next stone is hidden keeps its
-    # first look for the stone after it; map: every look at every stone, by place in odom
-    # (StoneMap); none: each picture alone
+    # (LookFusion); looks_hidden: and a picture whose next stone is hidden keeps its first look for
+    # the stone after it; looks_hidden_farther_agree (the default): and one reading past the
+    # previous look's stone too, and a first look agreeing with the previous look is fused though
+    # that look alone puts the stone below the picture; map: every look at every stone, by place
+    # in odom (StoneMap); none: each picture alone
     "fusion": DEFAULT_FUSION,
     # an estimate whose sigma exceeds this is published invalid: the controller retakes, then halts
     "max_uncertainty_m": MAX_USABLE_SIGMA_M,
