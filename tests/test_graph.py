@@ -547,10 +547,11 @@ def test_the_walk_is_the_same_under_either_executor(rclpy_context, monkeypatch):
         make_executor()
 
 
-def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_the_estimate(graph):
+def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_the_estimate(graph):
     """provisional_start: the physics runs on while the estimate is computed. Here an estimator
     answers each step after the first 20 ms of sim time late (the truth + 1 cm), so every such step
-    starts at its impact on the last step length asked for and switches to its own estimate."""
+    starts at its impact on the previous picture's look at its stone (the estimate's second look)
+    and switches to its own estimate."""
     from sensor_msgs.msg import JointState
 
     from atrias_control.controller_node import ControllerNode
@@ -562,8 +563,11 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
     pending = []
 
     def answer(truth):
+        # with a second look 0.9 m ahead of a camera 0.1 m ahead of the toe: the next step starts on it
         estimate = StepLengthEstimate(step_index=truth.step_index, step_length_m=truth.step_length_m + 0.01,
-                                      uncertainty_m=0.01, valid=True, status="ok", in_view_probability=1.0)
+                                      uncertainty_m=0.01, valid=True, status="ok", in_view_probability=1.0,
+                                      camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
+                                      next_but_one_uncertainty_m=0.02)
         estimate.header.stamp = truth.header.stamp
         publish(estimate)
 
@@ -588,9 +592,11 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
                             wait_for_nodes="atrias_controller"))
     controller = add(ControllerNode(mode="perception", provisional_start=True))
     assert controller.hold_ticks == 1  # free-running: torques only, the simulator never waits
-    switched = []
-    switch = controller.starter.switch
+    switched, provisional = [], []
+    switch, start_provisional = controller.starter.switch, controller.starter.start_provisional
     controller.starter.switch = lambda *a: (switched.append((controller.step_index, a[1])), switch(*a))
+    controller.starter.start_provisional = lambda walked, q, dq, step_length: (
+        provisional.append((walked, step_length)), start_provisional(walked, q, dq, step_length=step_length))
     truths = {}
     helper.create_subscription(GroundTruthStep, interface.GROUND_TRUTH,
                                lambda t: truths.__setitem__(t.step_index, t.step_length_m), RELIABLE)
@@ -598,6 +604,9 @@ def test_a_free_running_controller_starts_on_the_last_command_and_switches_to_th
     sim.close()
     assert result["state"] == "finished", result
     assert controller.counters["provisional_starts"] == 2 and controller.counters["switches"] == 2
+    # each provisional start on the previous picture's look at its stone: 1.0 m from the old toe
+    assert controller.counters["provisional_from_look"] == 2
+    assert all(step_length == pytest.approx(1.0 - walked) for walked, step_length in provisional)
     assert controller.counters["steps"] == 3
     assert switched == [(1, truths[1] + 0.01), (2, truths[2] + 0.01)]  # each step switched to its own estimate
     # paced: never faster than the real-time factor asks, over the walk (slower, on a loaded machine).

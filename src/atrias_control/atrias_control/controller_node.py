@@ -60,6 +60,9 @@ PARAMETERS = {
 }
 SUBSCRIBED = [graph.IMPACT, graph.ESTIMATE, graph.GROUND_TRUTH, graph.JOINT_STATES]
 EMPTY_SEQUENCE = graph.float64_sequence([])
+# Free-running: a step starts on its picture's second look at the next step's stone when that look
+# is at least this certain (the estimator's own limit for a step, estimator.MAX_USABLE_SIGMA_M)
+PROVISIONAL_LOOK_SIGMA_M = 0.04
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
 
 
@@ -89,6 +92,8 @@ class ControllerNode(Node):
         self.step_index = 0  # the step being walked, or waiting for its step length
         self.started = False  # has its gait been selected?
         self.provisional = False  # started on the last step length asked for, waiting for its own
+        # the step's picture's second look, from the step's stance toe [m]: the next step's provisional start
+        self.look_ahead = math.nan
         self.halted = False
         self.last_state: JointState | None = None
         self.recent_states: OrderedDict[tuple[int, int], JointState] = OrderedDict()  # by stamp
@@ -199,6 +204,7 @@ class ControllerNode(Node):
                 return
             self.starter.switch(self.impacts[key].step_length_actual_m, desired, *self.impact_state)
             self.provisional = False
+            self._remember_look_ahead(key)
             self._forget_up_to(key)
             self._publish_report()
             return
@@ -223,6 +229,7 @@ class ControllerNode(Node):
             self.starter.start(impact.step_length_actual_m, desired, q_pre, dq_pre)
         self.started = True
         self.pending_since = 0.0
+        self._remember_look_ahead(key)
         self._forget_up_to(key)
         self._publish_report()
         self._command(self.last_state)
@@ -231,10 +238,23 @@ class ControllerNode(Node):
         impact = self.impacts[key]  # kept: the switch needs its step length
         self.impact_state = self._pinned_state(state, self.stance)  # old stance order, as start() takes it
         self.stance = "left" if impact.stance_leg == ImpactEvent.LEFT else "right"
-        self.starter.start_provisional(impact.step_length_actual_m, *self.impact_state)
+        # the previous picture saw this step's stone (its second look): start near its gait, so the
+        # switch when this step's own estimate comes is a small one
+        step_length, self.look_ahead = self.look_ahead - impact.step_length_actual_m, math.nan
+        if not step_length > 0:
+            step_length = math.nan  # no stone ahead of the toe: the last step length asked for
+        self.starter.start_provisional(impact.step_length_actual_m, *self.impact_state, step_length=step_length)
         self.started = self.provisional = True
         self._publish_report()
         self._command(self.last_state)
+
+    def _remember_look_ahead(self, key):
+        """The step's estimate's look at the stone after its target, from the step's stance toe."""
+        estimate = self.estimates.get(key) if self.p["mode"] == "perception" else None
+        self.look_ahead = math.nan
+        # a sigma of 0 is the message's default: an estimator without a second look
+        if estimate is not None and 0.0 < estimate.next_but_one_uncertainty_m <= PROVISIONAL_LOOK_SIGMA_M:
+            self.look_ahead = estimate.camera_offset_m + estimate.next_but_one_camera_to_stone_m  # NaN stays NaN
 
     def _forget_up_to(self, key):
         """What belongs to this step or an earlier one is done with (late answers, retakes)."""

@@ -70,7 +70,7 @@ class StepStarter:
         self.max_retakes = max_retakes
         self.retakes_this_step = 0
         self.counters = {"steps": 0, "clamped": 0, "invalid_estimates": 0, "late_estimates": 0, "retakes": 0,
-                         "halts": 0, "provisional_starts": 0, "switches": 0}
+                         "halts": 0, "provisional_starts": 0, "provisional_from_look": 0, "switches": 0}
         self.last_desired = math.nan  # the last step length asked for (before footstep correction)
 
     def first_step(self, step_length: float):
@@ -90,11 +90,16 @@ class StepStarter:
         self._start(lambda: self.controller.start_step(actual_step_length, step_length, q_plus, dq_plus))
         self.last_desired = step_length
 
-    def start_provisional(self, actual_step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
-        """Free-running: the physics does not wait for the estimate. Start the step at once on the
-        last step length asked for; `switch` selects the step's own gait when its estimate comes."""
-        self.start(actual_step_length, self.last_desired, q_pre, dq_pre)
+    def start_provisional(self, actual_step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray,
+                          step_length: float = math.nan):
+        """Free-running: the physics does not wait for the estimate. Start the step at once on
+        `step_length` (the previous picture's look at this step's stone, where there is one), else
+        on the last step length asked for; `switch` selects the step's own gait when its estimate
+        comes."""
+        from_look = math.isfinite(step_length)
+        self.start(actual_step_length, step_length if from_look else self.last_desired, q_pre, dq_pre)
         self.counters["provisional_starts"] += 1
+        self.counters["provisional_from_look"] += from_look
 
     def switch(self, actual_step_length: float, step_length: float, q_pre: np.ndarray, dq_pre: np.ndarray):
         """The estimate came for a provisionally started step: its gait, blended from the same
