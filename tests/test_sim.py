@@ -132,6 +132,7 @@ def test_blind_walk_on_stones_places_every_foot():
     assert all(i.stone_index == i.target_stone_index for i in log.impacts)
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning", "ignore:overflow encountered:RuntimeWarning")
 def test_motor_torques_are_written_only_when_they_are_four_finite_numbers():
     from atrias_control.gaits.library import GaitLibrary
     from atrias_sim.simulator import AtriasSimulator

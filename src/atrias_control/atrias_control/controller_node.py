@@ -91,7 +91,7 @@ class ControllerNode(Node):
         self.stance = self.p["initial_stance_leg"]
         self.step_index = 0  # the step being walked, or waiting for its step length
         self.started = False  # has its gait been selected?
-        self.provisional = False  # started on the last step length asked for, waiting for its own
+        self.provisional = False  # started on a provisional step length, waiting for its own
         # the step's picture's second look, from the step's stance toe [m]: the next step's provisional start
         self.look_ahead = math.nan
         self.halted = False
