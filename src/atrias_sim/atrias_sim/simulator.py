@@ -157,8 +157,7 @@ class AtriasSimulator:
 
     def step(self):
         """Advance one control period. Returns an Impact, a Fall, or None."""
-        for _ in range(self.substeps):
-            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)  # MuJoCo's own loop: one call, the same steps
         return self._check_events()
 
     def _contacts(self) -> list[tuple[int, int]]:
