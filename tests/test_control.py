@@ -220,7 +220,13 @@ def test_a_held_policy_is_the_law_at_its_state_and_the_laws_first_order_expansio
     dq_dt = 1e-3 * dq
     near = stance_swing_to_motors(controller.compute(q + dq_dt, dq).torque_unsaturated, "right")
     assert np.max(np.abs(policy.torque(q + dq_dt, dq) - near)) < 1e-3 * max(1.0, np.max(np.abs(near)))
-    np.testing.assert_array_equal(policy.torque_at(np.concatenate([q + dq_dt, dq])), policy.torque(q + dq_dt, dq))
+    state = np.concatenate([q + dq_dt, dq])
+    expected = np.clip(policy.feedforward_torque + policy.feedback_gain @ (state - policy.reference_state),
+                       -policy.torque_limit, policy.torque_limit)
+    np.testing.assert_array_equal(policy.torque_at(state), expected)  # the held law, written out
+    before = state.copy()
+    policy.torque_at(state)
+    np.testing.assert_array_equal(state, before)  # in place only on its own sum
     huge = np.zeros((4, 10))
     huge[0, :2] = 1e308  # finite, though its sum overflows: not refused
     HeldPolicy(tick=0, step_index=0, hold_ticks=4, feedforward_torque=np.zeros(4), reference_state=np.zeros(10),

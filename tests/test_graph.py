@@ -362,6 +362,20 @@ def test_a_command_without_a_policy_carries_none_of_the_previous_ones(graph):
     assert sent[2][:1] + sent[2][2:4] == (4, 40, 10)
 
 
+def test_a_free_running_step_starts_on_the_second_look_only_of_a_picture_that_saw_its_next_stone(graph):
+    from atrias_control.controller_node import ControllerNode
+
+    _, add, _ = graph
+    controller = add(ControllerNode(mode="perception", provisional_start=True))
+    for source, sigma, expected in (("picture", 0.02, 1.0), ("fused with the previous picture", 0.04, 1.0),
+                                    ("previous picture", 0.02, math.nan), ("picture", 0.0, math.nan),
+                                    ("picture", 0.05, math.nan), ("", 0.02, math.nan)):
+        controller.estimates[(0, 0)] = StepLengthEstimate(camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
+                                                          next_but_one_uncertainty_m=sigma, source=source)
+        controller._remember_look_ahead((0, 0))
+        assert controller.look_ahead == pytest.approx(expected, nan_ok=True), (source, sigma)
+
+
 def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph, rclpy_context):
     from atrias_msgs.msg import NodeReady
     from atrias_sim.simulator_node import SimulatorNode
@@ -567,7 +581,7 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
         estimate = StepLengthEstimate(step_index=truth.step_index, step_length_m=truth.step_length_m + 0.01,
                                       uncertainty_m=0.01, valid=True, status="ok", in_view_probability=1.0,
                                       camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
-                                      next_but_one_uncertainty_m=0.02)
+                                      next_but_one_uncertainty_m=0.02, source="picture")
         estimate.header.stamp = truth.header.stamp
         publish(estimate)
 

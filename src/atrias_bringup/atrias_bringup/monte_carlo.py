@@ -211,6 +211,7 @@ def _view_figures(rows: list[dict], total: int) -> dict:
     errors = [r["prediction_error_m"] for r in rows if math.isfinite(r["prediction_error_m"])]
     return {"steps": len(rows), "share": len(rows) / total if total else None, **{
         f"{name}_abs_error_m": value for name, value in _abs_stats(errors).items() if name in ("mean", "max")},
+        # steps that did not land on their stone: a miss, or a fall before the impact
         "above_4cm": int(sum(abs(e) > 0.04 for e in errors)), "off_the_stone": sum(not r["on_stone"] for r in rows)}
 
 

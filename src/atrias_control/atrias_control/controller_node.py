@@ -63,6 +63,9 @@ EMPTY_SEQUENCE = graph.float64_sequence([])
 # Free-running: a step starts on its picture's second look at the next step's stone when that look
 # is at least this certain (the estimator's own limit for a step, estimator.MAX_USABLE_SIGMA_M)
 PROVISIONAL_LOOK_SIGMA_M = 0.04
+# ... and when its picture saw its own next stone: after a hidden or read-past one ("previous
+# picture") the fusion itself takes that second look for one stone too far
+PROVISIONAL_LOOK_SOURCES = ("picture", "fused with the previous picture")
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
 
 
@@ -253,7 +256,8 @@ class ControllerNode(Node):
         estimate = self.estimates.get(key) if self.p["mode"] == "perception" else None
         self.look_ahead = math.nan
         # a sigma of 0 is the message's default: an estimator without a second look
-        if estimate is not None and 0.0 < estimate.next_but_one_uncertainty_m <= PROVISIONAL_LOOK_SIGMA_M:
+        if (estimate is not None and estimate.source in PROVISIONAL_LOOK_SOURCES
+                and 0.0 < estimate.next_but_one_uncertainty_m <= PROVISIONAL_LOOK_SIGMA_M):
             self.look_ahead = estimate.camera_offset_m + estimate.next_but_one_camera_to_stone_m  # NaN stays NaN
 
     def _forget_up_to(self, key):
