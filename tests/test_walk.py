@@ -1,6 +1,7 @@
 """The walk entrypoint as a user runs it: separate processes, real DDS, the shipped CNN."""
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -187,6 +188,25 @@ def test_the_next_stones_place_in_the_picture_is_told_from_the_true_geometry():
     for step, expected in ((lowest + half + 0.01, "whole"), (lowest, "cut"), (lowest - half - 0.01, "hidden")):
         view = SimpleNamespace(joint_positions=positions, camera_offset_m=offset, step_length_m=step, next_stone_index=1)
         assert next_stone_view(sim, view, model) == expected
+
+
+def test_a_fusion_replayed_on_recorded_looks_gives_the_walks_own_estimates():
+    """fusion_study: the looks of a truth-controlled walk, recorded before any fusion and fed to
+    a fusion kind, give the estimates the same walk made with that fusion, to the digit."""
+    from atrias_bringup.fusion_study import replay, score
+    from atrias_bringup.monte_carlo import WalkSettings, walk_vision
+
+    settings = WalkSettings(steps=6, low=0.30, high=0.90, control="truth")
+    recorded = walk_vision(401, dataclasses.replace(settings, fusion="none", record_looks=True))
+    looks = [{"seed": 401, **look} for look in recorded["looks"]]
+    assert len(looks) == 6 and {look["next_stone_view"] for look in looks} <= {"whole", "cut", "hidden"}
+    for kind in ("looks_hidden_farther_agree", "map"):
+        walked = walk_vision(401, dataclasses.replace(settings, fusion=kind))
+        replayed = replay(looks, kind)
+        assert [e.step_length_m for e in replayed] == [row["predicted_step_length_m"] for row in walked["rows"]], kind
+        assert [e.uncertainty_m for e in replayed] == [row["predicted_sigma_m"] for row in walked["rows"]], kind
+    figures = score(looks, replay(looks, "none"))
+    assert figures["estimates"] == 6 and figures["off_the_stone"] <= figures["estimates"] - figures["invalid"]
 
 
 def test_the_walk_offers_the_estimators_fusions():

@@ -35,6 +35,7 @@ from atrias_perception.estimator import (
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
     StepLengthEstimator,
+    camera_x,
     estimate_step,
     lowest_visible_ahead,
     make_fusion,
@@ -66,6 +67,9 @@ class WalkSettings:
     # the controller's law every this many ticks, its first-order expansion in between
     # (atrias_control.policy, the controller node's `policy_ticks`); 1: the law every tick
     policy_ticks: int = DEFAULT_HOLD_TICKS
+    # keep every picture's own looks (before any fusion) with the true stones in the result's
+    # "looks": what fusion_study replays (walk with fusion "none" and control "truth" for that)
+    record_looks: bool = False
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
@@ -106,6 +110,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     if settings.policy_ticks > 1:
         starter.controller.prepare_gain()
     rows: list[dict] = []
+    looks: list[dict] = []
     outcome = {"state": "finished", "reason": ""}
 
     def perceive():
@@ -114,6 +119,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         while True:  # a retake shows the estimator the same picture: in lockstep nothing moved
             estimate = estimate_step(estimator, fusion, model, view.step_index, view.image, JOINT_NAMES,
                                      view.joint_positions, max_sigma_m=settings.max_sigma_m)
+            if settings.record_looks:
+                looks.append(look_record(sim, view, estimate, model))
             if settings.control == "truth" or (estimate.valid and math.isfinite(estimate.step_length_m)):
                 return view, estimate
             action, reason = starter.without_step_length(view.step_index, f"invalid estimate: {estimate.status}", late=False)
@@ -166,6 +173,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     walked = sum(not row.get("fell_mid_step") for row in rows)
     return {"seed": seed, **outcome, "steps": walked, "texture_pair": f"{scenery.background}/{scenery.stone}",
             "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
+            **({"looks": looks} if settings.record_looks else {}),
             "wall_time_s": time.perf_counter() - started, "loop_wall_time_s": loop_wall_time_s}
 
 
@@ -180,6 +188,23 @@ def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_
 
 
 NEXT_STONE_VIEWS = ("whole", "cut", "hidden")
+
+
+def look_record(sim, view, estimate, model) -> dict:
+    """A picture's estimate with what a fusion is given beside it (the camera's place in odom and
+    the picture's lowest visible point), and the true stones: one line of a fusion study."""
+    stones = sim.terrain.stones
+    after = view.next_stone_index + 1
+    return {"step": view.step_index, "camera_x_m": camera_x(model, JOINT_NAMES, view.joint_positions),
+            "lowest_visible_m": lowest_visible_ahead(model, JOINT_NAMES, view.joint_positions),
+            "camera_offset_m": estimate.camera_offset_m, "camera_to_stone_m": estimate.camera_to_stone_m,
+            "sigma_m": estimate.uncertainty_m, "valid": estimate.valid, "status": estimate.status,
+            "in_view_probability": estimate.in_view_probability,
+            "next_but_one_camera_to_stone_m": estimate.next_but_one_camera_to_stone_m,
+            "next_but_one_sigma_m": estimate.next_but_one_uncertainty_m,
+            "true_step_length_m": view.step_length_m, "next_stone_length_m": stones[view.next_stone_index].length,
+            "next_stone_view": next_stone_view(sim, view, model),
+            "true_next_but_one_x_m": stones[after].x if after < len(stones) else math.nan}
 
 
 def next_stone_view(sim, view, model) -> str:
