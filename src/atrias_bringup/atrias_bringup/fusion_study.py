@@ -12,7 +12,6 @@ the mean error. Tuning seeds only (README, rule for defaults). Last line: JSON.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -21,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_bringup.monte_carlo import NEXT_STONE_VIEWS, WalkSettings, run_sweep
-from atrias_perception.estimator import FUSION_KINDS, MAX_USABLE_SIGMA_M, Estimate, make_fusion
+from atrias_perception.estimator import FUSION_KINDS, MAX_USABLE_SIGMA_M, Estimate, fused_step, make_fusion
 
 
 def record(seeds: list[int], steps: int, low: float, high: float, workers: int = 2, progress: bool = True) -> list[dict]:
@@ -46,11 +45,7 @@ def replay(looks: list[dict], kind: str, max_sigma_m: float = MAX_USABLE_SIGMA_M
                             look["valid"], look["status"], in_view_probability=look["in_view_probability"],
                             next_but_one_camera_to_stone_m=look["next_but_one_camera_to_stone_m"],
                             next_but_one_uncertainty_m=look["next_but_one_sigma_m"])
-        if fusion is not None and math.isfinite(offset):
-            estimate = fusion.fuse(look["step"], estimate, look["camera_x_m"], look["lowest_visible_m"])
-        if estimate.valid and estimate.uncertainty_m > max_sigma_m:
-            estimate = dataclasses.replace(estimate, valid=False, status="too uncertain to step on")
-        out.append(estimate)
+        out.append(fused_step(fusion, look["step"], estimate, look["camera_x_m"], look["lowest_visible_m"], max_sigma_m))
     return out
 
 

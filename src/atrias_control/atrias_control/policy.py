@@ -34,8 +34,9 @@ class PolicyError(ValueError):
 _SHAPES = (("feedforward_torque", (4,)), ("reference_state", (STATE_SIZE,)), ("feedback_gain", (4, STATE_SIZE)))
 
 
-def _all_finite(values: np.ndarray) -> bool:
-    # A finite sum has no NaN or inf among its terms; only an overflowing one needs the full test.
+def all_finite(values: np.ndarray) -> bool:
+    """np.isfinite(values).all(), cheaper on the 1 kHz path: a finite sum has no NaN or inf among
+    its terms, and only an overflowing one needs the full test."""
     return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
 
 
@@ -56,7 +57,7 @@ class HeldPolicy:
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != shape:
                 raise PolicyError(f"{name} must have shape {shape}, got {value.shape}")
-            if not _all_finite(value):
+            if not all_finite(value):
                 raise PolicyError(f"{name} holds NaN or inf")
         if not self.torque_limit > 0:
             raise PolicyError(f"torque_limit must be positive, got {self.torque_limit}")

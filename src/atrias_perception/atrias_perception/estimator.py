@@ -429,9 +429,19 @@ def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap 
     marked invalid (the controller retakes, then ends the walk before the step); inf: none is."""
     offset, height = camera_pose_at_impact(model, joint_names, joint_positions)
     estimate = estimator.estimate(image, offset, height)
-    if fusion is not None and math.isfinite(offset):
-        estimate = fusion.fuse(step_index, estimate, camera_x(model, joint_names, joint_positions),
-                               lowest_visible_ahead(model, joint_names, joint_positions))
+    if fusion is None or not math.isfinite(offset):
+        return fused_step(None, step_index, estimate, math.nan, math.nan, max_sigma_m)
+    return fused_step(fusion, step_index, estimate, camera_x(model, joint_names, joint_positions),
+                      lowest_visible_ahead(model, joint_names, joint_positions), max_sigma_m)
+
+
+def fused_step(fusion: LookFusion | StoneMap | None, step_index: int, estimate: Estimate, camera_x_m: float,
+               lowest_visible_m: float, max_sigma_m: float = MAX_USABLE_SIGMA_M) -> Estimate:
+    """estimate_step after the picture's own estimate: the fusion's (none: the picture alone, and
+    so for a picture without a finite camera offset), then the sigma limit. fusion_study replays
+    recorded pictures through it."""
+    if fusion is not None and math.isfinite(estimate.camera_offset_m):
+        estimate = fusion.fuse(step_index, estimate, camera_x_m, lowest_visible_m)
     if estimate.valid and estimate.uncertainty_m > max_sigma_m:
         estimate = dataclasses.replace(estimate, valid=False, status=(
             f"too uncertain to step on: sigma {100 * estimate.uncertainty_m:.1f} cm > {100 * max_sigma_m:.1f} cm "

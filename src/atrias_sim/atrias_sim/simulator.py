@@ -14,6 +14,7 @@ import math
 import mujoco
 import numpy as np
 
+from atrias_control.policy import all_finite
 from atrias_control.stepping import FALL
 from atrias_description.mjcf import FOOT_RADIUS
 from atrias_description.model import default_model
@@ -150,8 +151,7 @@ class AtriasSimulator:
     def set_motor_torque(self, torque: np.ndarray):
         """Motor torques [left a, left b, right a, right b] (joints.MOTOR_JOINTS) in N m, motor side."""
         u = np.asarray(torque, dtype=float)
-        # a finite sum has no NaN or inf among its terms (the full test only when it overflowed)
-        if u.shape != (4,) or not (math.isfinite(u.sum()) or np.isfinite(u).all()):
+        if u.shape != (4,) or not all_finite(u):
             raise ValueError(f"torque must be 4 finite numbers, got {u}")
         self.data.ctrl[self._ctrl_index] = u
 
