@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide dataset-walk-snow train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -129,6 +129,11 @@ dataset-walk-wide: setup
 dataset-walk-snow: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk_snow --preset sod-4-walk-snow --total 10000 --seed 2025 --workers 2
 
+# sod-4-walk with the camera offsets of the built mount and of one 0.10 m further back: the mount
+# study's fine-tuning set (`make train PRESET=coord_walk_back`, `PRESET=second_look_walk_back`)
+dataset-walk-back: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk_back --preset sod-4-walk-back --total 40000 --seed 2026 --workers 2
+
 # PRESET=coord (the shipped estimator; first runs, or resumes, its earlier cycles coord_stage1-3),
 # paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);
 # resumes from data/train/<PRESET>
@@ -153,11 +158,15 @@ WEIGHTS_coord_walk := coord_walk_cnn_112x75
 WEIGHTS_second_look_walk := second_look_walk_cnn_112x75
 WEIGHTS_coord_walk_wide := coord_walk_wide_cnn_112x75
 WEIGHTS_coord_walk_snow := coord_walk_snow_cnn_112x75
+WEIGHTS_coord_walk_back := coord_walk_back_cnn_112x75
+WEIGHTS_second_look_walk_back := second_look_walk_back_cnn_112x75
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
 DATA_second_look_walk := data/sod_walk
 DATA_coord_walk_wide := data/sod_walk_wide
 DATA_coord_walk_snow := data/sod_walk
+DATA_coord_walk_back := data/sod_walk_back
+DATA_second_look_walk_back := data/sod_walk_back
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

@@ -274,7 +274,9 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
 @pytest.mark.parametrize("argv, message", [(["--seeds"], "--seeds"), (["--seeds", "1", "--steps", "0"], "--steps"),
                                            (["--seeds", "1", "--low", "0.9", "--high", "0.5"], "--low"),
                                            (["--seeds", "1", "--low", "0.1"], "outside the gait library"),
-                                           (["--seeds", "1", "1"], "twice")])
+                                           (["--seeds", "1", "1"], "twice"),
+                                           (["--seeds", "1", "--camera-shift", "nan", "0"], "--camera-shift"),
+                                           (["--seeds", "1", "--camera-shift", "0", "2"], "--camera-shift")])
 def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.monte_carlo import parse_args
 

@@ -254,6 +254,7 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
     calibrated = np.isfinite(sigmas) & (sigmas > 0) & np.isfinite(errors)
     return {
         "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
+        "camera_shift_m": list(settings.camera_shift_m),
         "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
         "errors": sum(r["state"] == "error" for r in results),
         "steps_walked": walked, "steps_walked_total": int(sum(walked)),
@@ -383,8 +384,13 @@ def parse_args(argv=None):
     parser.add_argument("--max-sigma", type=float, default=WalkSettings.max_sigma_m,
                         help="an estimate with a larger sigma [m] is invalid: the walk retakes, then stops before "
                              "the step (inf: none is refused)")
+    parser.add_argument("--camera-shift", type=float, nargs=2, default=(0.0, 0.0), metavar=("FORWARD", "UP"),
+                        help="the torso camera moved on its mount [m], in the simulator and in the estimator's "
+                             "kinematics alike (the mount study of docs/choices.md)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
+    if not all(math.isfinite(v) and abs(v) <= 0.5 for v in args.camera_shift):
+        parser.error(f"--camera-shift must be two finite numbers within 0.5 m, got {args.camera_shift}")
     if not args.max_sigma > 0:
         parser.error(f"--max-sigma must be positive (inf: none refused), got {args.max_sigma}")
     if args.policy_ticks < 1:
@@ -414,7 +420,8 @@ def main(argv=None) -> int:
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
                             second_look=args.second_look, control=args.control,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
-                            policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma)
+                            policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
+                            camera_shift_m=tuple(args.camera_shift))
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

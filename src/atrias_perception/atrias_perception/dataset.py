@@ -99,9 +99,14 @@ SOD4_WALK_WIDE = dataclasses.replace(SOD4_WALK, camera_x=(-0.12, 0.30), label="f
 # (1.36 cm mean and 9.1 % above 3 cm on sod-4-walk's test split, against 0.74-1.00 cm and 1-5 %
 # for the other eleven): a slice the walking network trains on beside sod-4-walk
 SOD4_WALK_SNOW = dataclasses.replace(SOD4_WALK, backgrounds=("snow",))
+# sod-4-walk-back: sod-4-walk with the camera offsets of a mount 0.10 m further back as well as the
+# built one's (-0.21..0.11 m and -0.11..0.22 m at impact over 0.30-0.90 m steps, with margin): the
+# mount study's fine-tuning set (docs/choices.md), the next stone whole in every scene as in sod-4-walk
+SOD4_WALK_BACK = dataclasses.replace(SOD4_WALK, camera_x=(-0.24, 0.22))
 PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
            "sod-6-held-out": Randomization(look=LookRanges(), texture_pools=("held_out",)),
            "sod-4-walk": SOD4_WALK, "sod-4-walk-wide": SOD4_WALK_WIDE, "sod-4-walk-snow": SOD4_WALK_SNOW,
+           "sod-4-walk-back": SOD4_WALK_BACK,
            "sod-4-stance-wide": dataclasses.replace(SOD4, stance_offset=(-0.10, 0.10)),
            "sod-5": Randomization(), "sod-5-looks": Randomization(look=LookRanges()), "sod-4": SOD4}
 

@@ -561,6 +561,13 @@ PRESETS = {
     # stones kept, each picture labelled with its first wholly visible stone): a short warm restart
     "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
+    # the mount study (docs/choices.md): both walking networks, a short warm restart each on
+    # sod-4-walk-back (`make dataset-walk-back`: camera offsets of the built mount and of one
+    # 0.10 m further back, whose pictures leave fewer next stones cut at 0.30-0.90 m)
+    "coord_walk_back": {**_COORD, "lr": 1e-4, "epochs": 4, "photometric": 0.2, "bn_recalibrate": True,
+                        "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
+    "second_look_walk_back": {**_COORD, "target": "next_but_one", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
+                              "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},
