@@ -94,6 +94,13 @@ def test_corrupt_or_mismatched_weights_files_fail(tmp_path):
         load_weights(tmp_path / "unknown.pt")
 
 
+def test_a_third_look_runs_only_beside_a_second_look(tmp_path):
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+
+    with pytest.raises(WeightsError, match="second_look"):
+        StepLengthEstimator(DEFAULT_WEIGHTS, third_look=tmp_path / "third.pt")
+
+
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     from atrias_perception.dataset import generate
@@ -120,6 +127,23 @@ def test_dataset_labels_and_images(small_dataset):
     image, scene = SceneRenderer(PRESETS["sod-6"]).sample(7, 3)
     assert np.array_equal(image, data.images[3])
     assert not np.array_equal(image, SceneRenderer(PRESETS["sod-5"]).sample(7, 3)[0])  # the look is part of it
+
+
+def test_the_dataset_labels_the_two_stones_after_the_next_where_they_are_whole_in_view(small_dataset):
+    from atrias_perception.dataset import DatasetError, SODataset
+
+    data = SODataset(small_dataset)
+    for stone, index in (("next_but_one", 3), ("next_but_two", 4)):
+        images, labels = data.next_but_one_split("train", stone=stone)
+        scenes = [sc for sc in data.scenes[data.split_slices["train"]] if sc[f"{stone}_in_view"]]
+        assert len(images) == len(labels) == len(scenes)
+        assert np.allclose(labels, [sc["stones"][index]["x"] - sc["camera"][0] for sc in scenes], atol=1e-6)
+    with pytest.raises(ValueError, match="unknown stone"):
+        data.next_but_one_split("train", stone="next_but_three")
+    for scene in data.scenes:  # a dataset labelled before the third look
+        del scene["next_but_two_label"]
+    with pytest.raises(DatasetError, match="no next_but_two labels"):
+        data.next_but_one_split("train", stone="next_but_two")
 
 
 def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
@@ -216,6 +240,31 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
     below = fusion.fuse(5, _estimate(1.3, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7)
     assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
+
+
+def test_the_picture_two_steps_back_gives_its_third_look_when_the_previous_one_cannot_see():
+    """Step 5's stone lies at odom 2.2. Picture 3 (camera 0.4) read it as its third stone, 1.8 m
+    ahead (sigma 2 cm). Picture 4 (camera 1.0), its next stone cut, read past: its second look
+    says 1.45 m (odom 2.45) with sigma 6 cm. Picture 5 (camera 1.6) sees nothing below 0.7 m. The
+    two earlier looks disagree: the more certain, the third look, is the one walked on; when they
+    agree they are fused; without a third look the second look is all there is."""
+    from atrias_perception.estimator import LookFusion
+
+    def step_five(third=1.8, third_sigma=0.02, second=1.45, second_sigma=0.06):
+        fusion = LookFusion()
+        picture_3 = _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan)
+        picture_3.next_but_two_camera_to_stone_m, picture_3.next_but_two_uncertainty_m = third, third_sigma
+        fusion.fuse(3, picture_3, camera_x_m=0.4)
+        fusion.fuse(4, _estimate(0.6, further=second, further_sigma=second_sigma, in_view=math.nan), camera_x_m=1.0)
+        return fusion.fuse(5, _estimate(1.3, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7)
+
+    third = step_five()
+    assert third.source == "previous picture" and third.step_length_m == pytest.approx(0.70)
+    assert third.uncertainty_m == pytest.approx(0.02)
+    agreeing = step_five(second=1.22, second_sigma=0.02)
+    assert agreeing.step_length_m == pytest.approx(0.71) and agreeing.uncertainty_m == pytest.approx(0.02 / math.sqrt(2))
+    without = step_five(third=math.nan, third_sigma=math.nan)
+    assert without.step_length_m == pytest.approx(0.95) and without.uncertainty_m == pytest.approx(0.06)
 
 
 def test_a_first_look_that_agrees_with_the_previous_one_shows_the_stone_is_in_view():
@@ -642,6 +691,30 @@ def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose
     assert not refused.valid and "height" in refused.status
 
 
+
+
+def test_the_third_look_reads_the_stone_after_the_next_but_one():
+    """The shipped third-look network, run after the second look on its thread (off by default)."""
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
+    from atrias_perception.inference import THIRD_LOOK_WEIGHTS, downsample_images, predict
+
+    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=THIRD_LOOK_WEIGHTS)
+    renderer = renderer_for(estimator.second_look_metadata)
+    errors = []
+    for index in range(16):
+        image, scene = renderer.sample(43, index)
+        if not scene["next_but_two_in_view"]:
+            continue
+        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
+        assert estimate.next_but_two_uncertainty_m > 0
+        errors.append(abs(estimate.next_but_two_camera_to_stone_m - scene["next_but_two_label"]))
+        third, third_sigma = predict(estimator.third_look, downsample_images(image[None], estimator.downsample),
+                                     bf16=estimator.bf16, mirror_average=True)
+        assert (estimate.next_but_two_camera_to_stone_m, estimate.next_but_two_uncertainty_m) == (
+            float(third[0]), float(third_sigma[0]))
+    assert len(errors) >= 4 and np.median(errors) < 0.08  # validation: mean 3.8 cm
+    assert math.isnan(StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS).estimate(
+        image, scene["camera_offset"][0]).next_but_two_camera_to_stone_m)
 
 
 def test_the_second_look_reads_the_stone_after_the_next():

@@ -23,10 +23,11 @@ from atrias_bringup.monte_carlo import NEXT_STONE_VIEWS, WalkSettings, run_sweep
 from atrias_perception.estimator import FUSION_KINDS, MAX_USABLE_SIGMA_M, Estimate, fused_step, make_fusion
 
 
-def record(seeds: list[int], steps: int, low: float, high: float, workers: int = 2, progress: bool = True) -> list[dict]:
+def record(seeds: list[int], steps: int, low: float, high: float, workers: int = 2, progress: bool = True,
+           third_look: str = "") -> list[dict]:
     """Every picture's looks of truth-controlled walks, in walk order (each record with its seed)."""
     settings = WalkSettings(steps=steps, low=low, high=high, control="truth", fusion="none",
-                            max_sigma_m=math.inf, record_looks=True)
+                            max_sigma_m=math.inf, record_looks=True, third_look=third_look)
     results = run_sweep(seeds, settings, workers=workers, progress=progress)
     broken = [f"seed {r['seed']}: {r['reason']}" for r in results if r["state"] == "error"]
     if broken:
@@ -44,7 +45,9 @@ def replay(looks: list[dict], kind: str, max_sigma_m: float = MAX_USABLE_SIGMA_M
         estimate = Estimate(look["camera_to_stone_m"], offset, look["camera_to_stone_m"] + offset, look["sigma_m"], 0.0,
                             look["valid"], look["status"], in_view_probability=look["in_view_probability"],
                             next_but_one_camera_to_stone_m=look["next_but_one_camera_to_stone_m"],
-                            next_but_one_uncertainty_m=look["next_but_one_sigma_m"])
+                            next_but_one_uncertainty_m=look["next_but_one_sigma_m"],
+                            next_but_two_camera_to_stone_m=look.get("next_but_two_camera_to_stone_m", math.nan),
+                            next_but_two_uncertainty_m=look.get("next_but_two_sigma_m", math.nan))
         out.append(fused_step(fusion, look["step"], estimate, look["camera_x_m"], look["lowest_visible_m"], max_sigma_m))
     return out
 
@@ -64,10 +67,21 @@ def score(looks: list[dict], estimates: list[Estimate]) -> dict:
     return figures
 
 
+def without_third_looks(looks: list[dict]) -> list[dict]:
+    return [{**look, "next_but_two_camera_to_stone_m": math.nan, "next_but_two_sigma_m": math.nan} for look in looks]
+
+
 def study(looks: list[dict], kinds=FUSION_KINDS) -> dict:
+    """Every kind on the looks; where they hold third looks, each kind with them ("<kind>+third")
+    and without."""
     views = [look["next_stone_view"] for look in looks]
+    thirds = any(math.isfinite(look.get("next_but_two_camera_to_stone_m", math.nan)) for look in looks)
+    plain = without_third_looks(looks) if thirds else looks
+    fusions = {kind: score(looks, replay(plain, kind)) for kind in kinds}
+    if thirds:
+        fusions |= {f"{kind}+third": score(looks, replay(looks, kind)) for kind in kinds if kind.startswith("looks")}
     return {"pictures": len(looks), "next_stone_view": {view: views.count(view) for view in NEXT_STONE_VIEWS},
-            "fusions": {kind: score(looks, replay(looks, kind)) for kind in kinds}}
+            "fusions": fusions}
 
 
 def main(argv=None) -> int:
@@ -79,6 +93,8 @@ def main(argv=None) -> int:
     parser.add_argument("--kinds", nargs="+", choices=FUSION_KINDS, default=list(FUSION_KINDS))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--looks", type=Path, help="the recorded looks (JSON): read if it exists, else recorded there")
+    parser.add_argument("--third-look", default="", help="record with this third-look network too "
+                        "(make train PRESET=third_look_walk): each LookFusion kind is scored with and without it")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.steps < 1:
@@ -88,7 +104,7 @@ def main(argv=None) -> int:
     if args.looks is not None and args.looks.exists():
         looks = json.loads(args.looks.read_text())
     else:
-        looks = record(args.seeds, args.steps, args.low, args.high, args.workers, args.progress)
+        looks = record(args.seeds, args.steps, args.low, args.high, args.workers, args.progress, args.third_look)
         if args.looks is not None:
             args.looks.parent.mkdir(parents=True, exist_ok=True)
             args.looks.write_text(json.dumps(looks))

@@ -34,6 +34,7 @@ from atrias_perception.estimator import (
     MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
+    THIRD_LOOK_WEIGHTS,
     StepLengthEstimator,
     camera_x,
     estimate_step,
@@ -51,6 +52,7 @@ class WalkSettings:
     weights: str = str(DEFAULT_WEIGHTS)
     seeing: str = ""  # the in-view and next-but-one heads (estimator.SEEING_WEIGHTS); "" = none
     second_look: str = str(SECOND_LOOK_WEIGHTS)  # the next-but-one network LookFusion folds in; "" = none
+    third_look: str = ""  # the network of the stone after that (train PRESET=third_look_walk); "" = none
     fusion: str = DEFAULT_FUSION  # estimator.make_fusion: estimator.FUSION_KINDS
     max_sigma_m: float = MAX_USABLE_SIGMA_M  # estimator.estimate_step: a less certain estimate is invalid
     mirror_average: bool = True
@@ -102,7 +104,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         mujoco_forward(sim)
     camera = TorsoCamera(sim.model, params.camera)
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
-                                    seeing=settings.seeing or None, second_look=settings.second_look or None)
+                                    seeing=settings.seeing or None, second_look=settings.second_look or None,
+                                    third_look=settings.third_look or None)
     fusion = make_fusion(settings.fusion)
     model = PlanarAtriasModel(params)
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes,
@@ -202,6 +205,8 @@ def look_record(sim, view, estimate, model) -> dict:
             "in_view_probability": estimate.in_view_probability,
             "next_but_one_camera_to_stone_m": estimate.next_but_one_camera_to_stone_m,
             "next_but_one_sigma_m": estimate.next_but_one_uncertainty_m,
+            "next_but_two_camera_to_stone_m": estimate.next_but_two_camera_to_stone_m,
+            "next_but_two_sigma_m": estimate.next_but_two_uncertainty_m,
             "true_step_length_m": view.step_length_m, "next_stone_length_m": stones[view.next_stone_index].length,
             "next_stone_view": next_stone_view(sim, view, model),
             "true_next_but_one_x_m": stones[after].x if after < len(stones) else math.nan}
@@ -365,6 +370,9 @@ def parse_args(argv=None):
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
     parser.add_argument("--second-look", default=str(SECOND_LOOK_WEIGHTS),
                         help='the next-but-one network LookFusion folds in; "" = none (one look per stone)')
+    parser.add_argument("--third-look", default="",
+                        help=f"a network of the stone after the next but one (e.g. {THIRD_LOOK_WEIGHTS}), folded in "
+                             'for the steps two pictures into the blind zone; "" = none (the default)')
     parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS}); default none")
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--control", choices=["perception", "truth"], default="perception",
@@ -418,7 +426,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
-                            second_look=args.second_look, control=args.control,
+                            second_look=args.second_look, third_look=args.third_look, control=args.control,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
                             camera_shift_m=tuple(args.camera_shift))

@@ -212,11 +212,12 @@ class SceneRenderer:
         return self.visibility(scene, stone_index) == "whole"
 
     def _label(self, scene):
-        """Next-but-one label (camera -> the stone after the next, NaN if the scene has none) and
-        whether that stone is wholly in view."""
+        """The labels of the stones after the next (camera -> the stone after the next, and the
+        one after that: NaN if the scene has none) and whether each is wholly in view."""
         stones = scene["stones"]
-        scene["next_but_one_label"] = float(stones[3]["x"] - scene["camera"][0]) if len(stones) > 3 else math.nan
-        scene["next_but_one_in_view"] = self._in_view(scene, 3)
+        for name, index in (("next_but_one", 3), ("next_but_two", 4)):
+            scene[f"{name}_label"] = float(stones[index]["x"] - scene["camera"][0]) if len(stones) > index else math.nan
+            scene[f"{name}_in_view"] = self._in_view(scene, index)
 
     def apply(self, scene):
         m = self.model
@@ -418,11 +419,17 @@ class SODataset:
         network with pose inputs reads beside each image (walks get it from the encoders)."""
         return np.ascontiguousarray(self.camera_offsets[self.split_slices[name]][:, [0, 2]])
 
-    def next_but_one_split(self, name: str, with_poses: bool = False):
+    def next_but_one_split(self, name: str, with_poses: bool = False, stone: str = "next_but_one"):
         """(images, camera -> the stone after the next [m]) of the split's positives where that
-        stone is wholly in view: what the second look trains on (and their poses)."""
+        stone is wholly in view: what the second look trains on (and their poses). stone
+        "next_but_two": the one after that instead (the third look; datasets labelled since
+        session 15 have it)."""
         s = self.split_slices[name]
-        labels = np.array([sc["next_but_one_label"] if sc.get("next_but_one_in_view") else np.nan
+        if stone not in ("next_but_one", "next_but_two"):
+            raise ValueError(f"unknown stone {stone!r}: next_but_one or next_but_two")
+        if len(self.scenes[s]) and f"{stone}_label" not in self.scenes[s][0]:
+            raise DatasetError(f"{self.directory} has no {stone} labels: regenerate it (`make dataset-walk`)")
+        labels = np.array([sc[f"{stone}_label"] if sc.get(f"{stone}_in_view") else np.nan
                            for sc in self.scenes[s]], dtype=np.float32)
         keep = np.isfinite(labels)
         if with_poses:

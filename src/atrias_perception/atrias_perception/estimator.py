@@ -25,6 +25,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     PREVIOUS_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
+    THIRD_LOOK_WEIGHTS,
     WEIGHTS_DIR,
     WEIGHTS_FORMAT,
     WeightsError,
@@ -114,6 +115,9 @@ class Estimate:
     in_view_probability: float = math.nan
     next_but_one_camera_to_stone_m: float = math.nan
     next_but_one_uncertainty_m: float = math.nan
+    # the third look (a third-look network): camera -> the stone after the next but one
+    next_but_two_camera_to_stone_m: float = math.nan
+    next_but_two_uncertainty_m: float = math.nan
     source: str = "picture"  # or "fused with the previous picture", "previous picture"
 
     @property
@@ -123,11 +127,14 @@ class Estimate:
 
 class StepLengthEstimator:
     def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None,
-                 mirror_average: bool = True, seeing: Path | None = None, second_look: Path | None = None):
+                 mirror_average: bool = True, seeing: Path | None = None, second_look: Path | None = None,
+                 third_look: Path | None = None):
         """seeing: the heads that say whether the next stone is in view and where the one after
         it is (seeing.py, e.g. SEEING_WEIGHTS); refused unless trained on these weights' trunk.
         second_look: a network that reads camera -> the stone after the next (SECOND_LOOK_WEIGHTS,
-        `make train PRESET=second_look`); it gives the next-but-one figures, the heads' aside."""
+        `make train PRESET=second_look`); it gives the next-but-one figures, the heads' aside.
+        third_look: a network that reads camera -> the stone after that one (`make train
+        PRESET=third_look_walk`); it runs after the second look, on its thread."""
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
@@ -156,6 +163,14 @@ class StepLengthEstimator:
             # The second network runs on a thread of its own beside the first (torch releases the
             # GIL): the same arithmetic, on the core the waiting simulator leaves free.
             self._second_look_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="second_look")
+        self.third_look = None
+        if third_look is not None:
+            if self.second_look is None:
+                raise WeightsError("a third look runs beside a second look: give second_look too")
+            self.third_look, meta = load_weights(third_look)
+            self.third_look = self.third_look.to(memory_format=torch.channels_last)
+            if int(meta.get("downsample", 1)) != self.downsample:
+                raise WeightsError(f"{third_look} sees other images than {weights}: downsample {meta.get('downsample')}")
         self.warm_up()
 
     def warm_up(self, n: int = 5):
@@ -166,7 +181,12 @@ class StepLengthEstimator:
                 self._second_look_thread.submit(self._second_look, blank).result()
 
     def _second_look(self, small: np.ndarray):
-        return predict(self.second_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
+        """(next-but-one mean, sigma, next-but-two mean, sigma): NaN for a look without its network."""
+        further, further_sigma = predict(self.second_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
+        if self.third_look is None:
+            return further, further_sigma, np.array([math.nan]), np.array([math.nan])
+        third, third_sigma = predict(self.third_look, small, bf16=self.bf16, mirror_average=self.mirror_average)
+        return further, further_sigma, third, third_sigma
 
     @property
     def sees(self) -> bool:
@@ -218,8 +238,9 @@ class StepLengthEstimator:
         small = downsample_images(image[None], self.downsample)
         second_look = self._second_look_thread.submit(self._second_look, small) if self.second_look is not None else None
         mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m]]))
+        third = None
         if second_look is not None:
-            further, further_sigma = second_look.result()
+            further, further_sigma, *third = second_look.result()
             seen = (seen[0] if seen is not None else np.array([math.nan]), further, further_sigma)
         distance = float(mean[0])
         sigma = float(sigma[0]) if sigma is not None else self.default_sigma
@@ -231,6 +252,8 @@ class StepLengthEstimator:
             estimate.in_view_probability = float(seen[0][0])
             estimate.next_but_one_camera_to_stone_m = float(seen[1][0])
             estimate.next_but_one_uncertainty_m = float(seen[2][0])
+            if third:
+                estimate.next_but_two_camera_to_stone_m, estimate.next_but_two_uncertainty_m = (float(v[0]) for v in third)
             if estimate.in_view_probability <= IN_VIEW_THRESHOLD:
                 # never a number the controller trusts: the network reads some other stone
                 estimate.valid = False
@@ -271,6 +294,7 @@ class LookFusion:
         the stone is in view, though the previous look alone would put it below the picture:
         the two are fused."""
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
+        self.third: dict[int, tuple[float, float]] = {}  # the same, of the stone after (a third look)
         self.first_look_past_hidden = first_look_past_hidden
         self.first_look_past_farther = first_look_past_farther
         self.agreeing_look_in_view = agreeing_look_in_view
@@ -282,15 +306,33 @@ class LookFusion:
                 and first_look_x - prior_x_m >= self.MIN_STONE_SPACING_M):
             self.further[step_index] = (first_look_x, estimate.uncertainty_m)
 
+    def _previous_looks(self, second: tuple[float, float] | None, third: tuple[float, float] | None):
+        """The earlier pictures' look at this step's stone: the previous picture's second look
+        and the third look of the one before it, fused when they agree, else the more certain.
+        (A picture whose next stone is cut has a second look that reads past the stone after;
+        the picture before it saw that stone as its third, in view.)"""
+        if third is None or not (third[1] > 0 and math.isfinite(third[0])):
+            return second
+        if second is None:
+            return third
+        if abs(second[0] - third[0]) <= self.GATE_SIGMAS * math.hypot(second[1], third[1]):
+            w_second, w_third = 1 / second[1] ** 2, 1 / third[1] ** 2
+            return ((w_second * second[0] + w_third * third[0]) / (w_second + w_third), (w_second + w_third) ** -0.5)
+        return min(second, third, key=lambda look: look[1])
+
     def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:
         """The estimate for step `step_index` with the previous picture's look folded in;
         lowest_visible_m: how far ahead of the camera the picture's lowest row meets the stones."""
         toe_x = camera_x_m - estimate.camera_offset_m
-        prior = self.further.get(step_index - 1)
+        prior = self._previous_looks(self.further.get(step_index - 1), self.third.get(step_index - 2))
         if math.isfinite(estimate.next_but_one_camera_to_stone_m) and math.isfinite(camera_x_m):
             self.further[step_index] = (camera_x_m + estimate.next_but_one_camera_to_stone_m,
                                         estimate.next_but_one_uncertainty_m)
+        if math.isfinite(estimate.next_but_two_camera_to_stone_m) and math.isfinite(camera_x_m):
+            self.third[step_index] = (camera_x_m + estimate.next_but_two_camera_to_stone_m,
+                                      estimate.next_but_two_uncertainty_m)
         self.further.pop(step_index - 2, None)
+        self.third.pop(step_index - 3, None)
         if prior is None or not math.isfinite(toe_x):
             return estimate
         prior_step, prior_sigma = prior[0] - toe_x, prior[1]

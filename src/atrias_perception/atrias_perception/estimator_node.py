@@ -43,6 +43,9 @@ PARAMETERS = {
     "seeing_weights": "",
     # the network that reads the stone after the next, for LookFusion; "" = none
     "second_look_weights": str(SECOND_LOOK_WEIGHTS),
+    # the network that reads the stone after that one (`make train PRESET=third_look_walk`), for
+    # the steps two pictures into the blind zone; "" = none
+    "third_look_weights": "",
     # estimator.FUSION_KINDS. looks: fold in the previous picture's look at the next stone
     # (LookFusion); looks_hidden: and a picture whose next stone is hidden keeps its first look for
     # the stone after it; looks_hidden_farther_agree (the default): and one reading past the
@@ -84,9 +87,10 @@ class EstimatorNode(Node):
             self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]),
                                                  mirror_average=bool(p["mirror_average"]),
                                                  seeing=p["seeing_weights"] or None,
-                                                 second_look=p["second_look_weights"] or None)
+                                                 second_look=p["second_look_weights"] or None,
+                                                 third_look=p["third_look_weights"] or None)
         except WeightsError as error:
-            raise ParameterError(f"weights / seeing_weights / second_look_weights: {error}") from error
+            raise ParameterError(f"weights / seeing_weights / second_look_weights / third_look_weights: {error}") from error
         try:
             self.fusion = make_fusion(str(p["fusion"]))
         except ValueError as error:

@@ -29,6 +29,9 @@ BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # The second look: camera -> the stone after the next, the first second look (`make train
 # PRESET=second_look`, sod-4) fine-tuned on the walks' distribution (`PRESET=second_look_walk`, sod-4-walk).
 SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_walk_cnn_112x75.pt"
+# The third look: camera -> the stone after that (`make train PRESET=third_look_walk`, sod-4-walk):
+# shipped and off by default (docs/choices.md, a third look).
+THIRD_LOOK_WEIGHTS = WEIGHTS_DIR / "third_look_walk_cnn_112x75.pt"
 # The estimators trained on sod-3/sod-4 (camera offsets to 0.20 m, no cut stones, one look), kept to
 # score beside the shipped ones; PREVIOUS_WEIGHTS walked until coord_walk and is the seeing heads' trunk.
 PREVIOUS_WEIGHTS = WEIGHTS_DIR / "coord_cnn_112x75.pt"

@@ -24,6 +24,9 @@ from atrias_perception.dataset import SODataset
 from atrias_perception.inference import CM, bf16_is_fast, downsample_images, forward, predict, to_tensor
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, build_network, count_parameters
 
+# targets beyond the next stone, read where that stone is wholly in view
+LATER_STONES = ("next_but_one", "next_but_two")
+
 
 @dataclasses.dataclass
 class TrainConfig:
@@ -56,7 +59,8 @@ class TrainConfig:
     # coord_seeing: the seeing heads' state (seeing.py's file) to start them from
     init_heads_from: str | None = None
     # "next": camera -> the next stone (the step length); "next_but_one": camera -> the stone
-    # after it, trained on the images where that stone is wholly in view (sod-4): the second look
+    # after it, trained on the images where that stone is wholly in view (sod-4): the second look;
+    # "next_but_two": the one after that (the third look)
     target: str = "next"
     # the target of the run init_from names, when its file does not say (a best_model.pt)
     init_target: str = "next"
@@ -168,9 +172,9 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     train_pose, val_pose = data.poses("train"), data.poses("val")
-    if config.target == "next_but_one":
-        (train_x, train_y, train_pose), (val_x, val_y, val_pose) = (data.next_but_one_split(name, with_poses=True)
-                                                                    for name in ("train", "val"))
+    if config.target in LATER_STONES:
+        (train_x, train_y, train_pose), (val_x, val_y, val_pose) = (
+            data.next_but_one_split(name, with_poses=True, stone=config.target) for name in ("train", "val"))
     elif config.target != "next":
         raise ValueError(f"unknown target {config.target!r}")
     if config.visibility == "whole":
@@ -252,9 +256,12 @@ def initial_model(config: TrainConfig, network: dict, data: SODataset, training:
             state = model.widen_for_pose(state)  # a network without pose inputs starts this one
         missing, _ = model.load_state_dict(state, strict=not seeing)
         print(f"initialised from {config.init_from}" + (f" ({len(missing)} tensors of the seeing heads new)" if missing else ""))
-        if config.target == "next_but_one" and init_target != "next_but_one":
-            with torch.no_grad():  # a network that found the next stone, shifted by the mean step to the one after
-                model.output.bias[0] += float((np.mean(training.train_y) - np.mean(data.split("train")[1])) * CM)
+        if config.target != init_target and config.target in LATER_STONES:
+            # a network that found a nearer stone, shifted by the mean step to this target's
+            start = (data.split("train")[1] if init_target == "next"
+                     else data.next_but_one_split("train", stone=init_target)[1])
+            with torch.no_grad():
+                model.output.bias[0] += float((np.mean(training.train_y) - np.nanmean(start)) * CM)
     if seeing and config.init_heads_from:
         model.seeing.load_state_dict(torch.load(config.init_heads_from, map_location="cpu", weights_only=True)["state_dict"])
         print(f"seeing heads initialised from {config.init_heads_from}")
@@ -568,6 +575,11 @@ PRESETS = {
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     "second_look_walk_back": {**_COORD, "target": "next_but_one", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                               "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
+    # the third look (session 15): camera -> the stone after the next but one, for the steps
+    # whose own and previous pictures both have the next stone cut or hidden (the stops at
+    # 0.30-0.90 m, docs/choices.md); a warm restart from the walks' second look
+    "third_look_walk": {**_COORD, "target": "next_but_two", "lr": 2e-4, "epochs": 5, "photometric": 0.2,
+                        "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
     "coord_seeing": {**_COORD, "architecture": "coord_seeing", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                      "bn_recalibrate": True, "init_from": str(_WEIGHTS / "coord_cnn_112x75.pt"),
                      "init_heads_from": str(_WEIGHTS / "seeing_heads_112x75.pt")},
