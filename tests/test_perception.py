@@ -94,11 +94,13 @@ def test_corrupt_or_mismatched_weights_files_fail(tmp_path):
         load_weights(tmp_path / "unknown.pt")
 
 
-def test_a_third_look_runs_only_beside_a_second_look(tmp_path):
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+def test_a_third_look_runs_only_beside_a_second_look_and_must_read_the_third_stone(tmp_path):
+    from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
 
     with pytest.raises(WeightsError, match="second_look"):
         StepLengthEstimator(DEFAULT_WEIGHTS, third_look=tmp_path / "third.pt")
+    with pytest.raises(WeightsError, match="next_but_one stone"):  # the second look given as the third
+        StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=SECOND_LOOK_WEIGHTS)
 
 
 @pytest.fixture(scope="module")
@@ -134,16 +136,17 @@ def test_the_dataset_labels_the_two_stones_after_the_next_where_they_are_whole_i
 
     data = SODataset(small_dataset)
     for stone, index in (("next_but_one", 3), ("next_but_two", 4)):
-        images, labels = data.next_but_one_split("train", stone=stone)
+        images, labels = data.later_stone_split("train", stone)
         scenes = [sc for sc in data.scenes[data.split_slices["train"]] if sc[f"{stone}_in_view"]]
-        assert len(images) == len(labels) == len(scenes)
+        assert len(images) == len(labels) == len(scenes) > 0
         assert np.allclose(labels, [sc["stones"][index]["x"] - sc["camera"][0] for sc in scenes], atol=1e-6)
     with pytest.raises(ValueError, match="unknown stone"):
-        data.next_but_one_split("train", stone="next_but_three")
+        data.later_stone_split("train", "next_but_three")
     for scene in data.scenes:  # a dataset labelled before the third look
         del scene["next_but_two_label"]
     with pytest.raises(DatasetError, match="no next_but_two labels"):
-        data.next_but_one_split("train", stone="next_but_two")
+        data.later_stone_split("train", "next_but_two")
+    assert len(data.next_but_one_split("train")[0]) > 0  # the second look's split is as it was
 
 
 def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
@@ -265,6 +268,16 @@ def test_the_picture_two_steps_back_gives_its_third_look_when_the_previous_one_c
     assert agreeing.step_length_m == pytest.approx(0.71) and agreeing.uncertainty_m == pytest.approx(0.02 / math.sqrt(2))
     without = step_five(third=math.nan, third_sigma=math.nan)
     assert without.step_length_m == pytest.approx(0.95) and without.uncertainty_m == pytest.approx(0.06)
+    no_second = step_five(second_sigma=math.nan)  # a second look without a sigma is no look
+    assert no_second.step_length_m == pytest.approx(0.70) and no_second.uncertainty_m == pytest.approx(0.02)
+    # A picture whose next stone is hidden keeps its first look for the stone after: its looks
+    # read one stone on, so its third look is not at the stone two steps on, and is dropped.
+    fusion = LookFusion(first_look_past_hidden=True)
+    fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+    hidden = _estimate(1.3, sigma=0.012, further=1.9, further_sigma=0.03, in_view=math.nan)
+    hidden.next_but_two_camera_to_stone_m, hidden.next_but_two_uncertainty_m = 2.5, 0.03
+    fusion.fuse(5, hidden, camera_x_m=1.6, lowest_visible_m=0.7)
+    assert 5 in fusion.further and 5 not in fusion.third
 
 
 def test_a_first_look_that_agrees_with_the_previous_one_shows_the_stone_is_in_view():

@@ -276,7 +276,9 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
                                            (["--seeds", "1", "--low", "0.1"], "outside the gait library"),
                                            (["--seeds", "1", "1"], "twice"),
                                            (["--seeds", "1", "--camera-shift", "nan", "0"], "--camera-shift"),
-                                           (["--seeds", "1", "--camera-shift", "0", "2"], "--camera-shift")])
+                                           (["--seeds", "1", "--camera-shift", "0", "2"], "--camera-shift"),
+                                           (["--seeds", "1", "--third-look", "x.pt", "--second-look", ""], "--second-look"),
+                                           (["--seeds", "1", "--third-look", "absent.pt"], "no such file")])
 def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.monte_carlo import parse_args
 

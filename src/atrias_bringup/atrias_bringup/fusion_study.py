@@ -103,6 +103,9 @@ def main(argv=None) -> int:
         parser.error(f"--low ({args.low}) must be below --high ({args.high})")
     if args.looks is not None and args.looks.exists():
         looks = json.loads(args.looks.read_text())
+        if args.third_look and not any(math.isfinite(look.get("next_but_two_camera_to_stone_m", math.nan))
+                                       for look in looks):
+            parser.error(f"--third-look: {args.looks} was recorded without a third look (record anew elsewhere)")
     else:
         looks = record(args.seeds, args.steps, args.low, args.high, args.workers, args.progress, args.third_look)
         if args.looks is not None:

@@ -397,6 +397,10 @@ def parse_args(argv=None):
                              "kinematics alike (the mount study of docs/choices.md)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
+    if args.third_look and not args.second_look:
+        parser.error("--third-look runs beside a second look: give --second-look too")
+    if args.third_look and not Path(args.third_look).exists():
+        parser.error(f"--third-look {args.third_look}: no such file")
     if not all(math.isfinite(v) and abs(v) <= 0.5 for v in args.camera_shift):
         parser.error(f"--camera-shift must be two finite numbers within 0.5 m, got {args.camera_shift}")
     if not args.max_sigma > 0:

@@ -100,7 +100,7 @@ SOD4_WALK_WIDE = dataclasses.replace(SOD4_WALK, camera_x=(-0.12, 0.30), label="f
 # for the other eleven): a slice the walking network trains on beside sod-4-walk
 SOD4_WALK_SNOW = dataclasses.replace(SOD4_WALK, backgrounds=("snow",))
 # sod-4-walk-back: sod-4-walk with the camera offsets of a mount 0.10 m further back as well as the
-# built one's (-0.21..0.11 m and -0.11..0.22 m at impact over 0.30-0.90 m steps, with margin): the
+# built one's (-0.21..0.11 m and -0.11..0.22 m at impact over 0.30-0.90 m steps; 3 cm more behind): the
 # mount study's fine-tuning set (docs/choices.md), the next stone whole in every scene as in sod-4-walk
 SOD4_WALK_BACK = dataclasses.replace(SOD4_WALK, camera_x=(-0.24, 0.22))
 PRESETS = {"sod-6": Randomization(look=LookRanges(), texture_pools=("walk", "train")),
@@ -419,17 +419,21 @@ class SODataset:
         network with pose inputs reads beside each image (walks get it from the encoders)."""
         return np.ascontiguousarray(self.camera_offsets[self.split_slices[name]][:, [0, 2]])
 
-    def next_but_one_split(self, name: str, with_poses: bool = False, stone: str = "next_but_one"):
+    def next_but_one_split(self, name: str, with_poses: bool = False):
         """(images, camera -> the stone after the next [m]) of the split's positives where that
-        stone is wholly in view: what the second look trains on (and their poses). stone
-        "next_but_two": the one after that instead (the third look; datasets labelled since
-        session 15 have it)."""
+        stone is wholly in view: what the second look trains on (and their poses)."""
+        return self.later_stone_split(name, "next_but_one", with_poses)
+
+    def later_stone_split(self, name: str, stone: str, with_poses: bool = False):
+        """next_but_one_split for stone "next_but_one" or "next_but_two" (the one after that: the
+        third look; datasets labelled since session 15 have it)."""
         s = self.split_slices[name]
         if stone not in ("next_but_one", "next_but_two"):
             raise ValueError(f"unknown stone {stone!r}: next_but_one or next_but_two")
-        if len(self.scenes[s]) and f"{stone}_label" not in self.scenes[s][0]:
-            raise DatasetError(f"{self.directory} has no {stone} labels: regenerate it (`make dataset-walk`)")
-        labels = np.array([sc[f"{stone}_label"] if sc.get(f"{stone}_in_view") else np.nan
+        if stone == "next_but_two" and len(self.scenes[s]) and "next_but_two_label" not in self.scenes[s][0]:
+            raise DatasetError(f"{self.directory} has no next_but_two labels: it was made before they were "
+                               "(regenerate it with its make target, e.g. `make dataset-walk`)")
+        labels = np.array([sc.get(f"{stone}_label", np.nan) if sc.get(f"{stone}_in_view") else np.nan
                            for sc in self.scenes[s]], dtype=np.float32)
         keep = np.isfinite(labels)
         if with_poses:

@@ -171,6 +171,12 @@ class StepLengthEstimator:
             self.third_look = self.third_look.to(memory_format=torch.channels_last)
             if int(meta.get("downsample", 1)) != self.downsample:
                 raise WeightsError(f"{third_look} sees other images than {weights}: downsample {meta.get('downsample')}")
+            target = meta.get("train_config", {}).get("target", "next_but_two")
+            if target != "next_but_two":
+                raise WeightsError(f"{third_look} reads the {target} stone, not the one after the next but one")
+            if pose_inputs(self.third_look) or architecture_of(self.third_look) != "coord":
+                raise WeightsError(f"{third_look}: a third look is a coordinate network without pose inputs "
+                                   "(one that predicts its sigma)")
         self.warm_up()
 
     def warm_up(self, n: int = 5):
@@ -262,9 +268,10 @@ class StepLengthEstimator:
 
 
 class LookFusion:
-    """Two looks at each stone: the picture taken standing before it (the next stone) and the one
-    taken a step earlier (the stone after the next). Kept in odom (the joint state carries the
-    planar base), fused by their predicted sigmas.
+    """Two looks at each stone (three with a third-look network): the picture taken standing
+    before it (the next stone), the one taken a step earlier (the stone after the next) and, with
+    a third look, the one two steps earlier. Kept in odom (the joint state carries the planar
+    base), fused by their predicted sigmas.
 
     The rule: the previous look alone when the next stone is out of view (the previous look puts
     its near edge below the picture's lowest row, or the seeing heads say so); both,
@@ -305,6 +312,8 @@ class LookFusion:
         if (math.isfinite(first_look_x) and estimate.uncertainty_m <= self.HIDDEN_FIRST_LOOK_SIGMA_M
                 and first_look_x - prior_x_m >= self.MIN_STONE_SPACING_M):
             self.further[step_index] = (first_look_x, estimate.uncertainty_m)
+            # this picture's looks read one stone on: its third look is not at the stone two steps on
+            self.third.pop(step_index, None)
 
     def _previous_looks(self, second: tuple[float, float] | None, third: tuple[float, float] | None):
         """The earlier pictures' look at this step's stone: the previous picture's second look
@@ -313,11 +322,14 @@ class LookFusion:
         the picture before it saw that stone as its third, in view.)"""
         if third is None or not (third[1] > 0 and math.isfinite(third[0])):
             return second
-        if second is None:
+        if second is None or not (second[1] > 0 and math.isfinite(second[0])):
             return third
         if abs(second[0] - third[0]) <= self.GATE_SIGMAS * math.hypot(second[1], third[1]):
             w_second, w_third = 1 / second[1] ** 2, 1 / third[1] ** 2
             return ((w_second * second[0] + w_third * third[0]) / (w_second + w_third), (w_second + w_third) ** -0.5)
+        # Apart, one of them read another stone, and nothing says which: the more certain by its
+        # own word (the nearer, the rule between a first look and the previous one, is the
+        # variant to try next: a cut picture's second look reads past, docs/choices.md)
         return min(second, third, key=lambda look: look[1])
 
     def fuse(self, step_index: int, estimate: Estimate, camera_x_m: float, lowest_visible_m: float = math.nan) -> Estimate:

@@ -174,7 +174,7 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
     train_pose, val_pose = data.poses("train"), data.poses("val")
     if config.target in LATER_STONES:
         (train_x, train_y, train_pose), (val_x, val_y, val_pose) = (
-            data.next_but_one_split(name, with_poses=True, stone=config.target) for name in ("train", "val"))
+            data.later_stone_split(name, config.target, with_poses=True) for name in ("train", "val"))
     elif config.target != "next":
         raise ValueError(f"unknown target {config.target!r}")
     if config.visibility == "whole":
@@ -259,7 +259,7 @@ def initial_model(config: TrainConfig, network: dict, data: SODataset, training:
         if config.target != init_target and config.target in LATER_STONES:
             # a network that found a nearer stone, shifted by the mean step to this target's
             start = (data.split("train")[1] if init_target == "next"
-                     else data.next_but_one_split("train", stone=init_target)[1])
+                     else data.later_stone_split("train", init_target)[1])
             with torch.no_grad():
                 model.output.bias[0] += float((np.mean(training.train_y) - np.nanmean(start)) * CM)
     if seeing and config.init_heads_from:
