@@ -704,6 +704,13 @@ def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose
     assert not refused.valid and "height" in refused.status
 
 
+def _pictures_seeing(estimator, seed: int, count: int, stone: str):
+    """(image, scene, estimate) of the first `count` dataset scenes whose `stone` is wholly in view."""
+    renderer = renderer_for(estimator.second_look_metadata)
+    for index in range(count):
+        image, scene = renderer.sample(seed, index)
+        if scene[f"{stone}_in_view"]:
+            yield image, scene, estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
 
 
 def test_the_third_look_reads_the_stone_after_the_next_but_one():
@@ -712,13 +719,8 @@ def test_the_third_look_reads_the_stone_after_the_next_but_one():
     from atrias_perception.inference import THIRD_LOOK_WEIGHTS, downsample_images, predict
 
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=THIRD_LOOK_WEIGHTS)
-    renderer = renderer_for(estimator.second_look_metadata)
     errors = []
-    for index in range(16):
-        image, scene = renderer.sample(43, index)
-        if not scene["next_but_two_in_view"]:
-            continue
-        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
+    for image, scene, estimate in _pictures_seeing(estimator, 43, 16, "next_but_two"):
         assert estimate.next_but_two_uncertainty_m > 0
         errors.append(abs(estimate.next_but_two_camera_to_stone_m - scene["next_but_two_label"]))
         third, third_sigma = predict(estimator.third_look, downsample_images(image[None], estimator.downsample),
@@ -736,13 +738,8 @@ def test_the_second_look_reads_the_stone_after_the_next():
     from atrias_perception.inference import downsample_images, predict
 
     estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
-    renderer = renderer_for(estimator.second_look_metadata)
     errors = []
-    for index in range(12):
-        image, scene = renderer.sample(41, index)
-        if not scene["next_but_one_in_view"]:
-            continue
-        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
+    for image, scene, estimate in _pictures_seeing(estimator, 41, 12, "next_but_one"):
         assert estimate.valid and estimate.next_but_one_uncertainty_m > 0
         errors.append(abs(estimate.next_but_one_camera_to_stone_m - scene["next_but_one_label"]))
         # the two networks run side by side, on two threads: the same numbers as one after the other
