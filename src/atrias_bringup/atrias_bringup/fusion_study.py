@@ -67,6 +67,10 @@ def score(looks: list[dict], estimates: list[Estimate]) -> dict:
     return figures
 
 
+def has_third_looks(looks: list[dict]) -> bool:
+    return any(math.isfinite(look.get("next_but_two_camera_to_stone_m", math.nan)) for look in looks)
+
+
 def without_third_looks(looks: list[dict]) -> list[dict]:
     return [{**look, "next_but_two_camera_to_stone_m": math.nan, "next_but_two_sigma_m": math.nan} for look in looks]
 
@@ -75,7 +79,7 @@ def study(looks: list[dict], kinds=FUSION_KINDS) -> dict:
     """Every kind on the looks; where they hold third looks, each kind with them ("<kind>+third")
     and without."""
     views = [look["next_stone_view"] for look in looks]
-    thirds = any(math.isfinite(look.get("next_but_two_camera_to_stone_m", math.nan)) for look in looks)
+    thirds = has_third_looks(looks)
     plain = without_third_looks(looks) if thirds else looks
     fusions = {kind: score(looks, replay(plain, kind)) for kind in kinds}
     if thirds:
@@ -103,8 +107,7 @@ def main(argv=None) -> int:
         parser.error(f"--low ({args.low}) must be below --high ({args.high})")
     if args.looks is not None and args.looks.exists():
         looks = json.loads(args.looks.read_text())
-        if args.third_look and not any(math.isfinite(look.get("next_but_two_camera_to_stone_m", math.nan))
-                                       for look in looks):
+        if args.third_look and not has_third_looks(looks):
             parser.error(f"--third-look: {args.looks} was recorded without a third look (record anew elsewhere)")
     else:
         looks = record(args.seeds, args.steps, args.low, args.high, args.workers, args.progress, args.third_look)
