@@ -649,6 +649,40 @@ def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(
         load_training_data(data, TrainConfig(**{**config.__dict__, "extra_val": 6}), None)
 
 
+def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):
+    """coord_walk_hard's way to the error tail: the training pictures init_from's network misreads
+    by more than hard_threshold_cm, added hard_repeat more times; refused without a network."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.estimator import DEFAULT_WEIGHTS
+    from atrias_perception.inference import predict
+    from atrias_perception.train import TrainConfig, load_training_data
+
+    data = SODataset(small_dataset)
+    base = dict(architecture="coord", epochs=1, batch_size=8, downsample=2, threads=1)
+    plain = load_training_data(data, TrainConfig(**base), None)
+    model, _ = load_weights(DEFAULT_WEIGHTS)  # the walking network (coord_walk)
+    pred, _ = predict(model, plain.train_x, mirror_average=True, poses=plain.train_pose)
+    errors_cm = np.abs(pred - plain.train_y) * 100
+    threshold = float(np.median(errors_cm))  # about half of them are hard
+    hard = np.flatnonzero(errors_cm > threshold)
+    assert 0 < len(hard) < len(errors_cm)
+    config = TrainConfig(**base, init_from=str(DEFAULT_WEIGHTS), hard_repeat=2, hard_threshold_cm=threshold)
+    training = load_training_data(data, config, None)
+    n = len(plain.train_x)
+    assert len(training.train_x) == n + 2 * len(hard)
+    assert np.array_equal(training.train_x[n:], np.concatenate([plain.train_x[hard]] * 2))
+    assert np.array_equal(training.train_y[n:], np.concatenate([plain.train_y[hard]] * 2))
+    assert np.array_equal(training.train_pose[n:], np.concatenate([plain.train_pose[hard]] * 2))
+    assert np.array_equal(training.val_x, plain.val_x)  # validation untouched
+    with pytest.raises(ValueError, match="need init_from"):
+        load_training_data(data, TrainConfig(**base, hard_repeat=2), None)
+    with pytest.raises(ValueError, match="hard_repeat must be >= 0"):
+        load_training_data(data, TrainConfig(**base, init_from=str(DEFAULT_WEIGHTS), hard_repeat=-1), None)
+    with pytest.raises(ValueError, match="downsampled"):
+        load_training_data(data, TrainConfig(**{**base, "downsample": 1}, init_from=str(DEFAULT_WEIGHTS),
+                                             hard_repeat=1), None)
+
+
 def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(small_dataset, tmp_path):
     """make train-seeing on a small dataset; the estimator then says whether the next stone is in view
     and refuses to use an estimate it calls out of view; heads of another trunk are refused."""

@@ -75,6 +75,11 @@ class TrainConfig:
     extra_folders: tuple[str, ...] = ()
     extra_repeat: int = 1
     extra_val: int = 0
+    # hard examples: the training pictures init_from's network (mirror averaged) misreads by more
+    # than hard_threshold_cm are added hard_repeat more times per epoch (the walks fall on the
+    # error tail, which a mean-squared loss over all pictures barely sees)
+    hard_repeat: int = 0
+    hard_threshold_cm: float = 2.0
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
@@ -203,6 +208,34 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
     out.val_x = downsample_images(out.val_x, config.downsample)
     if out.val_seeing is not None:
         out.val_seeing = (downsample_images(out.val_seeing[0], config.downsample), *out.val_seeing[1:])
+    if config.hard_repeat:
+        out = with_hard_examples(out, config)
+    return out
+
+
+def with_hard_examples(out: TrainingData, config: TrainConfig) -> TrainingData:
+    """Repeats the training pictures that init_from's network misreads (hard_repeat, hard_threshold_cm)."""
+    if config.hard_repeat < 0 or not config.hard_threshold_cm > 0:
+        raise ValueError(f"hard_repeat must be >= 0 and hard_threshold_cm > 0, got {config.hard_repeat}, "
+                         f"{config.hard_threshold_cm}")
+    if not config.init_from or config.architecture == "coord_seeing":
+        raise ValueError("hard examples are those init_from's network misreads: they need init_from and a network "
+                         "without the seeing heads")
+    from atrias_perception.inference import load_weights
+
+    model, meta = load_weights(Path(config.init_from))
+    if int(meta.get("downsample", 1)) != config.downsample:
+        raise ValueError(f"{config.init_from} reads images downsampled {meta.get('downsample', 1)}x, this run "
+                         f"{config.downsample}x")
+    pred, _ = predict(model, out.train_x, mirror_average=True, poses=out.train_pose)
+    hard = np.flatnonzero(np.abs(pred - out.train_y) * CM > config.hard_threshold_cm)
+    repeated = np.tile(hard, config.hard_repeat)
+    out.train_x = np.concatenate([out.train_x, out.train_x[repeated]])
+    out.train_y = np.concatenate([out.train_y, out.train_y[repeated]])
+    if out.train_pose is not None:
+        out.train_pose = np.concatenate([out.train_pose, out.train_pose[repeated]])
+    print(f"{len(hard)} of {len(pred)} training pictures read more than {config.hard_threshold_cm} cm off by "
+          f"{Path(config.init_from).name}: each {config.hard_repeat} more times per epoch")
     return out
 
 
@@ -566,6 +599,10 @@ PRESETS = {
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt"), "extra_folders": ("data/sod_walk_snow",)},
     # the walking estimator on sod-4-walk-wide (camera offsets to 0.30 m, cut and hidden next
     # stones kept, each picture labelled with its first wholly visible stone): a short warm restart
+    # coord_walk's own error tail: a warm restart on sod-4-walk with the pictures it misreads by more
+    # than 2 cm shown four times an epoch
+    "coord_walk_hard": {**_COORD, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
+                        "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt"), "hard_repeat": 3, "hard_threshold_cm": 2.0},
     "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     # the mount study (docs/choices.md): both walking networks, a short warm restart each on
