@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -40,6 +40,10 @@ eval-mc: setup
 fusion-study: setup
 	@$(ENV) python -m atrias_bringup.fusion_study --seeds $${SEEDS:-400 401 402 403 404} --steps $${STEPS:-300} \
 	  --low $${LOW:-0.30} --high $${HIGH:-0.90} --workers $${WORKERS:-2} $${ARGS}
+
+# The controller's tolerance of step-length error: truth + Gaussian error, falls per 1,000 steps per sigma
+tolerance: setup
+	@$(ENV) python -m atrias_bringup.tolerance --workers $${WORKERS:-2} $(ARGS)
 
 # The paper's sensitivity study: error vs step length (0.20-0.90 m) and vs camera shift, walking on truth
 sensitivity: setup

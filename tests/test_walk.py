@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 # Walks of one DDS domain share their topics: each walk here has a domain of its own.
@@ -278,7 +279,10 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
                                            (["--seeds", "1", "--camera-shift", "nan", "0"], "--camera-shift"),
                                            (["--seeds", "1", "--camera-shift", "0", "2"], "--camera-shift"),
                                            (["--seeds", "1", "--third-look", "x.pt", "--second-look", ""], "--second-look"),
-                                           (["--seeds", "1", "--third-look", "absent.pt"], "no such file")])
+                                           (["--seeds", "1", "--third-look", "absent.pt"], "no such file"),
+                                           (["--seeds", "1", "--error-sigma", "0.02"], "--control truth"),
+                                           (["--seeds", "1", "--control", "truth", "--error-sigma", "-1"],
+                                            "--error-sigma")])
 def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.monte_carlo import parse_args
 
@@ -345,3 +349,45 @@ print(json.dumps({{"state": walked["result"]["state"], "rows": len(walked["rows"
     seen = json.loads(result.stdout.strip().splitlines()[-1])
     assert seen["state"] == "finished" and seen["rows"] == 2
     assert "atrias_walk_monitor" not in seen["nodes"], seen["nodes"]
+
+
+def test_a_truth_walk_with_an_injected_error_steps_where_it_is_told(tmp_path):
+    """`make tolerance`'s walks: the controller is given the true step length plus a Gaussian
+    error drawn from the walk's seed, and its foot lands that far from the stone's centre."""
+    from atrias_bringup.monte_carlo import WalkSettings, walk_vision
+
+    settings = WalkSettings(steps=4, low=0.45, high=0.85, control="truth", error_sigma_m=0.02, second_look="")
+    result = walk_vision(12, settings)
+    drawn = np.random.default_rng([12, 1]).normal(0.0, 0.02, settings.steps + 1)
+    rows = result["rows"]
+    assert rows and [r["commanded_error_m"] for r in rows] == pytest.approx(drawn[:len(rows)])
+    landed = [r for r in rows if math.isfinite(r["foot_placement_error_m"])]
+    assert landed and all(abs(r["foot_placement_error_m"] - r["commanded_error_m"]) < 0.015 for r in landed)
+    assert max(abs(r["commanded_error_m"]) for r in rows) > 0.005  # an error was injected at all
+    with pytest.raises(ValueError, match="control 'truth'"):
+        walk_vision(12, dataclasses.replace(settings, control="perception"))
+
+
+def test_the_tolerance_studys_first_guess_and_its_bad_arguments(capsys):
+    from atrias_bringup.tolerance import main, miss_probability
+
+    rng = np.random.default_rng(0)
+    lengths = rng.uniform(0.10, 0.20, 1_000_000)
+    errors = rng.normal(0.0, 0.02, 1_000_000)
+    assert miss_probability(0.02) == pytest.approx(np.mean(np.abs(errors) > lengths / 2), rel=0.08)  # ~1,700 misses drawn
+    assert miss_probability(0.0) == 0.0 and miss_probability(0.005) < miss_probability(0.01) < miss_probability(0.02)
+    for argv, message in ((["--sigmas", "0"], "--sigmas"), (["--sigmas", "nan"], "--sigmas"),
+                          (["--steps", "0"], "--steps"), (["--low", "0.8", "--high", "0.5"], "--low"),
+                          (["--seeds"], "--seeds")):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_fitted_margin_returns_the_rate_it_was_fitted_to():
+    from atrias_bringup.tolerance import fitted_margin, miss_probability
+
+    for sigma, margin in ((0.02, 0.01), (0.03, -0.005)):
+        rate = miss_probability(sigma, margin)
+        assert fitted_margin(sigma, rate) == pytest.approx(margin, abs=1e-6)
+    assert fitted_margin(0.02, 0.0) is None

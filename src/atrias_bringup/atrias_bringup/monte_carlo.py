@@ -64,6 +64,9 @@ class WalkSettings:
     # "perception": walk on the estimates; "truth": walk on the true step lengths and only record
     # what the estimator says (the sensitivity study: the walk outlives the estimator's errors)
     control: str = "perception"
+    # truth only: step onto the true step length plus a Gaussian error of this sigma [m], drawn per
+    # step from the walk's seed (the controller's tolerance of perception error: `make tolerance`)
+    error_sigma_m: float = 0.0
     camera_shift_m: tuple[float, float] = (0.0, 0.0)  # the torso camera moved forward / up on its mount
     start_previous_step_m: float = START_PREVIOUS_STEP_M  # stepping.initial_state; 0: the first step's own
     # the controller's law every this many ticks, its first-order expansion in between
@@ -76,6 +79,10 @@ class WalkSettings:
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     """One vision-in-the-loop walk. Returns the outcome and one row per step walked."""
+    if settings.error_sigma_m and settings.control != "truth":
+        raise ValueError("error_sigma_m perturbs the true step lengths: it needs control 'truth'")
+    if not (math.isfinite(settings.error_sigma_m) and settings.error_sigma_m >= 0):
+        raise ValueError(f"error_sigma_m must be finite and >= 0, got {settings.error_sigma_m}")
     from atrias_control.gaits.library import GaitLibrary
     from atrias_description.model import PlanarAtriasModel
     from atrias_description.params import load_robot_params
@@ -131,8 +138,16 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
                 outcome.update(state="stopped", reason=reason)
                 return view, None
 
+    commanded_errors = np.random.default_rng([seed, 1]).normal(0.0, settings.error_sigma_m, settings.steps + 1) \
+        if settings.error_sigma_m else np.zeros(settings.steps + 1)
+
+    def injected(step_index: int) -> dict:
+        return {"commanded_error_m": float(commanded_errors[step_index])} if settings.error_sigma_m else {}
+
     def walked(view, estimate):
-        return view.step_length_m if settings.control == "truth" else estimate.step_length_m
+        if settings.control == "truth":
+            return view.step_length_m + float(commanded_errors[view.step_index])
+        return estimate.step_length_m
 
     loop_started = time.perf_counter()  # the loop alone, as the simulator node times its own
     view, estimate = perceive()
@@ -154,12 +169,13 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
             outcome.update(state="fell", reason=event.reason)
             # the step that fell before its impact: its estimate is often the error that felled it
             rows.append(step_row(sim.step_index, view, estimate, math.nan, on_stone=False)
-                        | {"next_stone_view": next_stone_view(sim, view, model), "fell_mid_step": True})
+                        | {"next_stone_view": next_stone_view(sim, view, model), "fell_mid_step": True}
+                        | injected(sim.step_index))
             break
         if not isinstance(event, Impact):
             continue
         rows.append(step_row(event.step_index, view, estimate, event.foot_placement_error, event.on_stone)
-                    | {"next_stone_view": next_stone_view(sim, view, model)})
+                    | {"next_stone_view": next_stone_view(sim, view, model)} | injected(event.step_index))
         if on_step is not None:
             on_step()
         if not event.on_stone:
@@ -269,6 +285,8 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
         "prediction_error_m": {**_abs_stats(errors),
                                "signed_mean": float(errors[np.isfinite(errors)].mean()) if np.isfinite(errors).any() else None},
         "foot_placement_error_m": _abs_stats([r["foot_placement_error_m"] for r in rows]),
+        **({"error_sigma_m": settings.error_sigma_m,
+            "commanded_error_m": _abs_stats([r["commanded_error_m"] for r in rows])} if settings.error_sigma_m else {}),
         "sigma_calibration": {
             "within_1_sigma": float(np.mean(np.abs(errors[calibrated]) <= sigmas[calibrated])) if calibrated.any() else None,
             "within_2_sigma": float(np.mean(np.abs(errors[calibrated]) <= 2 * sigmas[calibrated])) if calibrated.any() else None,
@@ -377,6 +395,9 @@ def parse_args(argv=None):
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--control", choices=["perception", "truth"], default="perception",
                         help="truth: walk on the true step lengths, still recording every estimate")
+    parser.add_argument("--error-sigma", type=float, default=0.0,
+                        help="with --control truth: step onto the true step length plus a Gaussian error of this "
+                             "sigma [m] (the controller's tolerance of perception error)")
     parser.add_argument("--start-previous-step", type=float, default=START_PREVIOUS_STEP_M,
                         help="the step the walk starts after [m] (stepping.initial_state); 0: the first step's own length")
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkSettings.looks,
@@ -403,6 +424,10 @@ def parse_args(argv=None):
         parser.error(f"--third-look {args.third_look}: no such file")
     if not all(math.isfinite(v) and abs(v) <= 0.5 for v in args.camera_shift):
         parser.error(f"--camera-shift must be two finite numbers within 0.5 m, got {args.camera_shift}")
+    if not (math.isfinite(args.error_sigma) and 0 <= args.error_sigma <= 0.2):
+        parser.error(f"--error-sigma must be within 0-0.2 m, got {args.error_sigma}")
+    if args.error_sigma and args.control != "truth":
+        parser.error("--error-sigma perturbs the true step lengths: give --control truth")
     if not args.max_sigma > 0:
         parser.error(f"--max-sigma must be positive (inf: none refused), got {args.max_sigma}")
     if args.policy_ticks < 1:
@@ -431,6 +456,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     settings = WalkSettings(steps=args.steps, low=args.low, high=args.high, weights=args.weights, seeing=args.seeing,
                             second_look=args.second_look, third_look=args.third_look, control=args.control,
+                            error_sigma_m=args.error_sigma,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
                             camera_shift_m=tuple(args.camera_shift))
