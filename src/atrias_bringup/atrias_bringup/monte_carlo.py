@@ -33,6 +33,7 @@ from atrias_perception.estimator import (
     FUSION_KINDS,
     MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
+    SEEING_TRUNK_WEIGHTS,
     SEEING_WEIGHTS,
     THIRD_LOOK_WEIGHTS,
     StepLengthEstimator,
@@ -391,7 +392,8 @@ def parse_args(argv=None):
     parser.add_argument("--third-look", default="",
                         help=f"a network of the stone after the next but one (e.g. {THIRD_LOOK_WEIGHTS}), folded in "
                              'for the steps two pictures into the blind zone; "" = none (the default)')
-    parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS}); default none")
+    parser.add_argument("--seeing", default="", help=f"seeing heads to walk with (e.g. {SEEING_WEIGHTS}, with --weights "
+                                                     f"{SEEING_TRUNK_WEIGHTS}: their trunk); default none")
     parser.add_argument("--out", default="runs/eval_mc", help="walks.jsonl (a walk a line, as they end) and figures.json")
     parser.add_argument("--control", choices=["perception", "truth"], default="perception",
                         help="truth: walk on the true step lengths, still recording every estimate")

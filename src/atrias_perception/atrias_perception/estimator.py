@@ -24,6 +24,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
     SECOND_LOOK_WEIGHTS,
+    SEEING_TRUNK_WEIGHTS,
     SEEING_WEIGHTS,
     THIRD_LOOK_WEIGHTS,
     WEIGHTS_DIR,

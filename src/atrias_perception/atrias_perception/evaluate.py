@@ -22,6 +22,7 @@ from atrias_perception.inference import (
     PREVIOUS_SECOND_LOOK_WEIGHTS,
     PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
+    SEEING_TRUNK_WEIGHTS,
     downsample_images,
     predict,
 )
@@ -305,10 +306,11 @@ def main(argv=None) -> int:
         if not estimator.sees and SEEING_WEIGHTS.exists():  # the heads on the frozen trunk
             try:
                 estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
-            except WeightsError:  # the heads are for the walking trunk: score the old ones on theirs
-                estimator = StepLengthEstimator(PREVIOUS_WEIGHTS, threads=2, mirror_average=True,
-                                                seeing=PREVIOUS_SEEING_WEIGHTS)
-                print(f"seeing heads on the trunk they were trained on, {PREVIOUS_WEIGHTS.name}")
+            except WeightsError:  # the heads are for another trunk: score them on the one they were trained on
+                trunk, heads = ((SEEING_TRUNK_WEIGHTS, SEEING_WEIGHTS) if Path(args.weights) == Path(DEFAULT_WEIGHTS)
+                                else (PREVIOUS_WEIGHTS, PREVIOUS_SEEING_WEIGHTS))
+                estimator = StepLengthEstimator(trunk, threads=2, mirror_average=True, seeing=heads)
+                print(f"seeing heads on the trunk they were trained on, {trunk.name}")
         seeing = evaluate_heads(estimator, *data.seeing_split("test")) if estimator.sees else None
     if seeing:
         view, further = seeing["in_view"], seeing["next_but_one"]
