@@ -104,8 +104,8 @@ def main(argv=None) -> int:
         print(f"sigma {100 * row['error_sigma_m']:.1f} cm: {row['falls']} falls in {row['steps_walked_total']} steps "
               f"({row['falls_per_1000_steps']:.2f} per 1,000; P(|e| > L/2) predicts "
               f"{row['predicted_falls_per_1000_steps']:.2f}"
-              + (f"; the rate of P(|e| > L/2 - {100 * row['fitted_margin_m']:.1f} cm)" if row["fitted_margin_m"] is not None
-                 else "") + ")")
+              + (f"; the rate of P(|e| > L/2 {'-' if row['fitted_margin_m'] >= 0 else '+'} "
+                 f"{100 * abs(row['fitted_margin_m']):.1f} cm)" if row["fitted_margin_m"] is not None else "") + ")")
     print(json.dumps({"seeds": list(args.seeds), "steps_requested": args.steps, "range_m": [args.low, args.high],
                       "per_sigma": per_sigma, "wall_time_s": time.perf_counter() - started}))
     return 0
