@@ -166,6 +166,7 @@ WEIGHTS_coord_walk_back := coord_walk_back_cnn_112x75
 WEIGHTS_second_look_walk_back := second_look_walk_back_cnn_112x75
 WEIGHTS_third_look_walk := third_look_walk_cnn_112x75
 WEIGHTS_coord_walk_hard := coord_walk_hard_cnn_112x75
+WEIGHTS_coord_walk_hard2 := coord_walk_hard2_cnn_112x75
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
 DATA_second_look_walk := data/sod_walk
@@ -175,6 +176,7 @@ DATA_coord_walk_back := data/sod_walk_back
 DATA_second_look_walk_back := data/sod_walk_back
 DATA_third_look_walk := data/sod_walk
 DATA_coord_walk_hard := data/sod_walk
+DATA_coord_walk_hard2 := data/sod_walk
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

@@ -603,6 +603,10 @@ PRESETS = {
     # than 2 cm shown four times an epoch
     "coord_walk_hard": {**_COORD, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt"), "hard_repeat": 3, "hard_threshold_cm": 2.0},
+    # the same once more, from coord_walk_hard and the pictures it still misreads
+    "coord_walk_hard2": {**_COORD, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
+                         "init_from": str(_WEIGHTS / "coord_walk_hard_cnn_112x75.pt"), "hard_repeat": 3,
+                         "hard_threshold_cm": 2.0},
     "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     # the mount study (docs/choices.md): both walking networks, a short warm restart each on
