@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.inference import CM, bf16_is_fast, downsample_images, forward, predict, to_tensor
+from atrias_perception.inference import CM, bf16_is_fast, downsample_images, forward, load_weights, predict, to_tensor
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, build_network, count_parameters
 
 # targets beyond the next stone, read where that stone is wholly in view
@@ -221,8 +221,6 @@ def with_hard_examples(out: TrainingData, config: TrainConfig) -> TrainingData:
     if not config.init_from or config.architecture == "coord_seeing":
         raise ValueError("hard examples are those init_from's network misreads: they need init_from and a network "
                          "without the seeing heads")
-    from atrias_perception.inference import load_weights
-
     model, meta = load_weights(Path(config.init_from))
     if int(meta.get("downsample", 1)) != config.downsample:
         raise ValueError(f"{config.init_from} reads images downsampled {meta.get('downsample', 1)}x, this run "
