@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-tail eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -123,6 +123,11 @@ dataset-sod4-test: setup
 dataset-walk: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk --preset sod-4-walk --total 60000 --seed 2023 --workers 2
 
+# A second draw of the same distribution (another seed): more pictures for the walking network,
+# and a test split of 9,000 it never saw (`make train PRESET=coord_walk_more`)
+dataset-walk2: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk2 --preset sod-4-walk --total 60000 --seed 2027 --workers 2
+
 # The same with the camera offsets of 0.30-0.90 m walks and every scene kept, labelled with its
 # first wholly visible stone (`make train PRESET=coord_walk_wide`)
 dataset-walk-wide: setup
@@ -167,6 +172,8 @@ WEIGHTS_second_look_walk_back := second_look_walk_back_cnn_112x75
 WEIGHTS_third_look_walk := third_look_walk_cnn_112x75
 WEIGHTS_coord_walk_hard := coord_walk_hard_cnn_112x75
 WEIGHTS_coord_walk_hard2 := coord_walk_hard2_cnn_112x75
+WEIGHTS_coord_walk_more := coord_walk_more_cnn_112x75
+WEIGHTS_DIR := src/atrias_perception/atrias_perception/weights
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
 DATA_second_look_walk := data/sod_walk
@@ -177,6 +184,7 @@ DATA_second_look_walk_back := data/sod_walk_back
 DATA_third_look_walk := data/sod_walk
 DATA_coord_walk_hard := data/sod_walk
 DATA_coord_walk_hard2 := data/sod_walk
+DATA_coord_walk_more := data/sod_walk
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
@@ -195,6 +203,12 @@ eval-cnn: setup
 # the second looks on the test split of the walks' distribution (`make dataset-walk`)
 eval-second-look: setup
 	@$(ENV) python -m atrias_perception.evaluate --second-look-only --data $(DATA_coord_walk)
+
+# the error tail walks fall on (counts above 3 / 4 / 5 cm and beyond half the next stone), on the
+# walks' distribution and its second draw (`make dataset-walk`, `make dataset-walk2`)
+eval-tail: setup
+	@$(ENV) python -m atrias_perception.evaluate --tail-only --data $(DATA_coord_walk) --also $${ALSO:-data/sod_walk2} \
+	  $${WEIGHTS:+--weights $$WEIGHTS} --baseline $${BASELINE:-$(WEIGHTS_DIR)/$(WEIGHTS_coord_walk_hard2).pt}
 
 bench-cnn: setup
 	@$(ENV) python bench/bench_cnn.py

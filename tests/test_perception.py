@@ -497,7 +497,7 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
 # Mean |error| bound on 32 freshly rendered scenes, per shipped model (the full test-set numbers
 # come from `make eval-cnn`); each bound is ~1.5x what the model measured, so a regression or a
 # wrong file fails, and a constant guess (~20 cm) is far outside.
-SHIPPED = {"coord_walk_hard2_cnn_112x75": 0.013, "coord_walk_hard_cnn_112x75": 0.013, "coord_walk_cnn_112x75": 0.013,
+SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0.013, "coord_walk_hard_cnn_112x75": 0.013, "coord_walk_cnn_112x75": 0.013,
            "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055}  # 0.84 / 3.6 cm
 
 
@@ -648,6 +648,48 @@ def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(
     assert {"val_dataset_mean_cm", "val_extra_mean_cm"} <= set(record)
     with pytest.raises(ValueError, match="fewer than extra_val"):
         load_training_data(data, TrainConfig(**{**config.__dict__, "extra_val": 6}), None)
+
+
+def test_a_second_dataset_joins_training_downsampled_with_its_own_validation(small_dataset):
+    """coord_walk_more's way to more pictures: a dataset folder (index.json) as an extra folder adds
+    its train split at the run's resolution and validates on its val split."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.inference import downsample_images
+    from atrias_perception.train import TrainConfig, load_training_data
+
+    data = SODataset(small_dataset)
+    base = dict(architecture="coord", epochs=1, batch_size=8, downsample=2, threads=1)
+    plain = load_training_data(data, TrainConfig(**base), None)
+    both = load_training_data(data, TrainConfig(**base, extra_folders=(str(small_dataset),)), None)
+    n, images = len(plain.train_x), data.split("train")[0]
+    assert both.train_x.shape[1:] == plain.train_x.shape[1:] == downsample_images(images[:1], 2).shape[1:]
+    assert len(both.train_x) == 2 * n and np.array_equal(both.train_x[n:], plain.train_x)
+    assert np.array_equal(both.train_y[n:], plain.train_y) and np.array_equal(both.train_pose[n:], plain.train_pose)
+    assert both.extra_val_from == len(plain.val_x) and np.array_equal(both.val_x[len(plain.val_x):], plain.val_x)
+
+
+def test_the_tail_counts_errors_beyond_half_the_next_stone(small_dataset, capsys):
+    """make eval-tail: the next stone's length is the one a step ahead of the toe, and an error counts
+    as beyond half the stone where a foot put down there would miss its top."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.estimator import DEFAULT_WEIGHTS
+    from atrias_perception.evaluate import main, next_stone_lengths, tail_table, test_scenes
+
+    data = SODataset(small_dataset)
+    scenes = test_scenes(data, small_dataset)
+    lengths = next_stone_lengths(scenes)
+    for scene, length in zip(scenes, lengths):
+        ahead = [stone for stone in scene["stones"] if abs(stone["x"] - scene["stance_x"] - scene["step_length"]) < 1e-9]
+        assert len(ahead) == 1 and ahead[0]["length"] == length
+    true, stone = np.array([0.5, 0.5, 0.5, 0.5]), np.array([0.10, 0.10, 0.20, 0.11])
+    row = tail_table(true + np.array([0.049, -0.051, 0.06, 0.056]), true, stone)
+    assert (row["beyond_half_stone"], row["beyond_half_stone_short_stones"], row["above_5cm"]) == (2, 2, 3)
+    assert row["beyond_half_stone_rate"] == 0.5 and abs(row["max_cm"] - 6.0) < 1e-9
+    assert main(["--tail-only", "--data", str(small_dataset), "--weights", str(DEFAULT_WEIGHTS), "--baseline"]) == 0
+    tables = json.loads(capsys.readouterr().out.splitlines()[-1])["tail"][str(small_dataset)]
+    assert tables[DEFAULT_WEIGHTS.stem]["n"] == sum(sc.get("visibility", "whole") == "whole" for sc in scenes)
+    assert main(["--tail-only", "--data", str(small_dataset / "absent")]) == 2
+    assert "absent" in capsys.readouterr().err
 
 
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):

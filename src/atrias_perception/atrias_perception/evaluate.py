@@ -233,6 +233,58 @@ def second_look_tables(data: SODataset) -> dict:
     return tables
 
 
+def next_stone_lengths(scenes: list[dict]) -> np.ndarray:
+    """The length [m] of each scene's next stone: the one whose centre is one step ahead of the toe."""
+    lengths = []
+    for scene in scenes:
+        ahead = scene["stance_x"] + scene["step_length"]
+        lengths.append(min(scene["stones"], key=lambda stone: abs(stone["x"] - ahead))["length"])
+    return np.array(lengths)
+
+
+def tail_table(pred: np.ndarray, true: np.ndarray, stone_lengths: np.ndarray) -> dict:
+    """The error tail that walks fall on: counts above 3 / 4 / 5 cm, and beyond half the next stone's
+    length, where a foot put down at the estimate would miss the stone's top (`make tolerance`)."""
+    err = np.abs(pred - true)
+    beyond = err > stone_lengths / 2
+    return {"n": int(len(err)), "mean_cm": float(err.mean() * 100), "p99_cm": float(np.percentile(err, 99) * 100),
+            "max_cm": float(err.max() * 100), **{f"above_{cm}cm": int((err > cm / 100).sum()) for cm in (3, 4, 5)},
+            "beyond_half_stone": int(beyond.sum()), "beyond_half_stone_rate": float(beyond.mean()),
+            "beyond_half_stone_short_stones": int((beyond & (stone_lengths < 0.12)).sum())}
+
+
+def tail_tables(directories: list[Path], weights: list[Path]) -> dict:
+    """tail_table per test split and network (mirror averaged, as they walk), on the pictures whose
+    next stone is wholly in view, and per background texture."""
+    from atrias_sim.textures import TextureSet
+
+    names = [entry["name"] for entry in TextureSet().background]
+    out = {}
+    for directory in directories:
+        data = SODataset(directory)
+        images, labels = data.split("test")
+        scenes = test_scenes(data, directory)
+        whole = _visibility(data, scenes) == "whole"
+        lengths = next_stone_lengths(scenes)
+        backgrounds = np.array([scene["background"] for scene in scenes])
+        tables = out[str(directory)] = {}
+        for path in weights:
+            model, meta = load_weights(path)
+            pred, _ = predict(model, downsample_images(images[whole], int(meta.get("downsample", 1))), mirror_average=True,
+                              poses=data.poses("test")[whole])
+            row = tail_table(pred, labels[whole], lengths[whole])
+            row["by_background"] = {
+                (names[b] if 0 <= b < len(names) else str(b)): tail_table(pred[keep], labels[whole][keep], lengths[whole][keep])
+                for b in np.unique(backgrounds[whole]) if (keep := backgrounds[whole] == b).any()}
+            tables[path.stem] = row
+            print(f"{directory} {path.stem}: mean {row['mean_cm']:.3f} cm, p99 {row['p99_cm']:.2f}, max {row['max_cm']:.2f}; "
+                  f"above 3 / 4 / 5 cm {row['above_3cm']} / {row['above_4cm']} / {row['above_5cm']} of {row['n']}; "
+                  f"beyond half the next stone {row['beyond_half_stone']} ({row['beyond_half_stone_short_stones']} on "
+                  f"stones under 12 cm)", flush=True)
+        del data, images
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--images", type=Path, default=None,
@@ -253,9 +305,21 @@ def main(argv=None) -> int:
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     parser.add_argument("--second-look-only", action="store_true",
                         help="only the second looks' Table II on DATA's test split (`make eval-second-look`)")
+    parser.add_argument("--tail-only", action="store_true",
+                        help="only the error tail (tail_table) of --weights and --baseline on DATA's test split and "
+                             "those of --also (`make eval-tail`)")
     args = parser.parse_args(argv)
     if args.images is not None:
         return main_images(args)
+    if args.tail_only:
+        directories = [args.data, *(args.also or [])]
+        weights = [Path(args.weights), *(Path(b) for b in args.baseline if Path(b) != Path(args.weights))]
+        missing = [str(p) for p in [*weights, *(d / "index.json" for d in directories)] if not p.exists()]
+        if missing:
+            print(f"error: missing {', '.join(missing)}", file=sys.stderr)
+            return 2
+        print(json.dumps({"tail": tail_tables(directories, weights)}))
+        return 0
     if args.second_look_only:
         data = SODataset(args.data)
         tables = second_look_tables(data)

@@ -20,9 +20,10 @@ CM = 100.0  # the networks work in centimetres
 WEIGHTS_DIR = Path(__file__).with_name("weights")
 # The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN), fine-tuned on
 # fresh scenes of the walks' distribution (`make train PRESET=coord_walk`), then twice more with the
-# pictures it still misread repeated (`PRESET=coord_walk_hard`, then `coord_walk_hard2`, session 16);
+# pictures it still misread repeated (`PRESET=coord_walk_hard`, then `coord_walk_hard2`, session 16),
+# then on a second draw of those scenes beside the first (`PRESET=coord_walk_more`, session 17);
 # the paper's network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_walk_hard2_cnn_112x75.pt"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_walk_more_cnn_112x75.pt"
 # coord_walk, the walking estimator of sessions 10-15: the trunk the seeing heads were trained on
 SEEING_TRUNK_WEIGHTS = WEIGHTS_DIR / "coord_walk_cnn_112x75.pt"
 # In-view and next-but-one heads on SEEING_TRUNK_WEIGHTS' frozen trunk (seeing.py, `make train-seeing`,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import math
 import sys
@@ -202,10 +203,12 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
         out.train_pose = None if out.train_pose is None else out.train_pose[:limit]
         if out.train_in_view is not None:
             out.train_in_view, out.train_further = out.train_in_view[:limit], out.train_further[:limit]
-    if config.extra_folders:
-        out = with_extra_folders(out, config)
+    # downsampled before the extra folders join: a second 60,000-picture dataset at full size beside
+    # the first would not fit in memory (each picture is the same per-image resize either way)
     out.train_x = downsample_images(out.train_x, config.downsample)
     out.val_x = downsample_images(out.val_x, config.downsample)
+    if config.extra_folders:
+        out = with_extra_folders(out, config)
     if out.val_seeing is not None:
         out.val_seeing = (downsample_images(out.val_seeing[0], config.downsample), *out.val_seeing[1:])
     if config.hard_repeat:
@@ -250,9 +253,12 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
             slice_ = SODataset(Path(folder))
             for split, into in (("train", extra_train), ("val", extra_val)):
                 images, labels = slice_.split(split)
-                into.append((images, labels.astype(np.float32), slice_.poses(split)))
+                into.append((downsample_images(images, config.downsample), labels.astype(np.float32), slice_.poses(split)))
+            del slice_, images  # its full-size pictures: only the downsampled ones stay
+            gc.collect()
             continue
         images, labels, poses, _ = image_folder.load(Path(folder), need_poses=True)
+        images = downsample_images(images, config.downsample)
         if len(labels) <= config.extra_val:
             raise ValueError(f"{folder}: {len(labels)} pictures, fewer than extra_val {config.extra_val} + 1")
         cut = len(labels) - config.extra_val
@@ -605,6 +611,12 @@ PRESETS = {
     "coord_walk_hard2": {**_COORD, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
                          "init_from": str(_WEIGHTS / "coord_walk_hard_cnn_112x75.pt"), "hard_repeat": 3,
                          "hard_threshold_cm": 2.0},
+    # coord_walk_hard2 on twice the pictures: sod-4-walk beside a second draw of it (`make
+    # dataset-walk2`, another seed), with the pictures it misreads by more than 2 cm across both
+    # shown four times an epoch (on the new draw those are misreadings of pictures it never saw)
+    "coord_walk_more": {**_COORD, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
+                        "init_from": str(_WEIGHTS / "coord_walk_hard2_cnn_112x75.pt"), "hard_repeat": 3,
+                        "hard_threshold_cm": 2.0, "extra_folders": ("data/sod_walk2",)},
     "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     # the mount study (docs/choices.md): both walking networks, a short warm restart each on
