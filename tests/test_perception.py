@@ -497,7 +497,8 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
 # Mean |error| bound on 32 freshly rendered scenes, per shipped model (the full test-set numbers
 # come from `make eval-cnn`); each bound is ~1.5x what the model measured, so a regression or a
 # wrong file fails, and a constant guess (~20 cm) is far outside.
-SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0.013, "coord_walk_hard_cnn_112x75": 0.013, "coord_walk_cnn_112x75": 0.013,
+SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0.013, "coord_walk_hard_cnn_112x75": 0.013,
+           "coord_walk_cnn_112x75": 0.013,
            "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055}  # 0.84 / 3.6 cm
 
 
