@@ -7,7 +7,6 @@ import time
 import timeit
 
 import mujoco
-
 import numpy as np
 
 from atrias_control.gaits.library import GaitLibrary
