@@ -173,6 +173,7 @@ WEIGHTS_third_look_walk := third_look_walk_cnn_112x75
 WEIGHTS_coord_walk_hard := coord_walk_hard_cnn_112x75
 WEIGHTS_coord_walk_hard2 := coord_walk_hard2_cnn_112x75
 WEIGHTS_coord_walk_more := coord_walk_more_cnn_112x75
+WEIGHTS_coord_walk_more_snow := coord_walk_more_snow_cnn_112x75
 WEIGHTS_DIR := src/atrias_perception/atrias_perception/weights
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
@@ -185,6 +186,7 @@ DATA_third_look_walk := data/sod_walk
 DATA_coord_walk_hard := data/sod_walk
 DATA_coord_walk_hard2 := data/sod_walk
 DATA_coord_walk_more := data/sod_walk
+DATA_coord_walk_more_snow := data/sod_walk
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
