@@ -361,6 +361,28 @@ def _shard_complete(out_dir: Path, shard: int, count: int, preset: str) -> bool:
 
 
 # ---- loading ---------------------------------------------------------------------------------
+class _Filler:
+    """One uint8 array of `total` pictures, filled shard by shard in order."""
+
+    def __init__(self, total: int):
+        self.total, self.filled, self._array = total, 0, None
+
+    def add(self, shard: np.ndarray):
+        if self._array is None:
+            self._array = np.empty((self.total, *shard.shape[1:]), np.uint8)
+        if self.filled + len(shard) > self.total:
+            raise DatasetError(f"the shards hold more pictures than the index's {self.total}")
+        self._array[self.filled:self.filled + len(shard)] = shard
+        self.filled += len(shard)
+
+    def array(self, like: np.ndarray | None = None) -> np.ndarray:
+        if self._array is None:  # no shard (a dataset without negatives)
+            return np.zeros((0, *(like.shape[1:] if like is not None else ())), np.uint8)
+        if self.filled != self.total:
+            raise DatasetError(f"the shards hold {self.filled} pictures, the index {self.total}")
+        return self._array
+
+
 class SODataset:
     """Loads a generated dataset into RAM (uint8) and checks every shard against the index."""
 
@@ -370,10 +392,15 @@ class SODataset:
         if not index_path.exists():
             raise DatasetError(f"{index_path} not found: generate the dataset with `make dataset`")
         self.index = json.loads(index_path.read_text())
-        images, labels, step_lengths, offsets, scenes = [], [], [], [], []
-        negative_images, negative_scenes = [], []
+        labels, step_lengths, offsets, scenes = [], [], [], []
+        negative_scenes = []
+        # Each shard is copied into one array sized from the index as it loads: a list of shards
+        # joined at the end would hold the dataset twice for a moment (2 x 6 GB for sod-4-walk).
+        images = _Filler(sum(int(shard["count"]) for shard in self.index["shards"]))
+        negative_images = _Filler(sum(int(shard["negatives"]["count"]) for shard in self.index["shards"]
+                                      if "negatives" in shard))
         for shard in self.index["shards"]:
-            images.append(self._load_array(self.directory / shard["file"], shard["bytes"], shard["count"]))
+            images.add(self._load_array(self.directory / shard["file"], shard["bytes"], shard["count"]))
             meta = json.loads((self.directory / shard["file"]).with_suffix(".json").read_text())
             labels += meta["labels"]
             step_lengths += meta["step_lengths"]
@@ -381,9 +408,9 @@ class SODataset:
             scenes += meta["scenes"]
             if "negatives" in shard:  # sod-4 on
                 entry = shard["negatives"]
-                negative_images.append(self._load_array(self.directory / entry["file"], entry["bytes"], entry["count"]))
+                negative_images.add(self._load_array(self.directory / entry["file"], entry["bytes"], entry["count"]))
                 negative_scenes += json.loads((self.directory / entry["file"]).with_suffix(".json").read_text())["scenes"]
-        self.images = np.concatenate(images)
+        self.images = images.array()
         self.labels = np.asarray(labels, dtype=np.float32)
         self.step_lengths = np.asarray(step_lengths, dtype=np.float32)
         self.camera_offsets = np.asarray(offsets, dtype=np.float32)
@@ -392,8 +419,7 @@ class SODataset:
         edges = np.cumsum([0, splits["train"], splits["val"], splits["test"]])
         self.split_slices = {name: slice(int(edges[i]), int(edges[i + 1])) for i, name in enumerate(("train", "val", "test"))}
         # Out-of-view negatives (sod-4): each belongs to the split of the index it was drawn for.
-        self.negative_images = (np.concatenate(negative_images) if negative_images
-                                else np.zeros((0, *self.images.shape[1:]), np.uint8))
+        self.negative_images = negative_images.array(like=self.images)
         self.negative_scenes = negative_scenes
         self.negative_split = np.array([self._split_of(scene["index"]) for scene in negative_scenes], dtype=object)
 
