@@ -174,6 +174,7 @@ WEIGHTS_coord_walk_hard := coord_walk_hard_cnn_112x75
 WEIGHTS_coord_walk_hard2 := coord_walk_hard2_cnn_112x75
 WEIGHTS_coord_walk_more := coord_walk_more_cnn_112x75
 WEIGHTS_coord_walk_more_snow := coord_walk_more_snow_cnn_112x75
+WEIGHTS_second_look_walk_wide := second_look_walk_wide_cnn_112x75
 WEIGHTS_DIR := src/atrias_perception/atrias_perception/weights
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
@@ -187,6 +188,7 @@ DATA_coord_walk_hard := data/sod_walk
 DATA_coord_walk_hard2 := data/sod_walk
 DATA_coord_walk_more := data/sod_walk
 DATA_coord_walk_more_snow := data/sod_walk
+DATA_second_look_walk_wide := data/sod_walk_wide
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

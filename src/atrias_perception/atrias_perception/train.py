@@ -631,6 +631,12 @@ PRESETS = {
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     "second_look_walk_back": {**_COORD, "target": "next_but_one", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                               "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
+    # the walks' second look on sod-4-walk-wide (every scene kept, next stones cut or below the
+    # picture among them): the stops at 0.30-0.90 m follow a picture whose next stone was cut and
+    # whose second look then read the stone after the one it names (docs/choices.md); sod-4-walk's
+    # second look never saw a cut next stone. A short warm restart (session 18)
+    "second_look_walk_wide": {**_COORD, "target": "next_but_one", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
+                              "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
     # the third look (session 15): camera -> the stone after the next but one, for the steps
     # whose own and previous pictures both have the next stone cut or hidden (the stops at
     # 0.30-0.90 m, docs/choices.md); a warm restart from the walks' second look
