@@ -175,6 +175,7 @@ WEIGHTS_coord_walk_hard2 := coord_walk_hard2_cnn_112x75
 WEIGHTS_coord_walk_more := coord_walk_more_cnn_112x75
 WEIGHTS_coord_walk_more_snow := coord_walk_more_snow_cnn_112x75
 WEIGHTS_second_look_walk_wide := second_look_walk_wide_cnn_112x75
+WEIGHTS_second_look_walk_cut := second_look_walk_cut_cnn_112x75
 WEIGHTS_DIR := src/atrias_perception/atrias_perception/weights
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
@@ -189,6 +190,7 @@ DATA_coord_walk_hard2 := data/sod_walk
 DATA_coord_walk_more := data/sod_walk
 DATA_coord_walk_more_snow := data/sod_walk
 DATA_second_look_walk_wide := data/sod_walk_wide
+DATA_second_look_walk_cut := data/sod_walk_wide
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt
@@ -204,9 +206,11 @@ train-seeing: setup
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod
 
-# the second looks on the test split of the walks' distribution (`make dataset-walk`)
+# the second looks on the test splits of the walks' distribution and of sod-4-walk-wide, by where the
+# next stone lies (whole, cut, below the picture): `make dataset-walk`, `make dataset-walk-wide`
 eval-second-look: setup
-	@$(ENV) python -m atrias_perception.evaluate --second-look-only --data $(DATA_coord_walk)
+	@$(ENV) python -m atrias_perception.evaluate --second-look-only --data $(DATA_coord_walk) --also $${ALSO:-data/sod_walk_wide} \
+	  $${WEIGHTS:+--second-looks $$WEIGHTS}
 
 # the error tail walks fall on (counts above 3 / 4 / 5 cm and beyond half the next stone), on the
 # walks' distribution and its second draw (`make dataset-walk`, `make dataset-walk2`)

@@ -693,6 +693,24 @@ def test_the_tail_counts_errors_beyond_half_the_next_stone(small_dataset, capsys
     assert "absent" in capsys.readouterr().err
 
 
+def test_the_second_look_is_scored_by_where_the_next_stone_lies(small_dataset, capsys):
+    """make eval-second-look: every test picture with the stone after the next wholly in view is
+    counted once, under whole, cut or out for its next stone; a missing file is refused."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.estimator import SECOND_LOOK_WEIGHTS
+    from atrias_perception.evaluate import main
+
+    data = SODataset(small_dataset)
+    scenes = data.scenes[data.split_slices["test"]]
+    kept = [sc.get("visibility", "whole") for sc in scenes if sc.get("next_but_one_in_view")]
+    assert main(["--second-look-only", "--data", str(small_dataset), "--second-looks", str(SECOND_LOOK_WEIGHTS)]) == 0
+    row = json.loads(capsys.readouterr().out.splitlines()[-1])[str(small_dataset)]["second_look"][SECOND_LOOK_WEIGHTS.stem]
+    assert row["n"] == len(kept) == sum(cell["n"] for cell in row["by_next_stone"].values())
+    assert {where: cell["n"] for where, cell in row["by_next_stone"].items()} == {w: kept.count(w) for w in set(kept)}
+    assert main(["--second-look-only", "--data", str(small_dataset), "--second-looks", str(small_dataset / "none.pt")]) == 2
+    assert "none.pt" in capsys.readouterr().err
+
+
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):
     """coord_walk_hard's way to the error tail: the training pictures init_from's network misreads
     by more than hard_threshold_cm, added hard_repeat more times; refused without a network."""

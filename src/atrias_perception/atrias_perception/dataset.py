@@ -459,12 +459,16 @@ class SODataset:
         if stone == "next_but_two" and len(self.scenes[s]) and "next_but_two_label" not in self.scenes[s][0]:
             raise DatasetError(f"{self.directory} has no next_but_two labels: it was made before they were "
                                "(regenerate it with its make target, e.g. `make dataset-walk`)")
-        labels = np.array([sc.get(f"{stone}_label", np.nan) if sc.get(f"{stone}_in_view") else np.nan
-                           for sc in self.scenes[s]], dtype=np.float32)
+        labels = self.later_stone_labels(name, stone)
         keep = np.isfinite(labels)
         if with_poses:
             return self.images[s][keep], labels[keep], self.poses(name)[keep]
         return self.images[s][keep], labels[keep]
+
+    def later_stone_labels(self, name: str, stone: str) -> np.ndarray:
+        """Camera -> `stone` [m] for each positive of the split, NaN where it is not wholly in view."""
+        return np.array([sc.get(f"{stone}_label", np.nan) if sc.get(f"{stone}_in_view") else np.nan
+                         for sc in self.scenes[self.split_slices[name]]], dtype=np.float32)
 
     def seeing_split(self, name: str):
         """What the seeing heads train on, positives then negatives of the split: images, in-view

@@ -213,23 +213,38 @@ def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> di
     return tables
 
 
-def second_look_tables(data: SODataset) -> dict:
-    """Table II of the shipped second look and the one before it, camera -> the stone after the
-    next, on the test images where that stone is wholly in view (mirror averaged, as they walk)."""
+def second_look_tables(data: SODataset, weights=None) -> dict:
+    """Table II of the shipped second look and the one before it (or `weights`), camera -> the
+    stone after the next, on the test images where that stone is wholly in view (mirror averaged,
+    as they walk); and the same by where the next stone lies in the picture (whole, cut by the
+    lower edge, below it), with how often a look errs by more than 5 cm with a sigma the walks'
+    limit (4 cm) lets through. sod-4-walk keeps only whole next stones; sod-4-walk-wide has all three."""
     tables = {}
     images, labels = data.next_but_one_split("test")
-    for weights in (SECOND_LOOK_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS):
-        if not weights.exists() or not len(labels) or weights.stem in tables:
+    kept = np.isfinite(data.later_stone_labels("test", "next_but_one"))
+    next_stone = np.array([scene.get("visibility", "whole") for scene in data.scenes[data.split_slices["test"]]])[kept]
+    for path in weights or (SECOND_LOOK_WEIGHTS, PREVIOUS_SECOND_LOOK_WEIGHTS):
+        path = Path(path)
+        if not path.exists() or not len(labels) or path.stem in tables:
             continue
-        model, meta = load_weights(weights)
+        model, meta = load_weights(path)
         pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=True)
-        row = {**error_table(pred, labels), "uncertainty": calibration(pred, sigma, labels)}
-        tables[weights.stem] = row
-        print(f"second look {weights.stem} (camera -> the stone after the next, {row['n']} test images with it in view): "
+        row = {**error_table(pred, labels), "uncertainty": calibration(pred, sigma, labels), "by_next_stone": {}}
+        for where in ("whole", "cut", "out"):
+            keep = next_stone == where
+            if keep.any():
+                err = np.abs(pred[keep] - labels[keep])
+                row["by_next_stone"][where] = {**error_table(pred[keep], labels[keep]),
+                                               "trusted_above_5cm": int(((sigma[keep] <= 0.04) & (err > 0.05)).sum())}
+        tables[path.stem] = row
+        print(f"second look {path.stem} (camera -> the stone after the next, {row['n']} test images with it in view): "
               f"mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
               f"{row['pct_above_5cm']:.3f} % above 5 cm, max {row['max_cm']:.2f} cm; "
               f"{row['uncertainty']['pct_within_1_sigma']:.1f} % within 1 sigma, "
               f"{row['uncertainty']['pct_within_2_sigma']:.1f} % within 2", flush=True)
+        for where, cell in row["by_next_stone"].items():
+            print(f"  next stone {where}: {cell['n']} images, mean {cell['mean_cm']:.2f} cm, {cell['pct_above_5cm']:.1f} % "
+                  f"above 5 cm, max {cell['max_cm']:.1f}; above 5 cm with sigma <= 4 cm: {cell['trusted_above_5cm']}", flush=True)
     return tables
 
 
@@ -305,6 +320,8 @@ def main(argv=None) -> int:
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     parser.add_argument("--second-look-only", action="store_true",
                         help="only the second looks' Table II on DATA's test split (`make eval-second-look`)")
+    parser.add_argument("--second-looks", type=Path, nargs="*", default=None,
+                        help="with --second-look-only: the second looks scored (default: the shipped one and the one before)")
     parser.add_argument("--tail-only", action="store_true",
                         help="only the error tail (tail_table) of --weights and --baseline on DATA's test split and "
                              "those of --also (`make eval-tail`)")
@@ -321,10 +338,20 @@ def main(argv=None) -> int:
         print(json.dumps({"tail": tail_tables(directories, weights)}))
         return 0
     if args.second_look_only:
-        data = SODataset(args.data)
-        tables = second_look_tables(data)
-        print(json.dumps({"data": str(args.data), "dataset_version": data.index.get("version"),
-                          "preset": data.index.get("preset"), "second_look": tables}))
+        directories = [args.data, *(args.also or [])]
+        weights = [Path(w) for w in args.second_looks] if args.second_looks else None
+        missing = [str(p) for p in [*(weights or []), *(d / "index.json" for d in directories)] if not p.exists()]
+        if missing:
+            print(f"error: missing {', '.join(missing)}", file=sys.stderr)
+            return 2
+        out = {}
+        for directory in directories:
+            data = SODataset(directory)
+            print(f"{directory} ({data.index.get('preset')}):", flush=True)
+            out[str(directory)] = {"dataset_version": data.index.get("version"), "preset": data.index.get("preset"),
+                                   "second_look": second_look_tables(data, weights)}
+            del data
+        print(json.dumps(out))
         return 0
     from atrias_description.params import load_robot_params
 

@@ -68,7 +68,9 @@ class TrainConfig:
     # camera pose numbers (forward, up) beside the image (network.CoordNetConfig.pose_inputs)
     pose_inputs: int = 0
     # "whole": train and validate on the positives whose next stone is wholly in view (Table
-    # II's subset); "all": the cut ones too (sod-5 on)
+    # II's subset); "whole_or_cut": those and the ones whose next stone the picture's lower edge
+    # cuts (not those with it below the picture); "all": every positive (sod-5 on). For a later
+    # stone's target, of the pictures where that stone is wholly in view.
     visibility: str = "all"
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
@@ -165,11 +167,15 @@ class TrainingData:
     extra_val_from: int | None = None  # val_x[extra_val_from:] come from the extra folders
 
 
+# TrainConfig.visibility: which positives train, by where their next stone lies in the picture
+NEXT_STONE_VISIBILITY = {"whole": ("whole",), "whole_or_cut": ("whole", "cut")}
+
+
 def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) -> TrainingData:
     seeing = config.architecture == "coord_seeing"
-    if config.visibility == "whole" and (config.target != "next" or seeing):
-        raise ValueError("visibility 'whole' selects next-stone positives: it needs target 'next' and a network "
-                         "without the seeing heads")
+    if config.visibility != "all" and seeing:
+        raise ValueError(f"visibility {config.visibility!r} selects positives by their next stone: it needs a network "
+                         "without the seeing heads (they learn from every picture)")
     if config.extra_folders and (config.target != "next" or seeing):
         raise ValueError("extra_folders hold next-stone labels: they need target 'next' and a network without the "
                          "seeing heads")
@@ -183,13 +189,17 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
             data.later_stone_split(name, config.target, with_poses=True) for name in ("train", "val"))
     elif config.target != "next":
         raise ValueError(f"unknown target {config.target!r}")
-    if config.visibility == "whole":
-        whole = {name: np.array([sc.get("visibility", "whole") == "whole" for sc in data.scenes[data.split_slices[name]]])
-                 for name in ("train", "val")}
-        train_x, train_y, train_pose = train_x[whole["train"]], train_y[whole["train"]], train_pose[whole["train"]]
-        val_x, val_y, val_pose = val_x[whole["val"]], val_y[whole["val"]], val_pose[whole["val"]]
+    if config.visibility in NEXT_STONE_VISIBILITY:
+        keep = {}
+        for name in ("train", "val"):
+            seen = np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[config.visibility]
+                             for sc in data.scenes[data.split_slices[name]]], dtype=bool)
+            # later_stone_split kept only the pictures with that stone wholly in view
+            keep[name] = seen[np.isfinite(data.later_stone_labels(name, config.target))] if config.target in LATER_STONES else seen
+        train_x, train_y, train_pose = train_x[keep["train"]], train_y[keep["train"]], train_pose[keep["train"]]
+        val_x, val_y, val_pose = val_x[keep["val"]], val_y[keep["val"]], val_pose[keep["val"]]
     elif config.visibility != "all":
-        raise ValueError(f"unknown visibility {config.visibility!r}")
+        raise ValueError(f"unknown visibility {config.visibility!r}: all, {', '.join(NEXT_STONE_VISIBILITY)}")
     out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose)
     if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
@@ -637,6 +647,13 @@ PRESETS = {
     # second look never saw a cut next stone. A short warm restart (session 18)
     "second_look_walk_wide": {**_COORD, "target": "next_but_one", "lr": 1e-4, "epochs": 4, "photometric": 0.2,
                               "bn_recalibrate": True, "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
+    # the same without the pictures whose next stone is below the picture: there the stone after
+    # it is the first one seen, which a picture alone cannot tell from a whole next stone's (the
+    # first run read whole ones 6.0 cm off against 1.8); the walks' fusion takes the first look
+    # for that stone there (LookFusion, first_look_past_hidden)
+    "second_look_walk_cut": {**_COORD, "target": "next_but_one", "visibility": "whole_or_cut", "lr": 1e-4, "epochs": 4,
+                             "photometric": 0.2, "bn_recalibrate": True,
+                             "init_from": str(_WEIGHTS / "second_look_walk_cnn_112x75.pt")},
     # the third look (session 15): camera -> the stone after the next but one, for the steps
     # whose own and previous pictures both have the next stone cut or hidden (the stops at
     # 0.30-0.90 m, docs/choices.md); a warm restart from the walks' second look
