@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-tail eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-tail eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -128,6 +128,10 @@ dataset-walk: setup
 dataset-walk2: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk2 --preset sod-4-walk --total 60000 --seed 2027 --workers 2
 
+# A third draw (session 18): new pictures for the next round of the walking network (`make train PRESET=coord_walk_more3`)
+dataset-walk3: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk3 --preset sod-4-walk --total 60000 --seed 2029 --workers 2
+
 # The same with the camera offsets of 0.30-0.90 m walks and every scene kept, labelled with its
 # first wholly visible stone (`make train PRESET=coord_walk_wide`)
 dataset-walk-wide: setup
@@ -176,6 +180,7 @@ WEIGHTS_coord_walk_more := coord_walk_more_cnn_112x75
 WEIGHTS_coord_walk_more_snow := coord_walk_more_snow_cnn_112x75
 WEIGHTS_second_look_walk_wide := second_look_walk_wide_cnn_112x75
 WEIGHTS_second_look_walk_cut := second_look_walk_cut_cnn_112x75
+WEIGHTS_coord_walk_more3 := coord_walk_more3_cnn_112x75
 WEIGHTS_DIR := src/atrias_perception/atrias_perception/weights
 # the dataset a preset trains on (default data/sod)
 DATA_coord_walk := data/sod_walk
@@ -191,6 +196,7 @@ DATA_coord_walk_more := data/sod_walk
 DATA_coord_walk_more_snow := data/sod_walk
 DATA_second_look_walk_wide := data/sod_walk_wide
 DATA_second_look_walk_cut := data/sod_walk_wide
+DATA_coord_walk_more3 := data/sod_walk
 train: setup
 	@$(ENV) $(TUNE) python -m atrias_perception.train --preset $(PRESET) --data $(or $(DATA_$(PRESET)),data/sod) --out data/train/$(PRESET) --resume \
 	  --weights-out src/atrias_perception/atrias_perception/weights/$(WEIGHTS_$(PRESET)).pt

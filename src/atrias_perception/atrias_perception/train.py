@@ -632,6 +632,11 @@ PRESETS = {
     "coord_walk_more_snow": {**_COORD, "lr": 1e-4, "epochs": 2, "photometric": 0.2, "bn_recalibrate": True,
                              "init_from": str(_WEIGHTS / "coord_walk_more_cnn_112x75.pt"), "hard_repeat": 3,
                              "hard_threshold_cm": 2.0, "extra_folders": ("data/sod_walk2", "data/sod_walk_snow")},
+    # coord_walk_more on pictures it never saw: sod-4-walk beside a third draw (`make
+    # dataset-walk3`), its misreadings across both repeated; two cosine epochs (session 18)
+    "coord_walk_more3": {**_COORD, "lr": 1e-4, "epochs": 2, "photometric": 0.2, "bn_recalibrate": True,
+                         "init_from": str(_WEIGHTS / "coord_walk_more_cnn_112x75.pt"), "hard_repeat": 3,
+                         "hard_threshold_cm": 2.0, "extra_folders": ("data/sod_walk3",)},
     "coord_walk_wide": {**_COORD, "lr": 1.5e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                         "init_from": str(_WEIGHTS / "coord_walk_cnn_112x75.pt")},
     # the mount study (docs/choices.md): both walking networks, a short warm restart each on
