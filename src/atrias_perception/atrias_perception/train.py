@@ -194,8 +194,9 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
         for name in ("train", "val"):
             seen = np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[config.visibility]
                              for sc in data.scenes[data.split_slices[name]]], dtype=bool)
-            # later_stone_split kept only the pictures with that stone wholly in view
-            keep[name] = seen[np.isfinite(data.later_stone_labels(name, config.target))] if config.target in LATER_STONES else seen
+            if config.target in LATER_STONES:  # later_stone_split kept the pictures with that stone wholly in view
+                seen = seen[np.isfinite(data.later_stone_labels(name, config.target))]
+            keep[name] = seen
         train_x, train_y, train_pose = train_x[keep["train"]], train_y[keep["train"]], train_pose[keep["train"]]
         val_x, val_y, val_pose = val_x[keep["val"]], val_y[keep["val"]], val_pose[keep["val"]]
     elif config.visibility != "all":
