@@ -711,6 +711,24 @@ def test_the_second_look_is_scored_by_where_the_next_stone_lies(small_dataset, c
     assert "none.pt" in capsys.readouterr().err
 
 
+def test_a_later_stone_trains_on_the_pictures_whose_next_stone_it_allows(small_dataset):
+    """TrainConfig.visibility for a second look: of the pictures with the stone after the next
+    wholly in view, those whose next stone is whole or cut; an unknown value is refused."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.train import TrainConfig, load_training_data
+
+    data = SODataset(small_dataset)
+    base = dict(architecture="coord", epochs=1, batch_size=8, downsample=1, threads=1, target="next_but_one")
+    for visibility, allowed in (("all", ("whole", "cut", "out")), ("whole", ("whole",)), ("whole_or_cut", ("whole", "cut"))):
+        training = load_training_data(data, TrainConfig(**base, visibility=visibility), None)
+        scenes = data.scenes[data.split_slices["train"]]
+        kept = [sc for sc in scenes if sc.get("next_but_one_in_view") and sc.get("visibility", "whole") in allowed]
+        assert len(training.train_y) == len(kept)
+        assert np.allclose(training.train_y, [sc["next_but_one_label"] for sc in kept])
+    with pytest.raises(ValueError, match="visibility"):
+        load_training_data(data, TrainConfig(**base, visibility="hidden"), None)
+
+
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):
     """coord_walk_hard's way to the error tail: the training pictures init_from's network misreads
     by more than hard_threshold_cm, added hard_repeat more times; refused without a network."""
