@@ -215,7 +215,7 @@ eval-cnn: setup
 # the second looks on the test splits of the walks' distribution and of sod-4-walk-wide, by where the
 # next stone lies (whole, cut, below the picture): `make dataset-walk`, `make dataset-walk-wide`
 eval-second-look: setup
-	@$(ENV) python -m atrias_perception.evaluate --second-look-only --data $(DATA_coord_walk) --also $${ALSO:-data/sod_walk_wide} \
+	@$(ENV) python -m atrias_perception.evaluate --second-look-only --data $(DATA_coord_walk) --also $${ALSO-data/sod_walk_wide} \
 	  $${WEIGHTS:+--second-looks $$WEIGHTS}
 
 # the error tail walks fall on (counts above 3 / 4 / 5 cm and beyond half the next stone), on the

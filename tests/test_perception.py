@@ -695,36 +695,58 @@ def test_the_tail_counts_errors_beyond_half_the_next_stone(small_dataset, capsys
 
 def test_the_second_look_is_scored_by_where_the_next_stone_lies(small_dataset, capsys):
     """make eval-second-look: every test picture with the stone after the next wholly in view is
-    counted once, under whole, cut or out for its next stone; a missing file is refused."""
+    counted once, under whole, cut or out for its next stone, with its own error; a missing file
+    is refused."""
     from atrias_perception.dataset import SODataset
     from atrias_perception.estimator import SECOND_LOOK_WEIGHTS
-    from atrias_perception.evaluate import main
+    from atrias_perception.evaluate import main, second_look_tables
+    from atrias_perception.inference import downsample_images, predict
 
     data = SODataset(small_dataset)
-    scenes = data.scenes[data.split_slices["test"]]
-    kept = [sc.get("visibility", "whole") for sc in scenes if sc.get("next_but_one_in_view")]
-    assert main(["--second-look-only", "--data", str(small_dataset), "--second-looks", str(SECOND_LOOK_WEIGHTS)]) == 0
-    row = json.loads(capsys.readouterr().out.splitlines()[-1])[str(small_dataset)]["second_look"][SECOND_LOOK_WEIGHTS.stem]
+    test = data.split_slices["test"]
+    kept = [i for i, sc in enumerate(data.scenes[test]) if sc.get("next_but_one_in_view")]
+    assert len(kept) >= 3
+    # the fixture's kept test pictures all show their next stone whole: mark two otherwise
+    data.scenes[test.start + kept[0]]["visibility"], data.scenes[test.start + kept[1]]["visibility"] = "cut", "out"
+    row = second_look_tables(data, [SECOND_LOOK_WEIGHTS])[SECOND_LOOK_WEIGHTS.stem]
     assert row["n"] == len(kept) == sum(cell["n"] for cell in row["by_next_stone"].values())
-    assert {where: cell["n"] for where, cell in row["by_next_stone"].items()} == {w: kept.count(w) for w in set(kept)}
+    assert {where: cell["n"] for where, cell in row["by_next_stone"].items()} == {"whole": len(kept) - 2, "cut": 1, "out": 1}
+    model, meta = load_weights(SECOND_LOOK_WEIGHTS)
+    images, labels = data.next_but_one_split("test")
+    pred, _ = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=True)
+    for where, rank in (("cut", 0), ("out", 1)):  # each cell holds its own picture's error
+        assert abs(row["by_next_stone"][where]["mean_cm"] - abs(pred[rank] - labels[rank]) * 100) < 1e-3
+    assert main(["--second-look-only", "--data", str(small_dataset), "--second-looks", str(SECOND_LOOK_WEIGHTS)]) == 0
+    out = json.loads(capsys.readouterr().out.splitlines()[-1])[str(small_dataset)]["second_look"][SECOND_LOOK_WEIGHTS.stem]
+    assert out["n"] == len(kept)
     assert main(["--second-look-only", "--data", str(small_dataset), "--second-looks", str(small_dataset / "none.pt")]) == 2
     assert "none.pt" in capsys.readouterr().err
 
 
 def test_a_later_stone_trains_on_the_pictures_whose_next_stone_it_allows(small_dataset):
     """TrainConfig.visibility for a second look: of the pictures with the stone after the next
-    wholly in view, those whose next stone is whole or cut; an unknown value is refused."""
+    wholly in view, those whose next stone is whole or cut (their labels and poses, train and
+    val); an unknown value is refused."""
     from atrias_perception.dataset import SODataset
     from atrias_perception.train import TrainConfig, load_training_data
 
     data = SODataset(small_dataset)
+    train = data.split_slices["train"]
+    kept = [i for i, sc in enumerate(data.scenes[train]) if sc.get("next_but_one_in_view")]
+    data.scenes[train.start + kept[0]]["visibility"] = "out"  # sod-6 keeps whole and cut ones only
     base = dict(architecture="coord", epochs=1, batch_size=8, downsample=1, threads=1, target="next_but_one")
+    poses, counts = data.poses("train"), {}
     for visibility, allowed in (("all", ("whole", "cut", "out")), ("whole", ("whole",)), ("whole_or_cut", ("whole", "cut"))):
         training = load_training_data(data, TrainConfig(**base, visibility=visibility), None)
-        scenes = data.scenes[data.split_slices["train"]]
-        kept = [sc for sc in scenes if sc.get("next_but_one_in_view") and sc.get("visibility", "whole") in allowed]
-        assert len(training.train_y) == len(kept)
-        assert np.allclose(training.train_y, [sc["next_but_one_label"] for sc in kept])
+        chosen = [i for i in kept if data.scenes[train.start + i].get("visibility", "whole") in allowed]
+        assert len(training.train_y) == len(chosen)
+        counts[visibility] = len(chosen)
+        assert np.allclose(training.train_y, [data.scenes[train.start + i]["next_but_one_label"] for i in chosen])
+        assert np.allclose(training.train_pose, poses[chosen])
+        val = [sc for sc in data.scenes[data.split_slices["val"]]
+               if sc.get("next_but_one_in_view") and sc.get("visibility", "whole") in allowed]
+        assert len(training.val_y) == len(val)
+    assert counts["all"] == counts["whole_or_cut"] + 1 >= counts["whole"] + 1
     with pytest.raises(ValueError, match="visibility"):
         load_training_data(data, TrainConfig(**base, visibility="hidden"), None)
 

@@ -14,7 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.estimator import BASELINE_WEIGHTS, DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, SEEING_WEIGHTS, load_weights
+from atrias_perception.estimator import (
+    BASELINE_WEIGHTS,
+    DEFAULT_WEIGHTS,
+    MAX_USABLE_SIGMA_M,
+    SECOND_LOOK_WEIGHTS,
+    SEEING_WEIGHTS,
+    load_weights,
+)
 from atrias_perception.image_folder import ImageFolderError
 from atrias_perception.inference import (
     MIX_WEIGHTS,
@@ -218,7 +225,7 @@ def second_look_tables(data: SODataset, weights=None) -> dict:
     stone after the next, on the test images where that stone is wholly in view (mirror averaged,
     as they walk); and the same by where the next stone lies in the picture (whole, cut by the
     lower edge, below it), with how often a look errs by more than 5 cm with a sigma the walks'
-    limit (4 cm) lets through. sod-4-walk keeps only whole next stones; sod-4-walk-wide has all three."""
+    limit (MAX_USABLE_SIGMA_M) lets through. sod-4-walk keeps only whole next stones; sod-4-walk-wide has all three."""
     tables = {}
     images, labels = data.next_but_one_split("test")
     kept = np.isfinite(data.later_stone_labels("test", "next_but_one"))
@@ -233,9 +240,9 @@ def second_look_tables(data: SODataset, weights=None) -> dict:
         for where in ("whole", "cut", "out"):
             keep = next_stone == where
             if keep.any():
-                err = np.abs(pred[keep] - labels[keep])
+                trusted_wrong = (sigma[keep] <= MAX_USABLE_SIGMA_M) & (np.abs(pred[keep] - labels[keep]) > 0.05)
                 row["by_next_stone"][where] = {**error_table(pred[keep], labels[keep]),
-                                               "trusted_above_5cm": int(((sigma[keep] <= 0.04) & (err > 0.05)).sum())}
+                                               "trusted_above_5cm": int(trusted_wrong.sum())}
         tables[path.stem] = row
         print(f"second look {path.stem} (camera -> the stone after the next, {row['n']} test images with it in view): "
               f"mean |error| {row['mean_cm']:.3f} cm, std {row['std_cm']:.3f} cm, "
@@ -319,7 +326,8 @@ def main(argv=None) -> int:
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     parser.add_argument("--second-look-only", action="store_true",
-                        help="only the second looks' Table II on DATA's test split (`make eval-second-look`)")
+                        help="only the second looks' Table II on the test splits of DATA and --also, by where the next "
+                             "stone lies (`make eval-second-look`)")
     parser.add_argument("--second-looks", type=Path, nargs="*", default=None,
                         help="with --second-look-only: the second looks scored (default: the shipped one and the one before)")
     parser.add_argument("--tail-only", action="store_true",
