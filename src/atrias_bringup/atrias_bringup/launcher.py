@@ -50,6 +50,11 @@ class WalkConfig:
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
     policy_ticks: int = DEFAULT_HOLD_TICKS  # lockstep: the law every N ticks, a held policy between (policy.py)
     fusion: str = ""  # the estimator's `fusion` (estimator.make_fusion: looks, map, none); "": its default
+    near_camera: str = ""  # the estimator's `near_camera` (estimator.NEAR_CAMERA_MODES); "": its default
+
+    def estimator_params(self) -> dict:
+        return {**({"fusion": self.fusion} if self.fusion else {}),
+                **({"near_camera": self.near_camera} if self.near_camera else {})}
 
 
 ESTIMATOR_NICENESS = 10  # free-running only
@@ -114,7 +119,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
             sim = SimulatorNode(**sim_params)
             nodes = [ControllerNode(**ctl_params)]
             if mode == "perception":
-                nodes.append(EstimatorNode(**({"fusion": args.fusion} if args.fusion else {})))
+                nodes.append(EstimatorNode(**args.estimator_params()))
             for node in (sim, *nodes):
                 executor.add_node(node)
             result = sim.run(executor)
@@ -138,8 +143,7 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                 # as on a robot whose vision has its own computer (docs/choices.md: tick period p99).
                 niceness = ESTIMATOR_NICENESS if not args.lockstep else 0
                 estimator = subprocess.Popen([_executable("atrias_perception", "step_length_estimator"),
-                                              *ros_args({"use_sim_time": False,
-                                                         **({"fusion": args.fusion} if args.fusion else {})})], env=env,
+                                              *ros_args({"use_sim_time": False, **args.estimator_params()})], env=env,
                                              preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
                 processes.append(estimator)
             sim_process = subprocess.Popen([_executable("atrias_sim", "simulator_node"), *ros_args(sim_params)], env=env)

@@ -29,6 +29,7 @@ from atrias_control.stepping import HALT, START_PREVIOUS_STEP_M, StepStarter, in
 from atrias_interfaces.joints import JOINT_NAMES, stance_swing_to_motors
 from atrias_perception.estimator import (
     DEFAULT_FUSION,
+    DEFAULT_NEAR_CAMERA,
     DEFAULT_WEIGHTS,
     FUSION_KINDS,
     MAX_USABLE_SIGMA_M,
@@ -36,8 +37,10 @@ from atrias_perception.estimator import (
     SEEING_TRUNK_WEIGHTS,
     SEEING_WEIGHTS,
     THIRD_LOOK_WEIGHTS,
+    NEAR_CAMERA_MODES,
     StepLengthEstimator,
     camera_x,
+    check_near_camera_mode,
     estimate_step,
     lowest_visible_ahead,
     make_fusion,
@@ -76,6 +79,8 @@ class WalkSettings:
     # keep every picture's own looks (before any fusion) with the true stones in the result's
     # "looks": what fusion_study replays (walk with fusion "none" and control "truth" for that)
     record_looks: bool = False
+    # the near depth camera (estimator.NEAR_CAMERA_MODES): "off", "fill" or "fuse"
+    near_camera: str = DEFAULT_NEAR_CAMERA
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
@@ -84,10 +89,11 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         raise ValueError("error_sigma_m perturbs the true step lengths: it needs control 'truth'")
     if not (math.isfinite(settings.error_sigma_m) and settings.error_sigma_m >= 0):
         raise ValueError(f"error_sigma_m must be finite and >= 0, got {settings.error_sigma_m}")
+    check_near_camera_mode(settings.near_camera)
     from atrias_control.gaits.library import GaitLibrary
     from atrias_description.model import PlanarAtriasModel
     from atrias_description.params import load_robot_params
-    from atrias_sim.camera import TorsoCamera
+    from atrias_sim.camera import NearDepthCamera, TorsoCamera
     from atrias_sim.look import LookRanges
     from atrias_sim.simulator import AtriasSimulator, Fall, Impact
     from atrias_sim.terrain import generate
@@ -111,6 +117,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         sim.model.cam_pos[sim.model.camera("torso_camera").id] += (forward, 0.0, up)
         mujoco_forward(sim)
     camera = TorsoCamera(sim.model, params.camera)
+    near_camera = NearDepthCamera(sim.model, params.near_camera) if settings.near_camera != "off" else None
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
                                     seeing=settings.seeing or None, second_look=settings.second_look or None,
                                     third_look=settings.third_look or None)
@@ -126,10 +133,11 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
 
     def perceive():
         """(view, estimate) for the step about to start, or (view, None) after a halt."""
-        view = take_view(sim, scenery, camera)
+        view = take_view(sim, scenery, camera, near_camera)
         while True:  # a retake shows the estimator the same picture: in lockstep nothing moved
             estimate = estimate_step(estimator, fusion, model, view.step_index, view.image, JOINT_NAMES,
-                                     view.joint_positions, max_sigma_m=settings.max_sigma_m)
+                                     view.joint_positions, max_sigma_m=settings.max_sigma_m,
+                                     near_depth=view.near_depth, near_camera=settings.near_camera)
             if settings.record_looks:
                 looks.append(look_record(sim, view, estimate, model))
             if settings.control == "truth" or (estimate.valid and math.isfinite(estimate.step_length_m)):
@@ -190,6 +198,8 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
             starter.start(event.actual_step_length, walked(view, estimate), event.pre_impact_q5, event.pre_impact_dq5)
     loop_wall_time_s = time.perf_counter() - loop_started
     camera.close()
+    if near_camera is not None:
+        near_camera.close()
     walked = sum(not row.get("fell_mid_step") for row in rows)
     return {"seed": seed, **outcome, "steps": walked, "texture_pair": f"{scenery.background}/{scenery.stone}",
             "rows": rows, "controller": dict(starter.counters), "sim_time_s": sim.time,
@@ -276,7 +286,7 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
     calibrated = np.isfinite(sigmas) & (sigmas > 0) & np.isfinite(errors)
     return {
         "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
-        "camera_shift_m": list(settings.camera_shift_m),
+        "camera_shift_m": list(settings.camera_shift_m), "near_camera": settings.near_camera,
         "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
         "errors": sum(r["state"] == "error" for r in results),
         "steps_walked": walked, "steps_walked_total": int(sum(walked)),
@@ -300,6 +310,9 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
         # the walk's pictures by where their next stone lay (next_stone_view): the blind zone's share of the errors
         "per_next_stone_view": {view: _view_figures([r for r in rows if r.get("next_stone_view") == view], len(rows))
                                 for view in NEXT_STONE_VIEWS},
+        # which look each walked step stood on (estimator.Estimate.source)
+        "per_source": {source: _view_figures([r for r in rows if r.get("source") == source], len(rows))
+                       for source in sorted({r.get("source", "") for r in rows})},
         "retakes": sum(r["controller"]["retakes"] for r in results),
         "clamped": sum(r["controller"]["clamped"] for r in results),
     }
@@ -418,6 +431,9 @@ def parse_args(argv=None):
     parser.add_argument("--camera-shift", type=float, nargs=2, default=(0.0, 0.0), metavar=("FORWARD", "UP"),
                         help="the torso camera moved on its mount [m], in the simulator and in the estimator's "
                              "kinematics alike (the mount study of docs/choices.md)")
+    parser.add_argument("--near-camera", choices=NEAR_CAMERA_MODES, default=WalkSettings.near_camera,
+                        help="the near depth camera: off; fill (only where the torso camera cannot answer); fuse "
+                             "(wherever it sees the next stone whole; estimator.with_near_look)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.third_look and not args.second_look:
@@ -461,7 +477,7 @@ def main(argv=None) -> int:
                             error_sigma_m=args.error_sigma,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
-                            camera_shift_m=tuple(args.camera_shift))
+                            camera_shift_m=tuple(args.camera_shift), near_camera=args.near_camera)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

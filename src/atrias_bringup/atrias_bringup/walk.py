@@ -24,6 +24,7 @@ from atrias_bringup.report import stats, write_outputs
 # estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
 FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "looks_hidden_agree", "looks_hidden_farther_agree",
                 "map", "none")
+NEAR_CAMERA_MODES = ("off", "fill", "fuse")  # estimator.NEAR_CAMERA_MODES, for the same reason
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +61,10 @@ def main(argv: list[str] | None = None) -> int:
                              "the previous look's stone; ..._agree: a first look agreeing with the previous look "
                              "is in view, fused; default: the estimator's own "
                              "(estimator.DEFAULT_FUSION)")
+    parser.add_argument("--near-camera", choices=NEAR_CAMERA_MODES, default=WalkConfig.near_camera or None,
+                        help="the estimator's near depth camera: off, fill (only where the torso camera cannot "
+                             "answer), fuse (wherever it sees the next stone whole); default: the estimator's own "
+                             "(estimator.DEFAULT_NEAR_CAMERA)")
     args = parser.parse_args(argv)
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
@@ -89,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
                             timeout=args.timeout, progress=args.progress, video=args.video,
                             lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks,
-                            policy_ticks=args.policy_ticks, fusion=args.fusion)
+                            policy_ticks=args.policy_ticks, fusion=args.fusion, near_camera=args.near_camera or "")
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

@@ -54,3 +54,17 @@ camera:
   fovy_deg: 60.0         # vertical field of view of the 223 x 223 render
   render_size: 223       # square render [px], then cropped left/right
   crop_fraction: 0.1659  # each side: 223 - 2 * 37 = 149 px wide (the paper's "15 %")
+
+# Near depth camera (session 19): the torso camera's 50 deg pitch leaves the stones of short steps
+# below its picture (docs/choices.md, the blind zone). A second camera at the boom's tip, pitched
+# steeply down, sees the stance stone's front edge and the next one after a 0.30-0.55 m step. It is
+# a depth camera (a RealSense-like sensor); its noise model is what the walks read through.
+near_camera:
+  forward: 0.35          # ahead of the hip along the torso x axis [m]
+  up: 0.17               # above the hip along the torso axis [m] (3 cm under the torso camera)
+  pitch_down_deg: 75.0   # optical axis below the horizontal
+  fovy_deg: 60.0         # vertical and horizontal field of view (square image)
+  image_size: 128        # square depth image [px]
+  noise_base_m: 0.002    # depth noise std = base + per_m2 x depth^2 [m]
+  noise_per_m2: 0.004
+  dropout: 0.02          # share of pixels with no depth (NaN), drawn per picture

@@ -64,6 +64,7 @@ def robot_mjcf(params: RobotParams | None = None) -> str:
     armature = p.reflected_rotor_inertia
     m_body, com_x, com_z, i_body = body_inertial(p)
     cam = p.camera
+    near = p.near_camera
     legs = []
     actuators = []
     equalities = []
@@ -130,6 +131,8 @@ def robot_mjcf(params: RobotParams | None = None) -> str:
       <site name="hip" pos="0 0 0"/>
       <camera name="torso_camera" pos="{_vec(cam.forward, 0, cam.up)}" fovy="{_f(math.degrees(cam.fovy))}"
               xyaxes="0 -1 0 {_vec(math.sin(cam.pitch_down), 0, math.cos(cam.pitch_down))}"/>
+      <camera name="near_camera" pos="{_vec(near.forward, 0, near.up)}" fovy="{_f(math.degrees(near.fovy))}"
+              xyaxes="0 -1 0 {_vec(math.sin(near.pitch_down), 0, math.cos(near.pitch_down))}"/>
 {body}
     </body>
   </worldbody>

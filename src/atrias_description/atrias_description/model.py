@@ -193,9 +193,10 @@ class PlanarAtriasModel:
             hip=CompiledFunction(self.hip),
         )
 
-    def camera_position(self, q7: np.ndarray) -> np.ndarray:
-        """Torso camera optical centre (x, z) from the floating coordinates (forward kinematics)."""
-        cam = self.params.camera
+    def camera_position(self, q7: np.ndarray, mount=None) -> np.ndarray:
+        """Optical centre (x, z) of the torso camera (or of another `mount` with `forward` and
+        `up`, such as params.near_camera) from the floating coordinates (forward kinematics)."""
+        cam = mount if mount is not None else self.params.camera
         pitch = float(q7[2])
         # Torso frame: "up" along e(pitch) = [-sin, cos], "forward" along [cos, sin].
         return np.array([q7[0] + cam.forward * np.cos(pitch) - cam.up * np.sin(pitch),

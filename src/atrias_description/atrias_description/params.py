@@ -43,6 +43,22 @@ class CameraMount:
 
 
 @dataclasses.dataclass(frozen=True)
+class NearCameraMount:
+    """The near depth camera: square image, pinhole, depth along the optical axis with noise."""
+    forward: float
+    up: float
+    pitch_down: float  # [rad]
+    fovy: float  # [rad], also the horizontal field of view
+    image_size: int
+    noise_base_m: float
+    noise_per_m2: float
+    dropout: float
+
+    def noise_std_m(self, depth_m):
+        return self.noise_base_m + self.noise_per_m2 * depth_m**2
+
+
+@dataclasses.dataclass(frozen=True)
 class RobotParams:
     name: str
     gravity: float
@@ -74,6 +90,7 @@ class RobotParams:
     touchdown_speed_min: float
     hip_half_width: float
     camera: CameraMount
+    near_camera: NearCameraMount
     source: str
 
     @property
@@ -150,8 +167,24 @@ def load_robot_params(path: str | Path | None = None) -> RobotParams:
             render_size=int(raw["camera"]["render_size"]),
             crop_fraction=float(raw["camera"]["crop_fraction"]),
         ),
+        near_camera=_near_camera(raw["near_camera"]),
         source=str(path),
     )
+
+
+def _near_camera(raw: dict) -> NearCameraMount:
+    dropout = float(raw["dropout"])
+    if not 0.0 <= dropout < 1.0:
+        raise ValueError(f"near_camera.dropout must be in [0, 1), got {dropout}")
+    size = int(raw["image_size"])
+    if size < 8:
+        raise ValueError(f"near_camera.image_size must be at least 8, got {size}")
+    noise = [float(raw["noise_base_m"]), float(raw["noise_per_m2"])]
+    if not all(math.isfinite(v) and v >= 0 for v in noise):
+        raise ValueError(f"near_camera noise terms must be finite and >= 0, got {noise}")
+    return NearCameraMount(forward=float(raw["forward"]), up=float(raw["up"]), pitch_down=math.radians(float(raw["pitch_down_deg"])),
+                           fovy=math.radians(_positive("near_camera.fovy_deg", raw["fovy_deg"])), image_size=size,
+                           noise_base_m=noise[0], noise_per_m2=noise[1], dropout=dropout)
 
 
 def dynamics_fingerprint(params: RobotParams) -> str:
@@ -161,6 +194,6 @@ def dynamics_fingerprint(params: RobotParams) -> str:
     import json
 
     fields = dataclasses.asdict(params)
-    for key in ("camera", "source", "hip_half_width", "name"):
+    for key in ("camera", "near_camera", "source", "hip_half_width", "name"):
         fields.pop(key)
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()

@@ -25,6 +25,8 @@ HINGE_AXIS = "0 -1 0"  # as in the MJCF: a positive angle leans the link back
 # frame z forward, x right, y down.
 CAMERA_LINK = "torso_camera_link"
 CAMERA_OPTICAL_FRAME = "torso_camera_optical"  # the frame_id of /camera/image_raw
+NEAR_CAMERA_LINK = "near_camera_link"
+NEAR_CAMERA_OPTICAL_FRAME = "near_camera_optical"  # the frame_id of /camera/near/depth
 LINK_RADIUS = 0.018
 
 
@@ -93,6 +95,13 @@ def robot_urdf(params: RobotParams | None = None) -> str:
     parts.append(f'  <link name="{CAMERA_OPTICAL_FRAME}"/>\n')
     parts.append(_joint("torso_camera_optical_joint", "fixed", CAMERA_LINK, CAMERA_OPTICAL_FRAME, (0.0, 0.0, 0.0),
                         (-math.pi / 2, 0.0, -math.pi / 2)))
+    near = p.near_camera
+    parts.append(f'  <link name="{NEAR_CAMERA_LINK}"/>\n')
+    parts.append(_joint("near_camera_joint", "fixed", "torso", NEAR_CAMERA_LINK, (near.forward, 0.0, near.up),
+                        (0.0, near.pitch_down, 0.0)))
+    parts.append(f'  <link name="{NEAR_CAMERA_OPTICAL_FRAME}"/>\n')
+    parts.append(_joint("near_camera_optical_joint", "fixed", NEAR_CAMERA_LINK, NEAR_CAMERA_OPTICAL_FRAME,
+                        (0.0, 0.0, 0.0), (-math.pi / 2, 0.0, -math.pi / 2)))
     parts.append("</robot>\n")
     return "".join(parts)
 

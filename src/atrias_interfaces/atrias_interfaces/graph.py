@@ -23,6 +23,9 @@ CLOCK = "/clock"
 JOINT_STATES = "/joint_states"  # every control tick
 IMAGE = "/camera/image_raw"  # one picture per step, at the impact
 CAMERA_INFO = "/camera/camera_info"
+# The near depth camera's picture of the same exposure (32FC1, metres along its optical axis,
+# NaN where it has no depth), stamped like the image.
+NEAR_DEPTH = "/camera/near/depth"
 # The encoders read at the exposure, stamped like the image: the estimator's camera offset needs
 # only this one state per step, not the 1 kHz stream.
 CAMERA_JOINT_STATES = "/camera/joint_states"
@@ -46,6 +49,7 @@ TOPIC_TYPES = {
     JOINT_STATES: "sensor_msgs/msg/JointState",
     IMAGE: "sensor_msgs/msg/Image",
     CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    NEAR_DEPTH: "sensor_msgs/msg/Image",
     CAMERA_JOINT_STATES: "sensor_msgs/msg/JointState",
     IMPACT: "atrias_msgs/msg/ImpactEvent",
     GROUND_TRUTH: "atrias_msgs/msg/GroundTruthStep",
@@ -90,7 +94,7 @@ TF_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabil
 SCENE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TOPIC_QOS = {
     CLOCK: STREAM, JOINT_STATES: STREAM, TORQUE: STREAM,
-    IMAGE: PICTURE, CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE,
+    IMAGE: PICTURE, CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE, NEAR_DEPTH: PICTURE,
     IMPACT: EVENTS, GROUND_TRUTH: EVENTS, ESTIMATE: ESTIMATES,
     CONTROLLER_REPORT: LATEST, SIM_STATUS: LATEST, READY: LATEST, CONTROLLER_REQUEST: REQUESTS,
     ROBOT_DESCRIPTION: LATEST, TF: TF_DYNAMIC, TF_STATIC: TF_LATCHED, MARKERS: SCENE,

@@ -74,6 +74,22 @@ def camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[float, f
     return float(leading[0]), float(leading[1])
 
 
+def near_camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[float, float, float]:
+    """The near camera minus the leading (stance) toe, forward and up [m], and its optical axis
+    below the horizontal [rad], from the encoders at the exposure; NaNs for an unusable state."""
+    try:
+        q7 = by_name(joint_names, joint_positions, floating_order("left"))
+    except ValueError:
+        return math.nan, math.nan, math.nan
+    if not np.all(np.isfinite(q7)):
+        return math.nan, math.nan, math.nan
+    mount = model.params.near_camera
+    camera = model.camera_position(q7, mount)
+    toe = min((np.asarray(t).ravel() for t in model.toes7(q7)[:2]), key=lambda t: -t[0])
+    # a positive torso pitch leans back and turns the camera up
+    return float(camera[0] - toe[0]), float(camera[1] - toe[1]), float(mount.pitch_down - q7[2])
+
+
 def camera_offset_at_impact(model, joint_names, joint_positions) -> float:
     """Camera minus stance toe along +x [m] (camera_pose_at_impact's forward part)."""
     return camera_pose_at_impact(model, joint_names, joint_positions)[0]
@@ -477,26 +493,88 @@ def make_fusion(kind: str) -> LookFusion | StoneMap | None:
 MAX_USABLE_SIGMA_M = 0.04
 
 
+# How the near depth camera's look at the next stone joins the torso camera's estimate:
+# "off": not at all; "fill": only where the torso camera cannot answer (its estimate invalid or
+# too uncertain, taken from the previous picture, or of a stone at its picture's lowest row);
+# "fuse": wherever the near camera sees the next stone whole, fused by the sigmas when the two
+# agree, the near camera's alone when they do not (a geometric reading of a whole stone does not
+# read the wrong stone; the network's tail does).
+NEAR_CAMERA_MODES = ("off", "fill", "fuse")
+DEFAULT_NEAR_CAMERA = "off"
+
+
+def check_near_camera_mode(mode: str) -> str:
+    if mode not in NEAR_CAMERA_MODES:
+        raise ValueError(f"near_camera must be one of {list(NEAR_CAMERA_MODES)}, got {mode!r}")
+    return mode
+
+
+def near_look_at_impact(model, joint_names, joint_positions, depth: np.ndarray):
+    """The near depth camera's look at the next stone (near_stone.find_next_stone) from its
+    picture and the encoders at the exposure."""
+    from atrias_description.mjcf import FOOT_RADIUS
+    from atrias_perception.near_stone import find_next_stone
+
+    forward, up, pitch = near_camera_pose_at_impact(model, joint_names, joint_positions)
+    # the toe is the foot sphere's centre: the stance stone's top lies a radius below it
+    return find_next_stone(depth, model.params.near_camera, forward, up, pitch, top_level_m=-FOOT_RADIUS)
+
+
+def with_near_look(estimate: Estimate, near_look, mode: str, lowest_visible_m: float = math.nan) -> Estimate:
+    """The torso camera's (fused) estimate with the near camera's look joined by `mode`."""
+    if mode == "off" or near_look is None or not near_look.whole:
+        return estimate
+    near = dataclasses.replace(estimate, step_length_m=near_look.step_length_m,
+                               camera_to_stone_m=near_look.step_length_m - estimate.camera_offset_m,
+                               uncertainty_m=near_look.uncertainty_m, valid=True, source="near camera")
+    usable = estimate.valid and math.isfinite(estimate.step_length_m) and math.isfinite(estimate.uncertainty_m)
+    if mode == "fill":
+        at_lowest_row = usable and estimate.camera_to_stone_m - LookFusion.NEAR_EDGE_M < lowest_visible_m
+        if not usable or estimate.source == "previous picture" or at_lowest_row:
+            return dataclasses.replace(near, status=f"ok: the near camera ({estimate.status})")
+        return estimate
+    if not usable:
+        return dataclasses.replace(near, status=f"ok: the near camera ({estimate.status})")
+    sigma, near_sigma = estimate.uncertainty_m, near_look.uncertainty_m
+    if abs(estimate.step_length_m - near_look.step_length_m) > LookFusion.GATE_SIGMAS * math.hypot(sigma, near_sigma):
+        return dataclasses.replace(near, status="ok: the near camera; the torso camera's estimate disagrees")
+    w_this, w_near = 1 / sigma**2, 1 / near_sigma**2
+    fused = (w_this * estimate.step_length_m + w_near * near_look.step_length_m) / (w_this + w_near)
+    return dataclasses.replace(estimate, step_length_m=fused, camera_to_stone_m=fused - estimate.camera_offset_m,
+                               uncertainty_m=(w_this + w_near) ** -0.5, source=f"{estimate.source}, fused with the near camera")
+
+
 def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap | None, model, step_index: int, image: np.ndarray,
-                  joint_names, joint_positions, max_sigma_m: float = MAX_USABLE_SIGMA_M) -> Estimate:
+                  joint_names, joint_positions, max_sigma_m: float = MAX_USABLE_SIGMA_M,
+                  near_depth: np.ndarray | None = None, near_camera: str = DEFAULT_NEAR_CAMERA) -> Estimate:
     """One step's estimate from its picture and the encoders at the exposure: what the estimator
     node publishes and the Monte Carlo loop walks on. One whose sigma exceeds max_sigma_m is
-    marked invalid (the controller retakes, then ends the walk before the step); inf: none is."""
+    marked invalid (the controller retakes, then ends the walk before the step); inf: none is.
+    near_depth: the near depth camera's picture of the same exposure, joined by `near_camera`."""
+    check_near_camera_mode(near_camera)
     offset, height = camera_pose_at_impact(model, joint_names, joint_positions)
     estimate = estimator.estimate(image, offset, height)
+    near_look = None
+    if near_camera != "off":
+        if near_depth is None:
+            raise ValueError(f"near_camera {near_camera!r} needs the near camera's depth picture")
+        near_look = near_look_at_impact(model, joint_names, joint_positions, near_depth)
     if fusion is None or not math.isfinite(offset):
-        return fused_step(None, step_index, estimate, math.nan, math.nan, max_sigma_m)
+        return fused_step(None, step_index, estimate, math.nan, math.nan, max_sigma_m, near_look, near_camera)
     return fused_step(fusion, step_index, estimate, camera_x(model, joint_names, joint_positions),
-                      lowest_visible_ahead(model, joint_names, joint_positions), max_sigma_m)
+                      lowest_visible_ahead(model, joint_names, joint_positions), max_sigma_m, near_look, near_camera)
 
 
 def fused_step(fusion: LookFusion | StoneMap | None, step_index: int, estimate: Estimate, camera_x_m: float,
-               lowest_visible_m: float, max_sigma_m: float = MAX_USABLE_SIGMA_M) -> Estimate:
+               lowest_visible_m: float, max_sigma_m: float = MAX_USABLE_SIGMA_M, near_look=None,
+               near_camera: str = DEFAULT_NEAR_CAMERA) -> Estimate:
     """estimate_step after the picture's own estimate: the fusion's (none: the picture alone, and
-    so for a picture without a finite camera offset), then the sigma limit. fusion_study replays
-    recorded pictures through it."""
+    so for a picture without a finite camera offset), the near camera's look, then the sigma
+    limit. fusion_study replays recorded pictures through it."""
     if fusion is not None and math.isfinite(estimate.camera_offset_m):
         estimate = fusion.fuse(step_index, estimate, camera_x_m, lowest_visible_m)
+    if math.isfinite(estimate.camera_offset_m):
+        estimate = with_near_look(estimate, near_look, near_camera, lowest_visible_m)
     if estimate.valid and estimate.uncertainty_m > max_sigma_m:
         estimate = dataclasses.replace(estimate, valid=False, status=(
             f"too uncertain to step on: sigma {100 * estimate.uncertainty_m:.1f} cm > {100 * max_sigma_m:.1f} cm "

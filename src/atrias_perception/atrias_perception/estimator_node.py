@@ -26,12 +26,14 @@ from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
     DEFAULT_FUSION,
+    DEFAULT_NEAR_CAMERA,
     DEFAULT_WEIGHTS,
     MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
     StepLengthEstimator,
     WeightsError,
     camera_offset_at_impact,
+    check_near_camera_mode,
     estimate_step,
     make_fusion,
 )
@@ -62,9 +64,23 @@ PARAMETERS = {
     # simulator keeps it); "volatile" for a camera driver that keeps no history (a transient-local
     # reader does not match a volatile publisher).
     "image_durability": "transient_local",
+    # the near depth camera (/camera/near/depth, estimator.NEAR_CAMERA_MODES): "off"; "fill": only
+    # where the torso camera cannot answer; "fuse": wherever it sees the next stone whole. A
+    # picture waits up to snapshot_timeout_s for its depth, then goes on without it (said in status).
+    "near_camera": DEFAULT_NEAR_CAMERA,
 }
 SUBSCRIBED = [graph.IMAGE, graph.CAMERA_JOINT_STATES, graph.IMPACT]
 KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
+
+
+def depth_to_array(msg: Image) -> np.ndarray:
+    """A 32FC1 depth image as a float32 array [m]; ValueError for any other encoding or size."""
+    if msg.encoding != "32FC1":
+        raise ValueError(f"near depth encoding must be 32FC1, got {msg.encoding!r}")
+    if msg.height * msg.width == 0 or msg.step != msg.width * 4 or len(msg.data) != msg.height * msg.step:
+        raise ValueError(f"near depth of {msg.height} x {msg.width}, step {msg.step}, holds {len(msg.data)} bytes")
+    dtype = np.dtype(">f4" if msg.is_bigendian else "<f4")
+    return np.frombuffer(bytes(msg.data), dtype=dtype).reshape(msg.height, msg.width).astype(np.float32)
 
 
 def image_to_array(msg: Image) -> np.ndarray:
@@ -95,6 +111,10 @@ class EstimatorNode(Node):
             self.fusion = make_fusion(str(p["fusion"]))
         except ValueError as error:
             raise ParameterError(str(error)) from error
+        try:
+            self.near_camera = check_near_camera_mode(str(p["near_camera"]))
+        except ValueError as error:
+            raise ParameterError(str(error)) from error
         self.max_uncertainty_m = float(p["max_uncertainty_m"])
         if not self.max_uncertainty_m > 0:
             raise ParameterError(f"max_uncertainty_m must be positive (inf: none refused), got {self.max_uncertainty_m}")
@@ -107,6 +127,9 @@ class EstimatorNode(Node):
         # paired pictures whose impact has not come yet: the step index (which the fusion of two
         # looks and every reader key on) comes with the impact of the same stamp
         self.awaiting_impact: OrderedDict[tuple[int, int], tuple[Image, np.ndarray, JointState, float]] = OrderedDict()
+        # the near camera's depth by stamp, and pictures ready but for their depth
+        self.depths: OrderedDict[tuple[int, int], np.ndarray | str] = OrderedDict()
+        self.awaiting_depth: OrderedDict[tuple[int, int], tuple[Image, np.ndarray, JointState, float]] = OrderedDict()
         self.last_impact_step = 0  # step 0 is perceived standing on stone 0, before any impact
         self.pub = self.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
         durability = str(p["image_durability"])
@@ -117,11 +140,15 @@ class EstimatorNode(Node):
         self.create_subscription(ImpactEvent, graph.IMPACT, self._on_impact, graph.EVENTS)
         self.create_subscription(JointState, graph.CAMERA_JOINT_STATES, self._on_snapshot, picture)
         self.create_subscription(Image, graph.IMAGE, self._on_image, picture)
+        subscribed = list(SUBSCRIBED)
+        if self.near_camera != "off":
+            self.create_subscription(Image, graph.NEAR_DEPTH, self._on_depth, picture)
+            subscribed.append(graph.NEAR_DEPTH)
         # wall clock: under use_sim_time a lockstep simulator may be waiting on us, sim time stands still
         self.create_timer(0.1, self._refuse_stale_images, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # Weights loaded, subscriptions made: the simulator may start.
         self.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(
-            NodeReady(node_name=self.get_fully_qualified_name(), role="estimator", subscribed_topics=SUBSCRIBED))
+            NodeReady(node_name=self.get_fully_qualified_name(), role="estimator", subscribed_topics=subscribed))
 
     @staticmethod
     def _key(stamp):
@@ -171,8 +198,25 @@ class EstimatorNode(Node):
         while len(self.waiting) > KEEP:
             self._refuse(*self.waiting.popitem(last=False))
 
+    def _on_depth(self, msg: Image):
+        key = self._key(msg.header.stamp)
+        try:
+            depth = depth_to_array(msg)
+        except ValueError as error:
+            depth = str(error)  # the picture goes on without it, and says why
+        waiting = self.awaiting_depth.pop(key, None)
+        if waiting is not None:
+            self._estimate_with_depth(*waiting[:3], depth)
+            return
+        self.depths[key] = depth
+        while len(self.depths) > KEEP:
+            self.depths.popitem(last=False)
+
     def _refuse_stale_images(self):
         now = time.monotonic()
+        while self.awaiting_depth and now - next(iter(self.awaiting_depth.values()))[3] > self.snapshot_timeout_s:
+            self._estimate_with_depth(*self.awaiting_depth.popitem(last=False)[1][:3],
+                                      f"no near depth on {graph.NEAR_DEPTH} within {self.snapshot_timeout_s} s")
         while self.awaiting_impact and now - next(iter(self.awaiting_impact.values()))[3] > self.snapshot_timeout_s:
             # no impact for it (a camera without this simulator): the step after the last impact heard
             self._estimate_now(*self.awaiting_impact.popitem(last=False)[1][:3])
@@ -198,8 +242,31 @@ class EstimatorNode(Node):
         if not math.isfinite(offset):
             self._publish(msg, offset, None, f"joint state unusable for the camera offset: {list(state.position)}")
             return
-        result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
-                               image, state.name, state.position, max_sigma_m=self.max_uncertainty_m)
+        if self.near_camera == "off":
+            self._estimate_with_depth(msg, image, state, None)
+            return
+        key = self._key(msg.header.stamp)
+        if key not in self.depths:
+            self.awaiting_depth[key] = (msg, image, state, time.monotonic())
+            while len(self.awaiting_depth) > KEEP:
+                self._estimate_with_depth(*self.awaiting_depth.popitem(last=False)[1][:3], "no near depth came for it")
+            return
+        self._estimate_with_depth(msg, image, state, self.depths.pop(key))
+
+    def _estimate_with_depth(self, msg: Image, image: np.ndarray, state: JointState, depth):
+        """depth: the near camera's array, None with near_camera off, or why there is none."""
+        offset = self.camera_offset(state)
+        mode = self.near_camera if isinstance(depth, np.ndarray) else "off"
+        try:
+            result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
+                                   image, state.name, state.position, max_sigma_m=self.max_uncertainty_m,
+                                   near_depth=depth if mode != "off" else None, near_camera=mode)
+        except ValueError as error:  # a depth image of the wrong size or type
+            result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
+                                   image, state.name, state.position, max_sigma_m=self.max_uncertainty_m)
+            result.status += f"; near depth unusable: {error}"
+        if isinstance(depth, str):
+            result.status += f"; {depth}"
         self._publish(msg, offset, result, result.status)
 
     def _publish(self, msg: Image, offset: float, result, status: str):

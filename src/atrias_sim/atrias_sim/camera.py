@@ -14,7 +14,7 @@ import os
 import mujoco
 import numpy as np
 
-from atrias_description.params import CameraMount
+from atrias_description.params import CameraMount, NearCameraMount
 
 
 def ensure_gl_backend():
@@ -72,6 +72,31 @@ class TorsoCamera:
         with np.errstate(divide="ignore", invalid="ignore"):
             pixels = np.stack([k.cx + k.fx * local[:, 0] / depth, k.cy - k.fy * local[:, 1] / depth], axis=1)
         return pixels, depth > 1e-6
+
+    def close(self):
+        self.renderer.close()
+
+
+class NearDepthCamera:
+    """The near depth camera: a square depth image [m along the optical axis], float32, with the
+    mount's noise model (std growing with depth squared) and dropouts (NaN) drawn from `rng`.
+
+    The robot's own geoms are rendered: a real depth camera under the torso sees the legs, and
+    the stone finder must look past them."""
+
+    def __init__(self, model: mujoco.MjModel, mount: NearCameraMount, camera_name: str = "near_camera"):
+        ensure_gl_backend()
+        self.mount = mount
+        self.renderer = mujoco.Renderer(model, mount.image_size, mount.image_size)
+        self.renderer.enable_depth_rendering()
+        self.camera = model.camera(camera_name).id
+
+    def render(self, data: mujoco.MjData, rng: np.random.Generator) -> np.ndarray:
+        self.renderer.update_scene(data, camera=self.camera)
+        depth = self.renderer.render().astype(np.float64)
+        noisy = depth + rng.normal(0.0, 1.0, depth.shape) * self.mount.noise_std_m(depth)
+        noisy[rng.random(depth.shape) < self.mount.dropout] = np.nan
+        return noisy.astype(np.float32)
 
     def close(self):
         self.renderer.close()

@@ -36,13 +36,13 @@ from atrias_control.gaits.library import GaitLibrary
 from atrias_control.node_main import ParameterError, make_or_exit
 from atrias_control.policy import STATE_SIZE, HeldPolicy, PolicyError
 from atrias_control.stepping import initial_state
-from atrias_description.urdf import CAMERA_OPTICAL_FRAME, ROBOT_URDF
+from atrias_description.urdf import CAMERA_OPTICAL_FRAME, NEAR_CAMERA_OPTICAL_FRAME, ROBOT_URDF
 from atrias_description.urdf_kinematics import UrdfKinematics
 from atrias_interfaces import graph
 from atrias_interfaces.executors import make_executor
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
 from atrias_sim import markers
-from atrias_sim.camera import TorsoCamera
+from atrias_sim.camera import NearDepthCamera, TorsoCamera
 from atrias_sim.look import LookRanges
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, TerrainError, generate
@@ -73,6 +73,9 @@ PARAMETERS = {
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
     "look_randomization": False,
+    # Render the near depth camera at each impact and publish it on /camera/near/depth (the
+    # estimator's near_camera reads it); false: the torso camera alone, as in the paper.
+    "near_camera": True,
     # /clock every this much sim time (rounded to whole ticks; at least every tick), while a reader
     # is matched (a use_sim_time node, a recorder, an echo). Every message of the graph carries its
     # own stamp and no node of it runs a sim-time timer, so 100 Hz serves use_sim_time; across
@@ -153,12 +156,14 @@ class SimulatorNode(Node):
         first = terrain.stones[1].x - terrain.stones[0].x
         self.sim.reset(*initial_state(library, first), stance=p["initial_stance_leg"])
         self.camera = TorsoCamera(self.sim.model, self.sim.robot.params.camera)
+        self.near_camera = NearDepthCamera(self.sim.model, self.sim.robot.params.near_camera) if p["near_camera"] else None
         self.required_nodes = [name.strip().lstrip("/") for name in str(p["wait_for_nodes"]).split(",") if name.strip()]
         self.pub_clock = self.create_publisher(Clock, graph.CLOCK, graph.STREAM)
         self.pub_joints = self.create_publisher(JointState, graph.JOINT_STATES, graph.STREAM)
         self.pub_image = self.create_publisher(Image, graph.IMAGE, graph.PICTURE)
         self.pub_camera_joints = self.create_publisher(JointState, graph.CAMERA_JOINT_STATES, graph.PICTURE)
         self.pub_info = self.create_publisher(CameraInfo, graph.CAMERA_INFO, graph.PICTURE)
+        self.pub_near_depth = self.create_publisher(Image, graph.NEAR_DEPTH, graph.PICTURE)
         self.pub_impact = self.create_publisher(ImpactEvent, graph.IMPACT, graph.EVENTS)
         self.pub_truth = self.create_publisher(GroundTruthStep, graph.GROUND_TRUTH, graph.EVENTS)
         self.pub_status = self.create_publisher(String, graph.SIM_STATUS, graph.LATEST)
@@ -177,7 +182,7 @@ class SimulatorNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, graph.MARKERS, graph.SCENE)
         self.next_steps: dict[int, markers.NextStep] = {}  # by step index, for the estimates' markers
         self.published_topics = {pub.topic_name for pub in (self.pub_joints, self.pub_image, self.pub_camera_joints,
-                                                            self.pub_info, self.pub_impact, self.pub_truth, self.pub_tf,
+                                                            self.pub_info, self.pub_near_depth, self.pub_impact, self.pub_truth, self.pub_tf,
                                                             self.pub_markers)}
         self.create_subscription(JointTorqueCommand, graph.TORQUE, self._on_command, graph.STREAM)
         self.create_subscription(NodeReady, graph.READY, self._on_ready, graph.LATEST_OF_MANY)
@@ -343,6 +348,8 @@ class SimulatorNode(Node):
         if self.video is not None:
             self._video_call(self.video.close)
         self.camera.close()
+        if self.near_camera is not None:
+            self.near_camera.close()
 
     def _video_call(self, method, *args):
         """The video is a by-product: its failure (a full disk, a codec) is said and ends the
@@ -400,7 +407,7 @@ class SimulatorNode(Node):
 
     def _publish_view(self):
         """The ground truth and the picture of the step about to start (step 0: standing on stone 0)."""
-        view = take_view(self.sim, self.scenery, self.camera)
+        view = take_view(self.sim, self.scenery, self.camera, self.near_camera)
         if view is None:
             return
         now = stamp_of(view.time_s)
@@ -420,14 +427,24 @@ class SimulatorNode(Node):
                           p=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
         info.header = img.header
         joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
-        self.view = (truth, info, joints, img)
+        near = None
+        if view.near_depth is not None:
+            depth = view.near_depth
+            near = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1", is_bigendian=0,
+                         step=depth.shape[1] * 4, data=depth.astype("<f4").tobytes())
+            near.header.stamp = now
+            near.header.frame_id = NEAR_CAMERA_OPTICAL_FRAME
+        self.view = (truth, info, near, joints, img)
         if self.video is not None and view.step_index in self.next_steps:
             self._video_call(self.video.on_view, image, self.next_steps[view.step_index], self.sim.data)
         self._publish_picture()
 
     def _publish_picture(self):
-        for publisher, message in zip((self.pub_truth, self.pub_info, self.pub_camera_joints, self.pub_image), self.view):
-            publisher.publish(message)
+        # the near depth before the joint state and the image: the estimator pairs on those two
+        for publisher, message in zip((self.pub_truth, self.pub_info, self.pub_near_depth, self.pub_camera_joints,
+                                       self.pub_image), self.view):
+            if message is not None:
+                publisher.publish(message)
 
     def run(self, executor) -> dict:
         """Step until the walk ends (all steps, a fall, or the controller went silent)."""

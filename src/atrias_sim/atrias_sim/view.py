@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from atrias_sim.camera import TorsoCamera
+from atrias_sim.camera import NearDepthCamera, TorsoCamera
 from atrias_sim.simulator import AtriasSimulator
 from atrias_sim.textures import Scenery
 
@@ -29,10 +29,19 @@ class View:
     camera_to_stone_m: float  # the CNN's label
     camera_offset_m: float  # camera minus stance toe along +x
     next_stone_index: int
+    near_depth: np.ndarray | None = None  # the near depth camera's float32 picture [m], if it has one
 
 
-def take_view(sim: AtriasSimulator, scenery: Scenery, camera: TorsoCamera) -> View | None:
-    """The picture for the step the simulator is about to walk; None past the last stone."""
+def near_noise_stream(terrain_seed: int | None, step_index: int) -> np.random.Generator:
+    """The near camera's noise of one step's picture: drawn from the terrain's seed and the step,
+    so a walk's pictures are the same in the graph and in the Monte Carlo loop, run to run."""
+    return np.random.default_rng([0 if terrain_seed is None else terrain_seed, 78, step_index])
+
+
+def take_view(sim: AtriasSimulator, scenery: Scenery, camera: TorsoCamera,
+              near_camera: NearDepthCamera | None = None) -> View | None:
+    """The picture (and the near camera's, if given) for the step the simulator is about to walk;
+    None past the last stone."""
     next_stone = sim.next_stone
     if next_stone is None:
         return None
@@ -40,7 +49,10 @@ def take_view(sim: AtriasSimulator, scenery: Scenery, camera: TorsoCamera) -> Vi
     scenery.light_on(sim.terrain.stones[sim.target_stone - 1], sim.data)  # the stance stone, as in the dataset
     image = scenery.finish(camera.render(sim.data))
     positions, velocities, efforts = sim.joint_state()
+    near_depth = None if near_camera is None else near_camera.render(sim.data, near_noise_stream(sim.terrain.seed,
+                                                                                                  sim.step_index))
     return View(step_index=sim.step_index, time_s=sim.time, image=image, joint_positions=positions,
                 joint_velocities=velocities, joint_efforts=efforts,
                 step_length_m=float(next_stone.x - toe[0]), camera_to_stone_m=float(next_stone.x - camera_position[0]),
-                camera_offset_m=float(camera_position[0] - toe[0]), next_stone_index=sim.target_stone)
+                camera_offset_m=float(camera_position[0] - toe[0]), next_stone_index=sim.target_stone,
+                near_depth=near_depth)

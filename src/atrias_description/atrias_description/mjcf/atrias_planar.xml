@@ -42,6 +42,8 @@
       <site name="hip" pos="0 0 0"/>
       <camera name="torso_camera" pos="0.35 0 0.2" fovy="60"
               xyaxes="0 -1 0 0.766044443 0 0.64278761"/>
+      <camera name="near_camera" pos="0.35 0 0.17" fovy="60"
+              xyaxes="0 -1 0 0.965925826 0 0.258819045"/>
     <body name="left_link1" pos="0 0.16 0">
       <joint name="left_motor_a" class="motor"/>
       <inertial pos="0.0253 0 0.1435" mass="0.7671" diaginertia="0.06565377 0.06565377 0.06565377"/>

@@ -191,4 +191,16 @@
     <child link="torso_camera_optical"/>
     <origin xyz="0 0 0" rpy="-1.5707963267948966 0.0 -1.5707963267948966"/>
   </joint>
+  <link name="near_camera_link"/>
+  <joint name="near_camera_joint" type="fixed">
+    <parent link="torso"/>
+    <child link="near_camera_link"/>
+    <origin xyz="0.35 0 0.17" rpy="0.0 1.3089969389957472 0.0"/>
+  </joint>
+  <link name="near_camera_optical"/>
+  <joint name="near_camera_optical_joint" type="fixed">
+    <parent link="near_camera_link"/>
+    <child link="near_camera_optical"/>
+    <origin xyz="0 0 0" rpy="-1.5707963267948966 0.0 -1.5707963267948966"/>
+  </joint>
 </robot>
