@@ -218,6 +218,13 @@ def test_the_walk_offers_the_estimators_fusions():
     assert FUSION_KINDS == ESTIMATOR_FUSION_KINDS
 
 
+def test_the_walk_offers_the_estimators_near_camera_modes():
+    from atrias_bringup.walk import NEAR_CAMERA_MODES
+    from atrias_perception.estimator import NEAR_CAMERA_MODES as ESTIMATOR_MODES
+
+    assert NEAR_CAMERA_MODES == ESTIMATOR_MODES
+
+
 def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path, capsys):
     from atrias_bringup.walk import main
 

@@ -228,6 +228,7 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
 
 @pytest.mark.parametrize("package, node, parameter, says", [
     ("atrias_perception", "step_length_estimator", "fusion:=kalman", "fusion must be one of"),
+    ("atrias_perception", "step_length_estimator", "near_camera:=lidar", "near_camera must be one of"),
     ("atrias_sim", "simulator_node", "steps:=-3", "steps must be at least 1"),
     ("atrias_control", "controller_node", "mode:=blind", "mode must be 'perception' or 'truth'"),
     ("atrias_sim", "simulator_node", "steps:=abc", "expecting type 'INTEGER'"),  # rclpy's own refusal

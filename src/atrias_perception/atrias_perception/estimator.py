@@ -552,12 +552,12 @@ def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap 
     marked invalid (the controller retakes, then ends the walk before the step); inf: none is.
     near_depth: the near depth camera's picture of the same exposure, joined by `near_camera`."""
     check_near_camera_mode(near_camera)
+    if near_camera != "off" and near_depth is None:
+        raise ValueError(f"near_camera {near_camera!r} needs the near camera's depth picture")
     offset, height = camera_pose_at_impact(model, joint_names, joint_positions)
     estimate = estimator.estimate(image, offset, height)
     near_look = None
     if near_camera != "off":
-        if near_depth is None:
-            raise ValueError(f"near_camera {near_camera!r} needs the near camera's depth picture")
         near_look = near_look_at_impact(model, joint_names, joint_positions, near_depth)
     if fusion is None or not math.isfinite(offset):
         return fused_step(None, step_index, estimate, math.nan, math.nan, max_sigma_m, near_look, near_camera)

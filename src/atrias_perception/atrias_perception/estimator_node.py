@@ -37,6 +37,7 @@ from atrias_perception.estimator import (
     estimate_step,
     make_fusion,
 )
+from atrias_perception.near_stone import DepthImageError, check_depth
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 PARAMETERS = {
@@ -256,15 +257,15 @@ class EstimatorNode(Node):
     def _estimate_with_depth(self, msg: Image, image: np.ndarray, state: JointState, depth):
         """depth: the near camera's array, None with near_camera off, or why there is none."""
         offset = self.camera_offset(state)
+        if isinstance(depth, np.ndarray):
+            try:
+                check_depth(depth, self.model.params.near_camera)
+            except DepthImageError as error:  # the picture goes on without it, and says why
+                depth = f"near depth unusable: {error}"
         mode = self.near_camera if isinstance(depth, np.ndarray) else "off"
-        try:
-            result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
-                                   image, state.name, state.position, max_sigma_m=self.max_uncertainty_m,
-                                   near_depth=depth if mode != "off" else None, near_camera=mode)
-        except ValueError as error:  # a depth image of the wrong size or type
-            result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
-                                   image, state.name, state.position, max_sigma_m=self.max_uncertainty_m)
-            result.status += f"; near depth unusable: {error}"
+        result = estimate_step(self.estimator, self.fusion, self.model, self._step_index(self._key(msg.header.stamp)),
+                               image, state.name, state.position, max_sigma_m=self.max_uncertainty_m,
+                               near_depth=depth if mode != "off" else None, near_camera=mode)
         if isinstance(depth, str):
             result.status += f"; {depth}"
         self._publish(msg, offset, result, result.status)

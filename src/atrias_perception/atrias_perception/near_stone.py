@@ -28,6 +28,7 @@ BRIDGE_BINS = 3  # unseen bins (dropouts, a leg in front) inside one stone's run
 MIN_GAP_BINS = 2  # ground bins that part two stones
 BEYOND_M = 0.30  # ground seen this far past the far edge makes the stone whole
 MIN_BEYOND_POINTS = 10
+MIN_EDGE_COLUMNS = 4  # image columns that show both the stone's top and the ground past it
 STONE_LENGTH_M = (0.04, 0.45)  # a run outside this is no stone
 
 
@@ -58,9 +59,9 @@ def check_depth(depth: np.ndarray, mount: NearCameraMount) -> np.ndarray:
 
 
 def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_m: float, camera_up_m: float,
-                      pitch_down_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """(x, z) of every pixel with a depth, in the stance toe's frame, and each point's pixel
-    footprint along x [m] (how finely that part of the ground is seen)."""
+                      pitch_down_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, z) of every pixel with a depth, in the stance toe's frame, each point's pixel
+    footprint along x [m] (how finely that part of the ground is seen), and its image column."""
     size = depth.shape[0]
     f = (size / 2) / math.tan(mount.fovy / 2)
     c = (size - 1) / 2
@@ -68,6 +69,7 @@ def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_
     d = depth.astype(np.float64)
     usable = np.isfinite(d) & (d > 0.05) & (d < 10.0)
     yn = np.broadcast_to(rows[:, None], d.shape)[usable]
+    columns = np.broadcast_to(np.arange(size)[None, :], d.shape)[usable]
     d = d[usable]
     s, co = math.sin(pitch_down_rad), math.cos(pitch_down_rad)
     # the ray (yn along the camera's up, 1 along its optical axis) in the planar frame
@@ -76,7 +78,7 @@ def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_
     z = camera_up_m + d * ray_z
     # one row's step of the ray, at that depth, where it meets a level top: d / f / sin(grazing)
     footprint = d * np.hypot(ray_x, ray_z) / f / np.maximum(np.abs(ray_z) / np.hypot(ray_x, ray_z), 0.2)
-    return np.stack([x, z]), footprint
+    return np.stack([x, z]), footprint, columns
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -94,7 +96,7 @@ def find_next_stone(depth: np.ndarray, mount: NearCameraMount, camera_forward_m:
     check_depth(depth, mount)
     if not all(math.isfinite(v) for v in (camera_forward_m, camera_up_m, pitch_down_rad)):
         return NearLook(False, "camera pose is not finite")
-    (x, z), footprint = points_from_depth(depth, mount, camera_forward_m, camera_up_m, pitch_down_rad)
+    (x, z), footprint, columns = points_from_depth(depth, mount, camera_forward_m, camera_up_m, pitch_down_rad)
     top = np.abs(z - top_level_m) < TOP_TOLERANCE_M
     ground = z < top_level_m - GROUND_BELOW_M
     edges = np.arange(X_RANGE_M[0], X_RANGE_M[1] + BIN_M / 2, BIN_M)
@@ -125,8 +127,12 @@ def find_next_stone(depth: np.ndarray, mount: NearCameraMount, camera_forward_m:
         if not STONE_LENGTH_M[0] <= length <= STONE_LENGTH_M[1]:
             return NearLook(False, f"the run of tops ahead is {100 * length:.0f} cm long: no stone",
                             near_edge_m=float(near_edge), far_edge_m=float(far_edge))
-        beyond = ground & (x > far_edge) & (x < far_edge + BEYOND_M)
-        if np.count_nonzero(beyond) < MIN_BEYOND_POINTS:
+        # A pitched planar camera's rows are lines of constant x on a level top, so a picture that
+        # cuts the stone cuts it in every column; ground beyond it seen beside the stone (in
+        # columns that miss it) says nothing. Its far edge counts where a column that shows the
+        # top shows the ground just past it.
+        beyond = ground & (x > far_edge) & (x < far_edge + BEYOND_M) & np.isin(columns, np.unique(columns[members]))
+        if np.count_nonzero(beyond) < MIN_BEYOND_POINTS or len(np.unique(columns[beyond])) < MIN_EDGE_COLUMNS:
             return NearLook(False, "the next stone runs out of the near picture",
                             near_edge_m=float(near_edge), far_edge_m=float(far_edge))
         near_px = float(np.median(footprint[members & (x < near_edge + 0.02)]))
