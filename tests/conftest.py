@@ -30,3 +30,23 @@ def rclpy_context():
 @pytest.fixture
 def unique_topic():
     return f"/test_{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def graph(rclpy_context):
+    rclpy = rclpy_context
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor()
+    nodes = []
+
+    def add(node):
+        nodes.append(node)
+        executor.add_node(node)
+        return node
+
+    helper = add(rclpy.create_node("test_graph_helper"))
+    yield executor, add, helper
+    executor.shutdown()
+    for node in nodes:
+        node.destroy_node()

@@ -23,24 +23,6 @@ def spin_until(executor, predicate, timeout_s=20.0):
     return predicate()
 
 
-@pytest.fixture
-def graph(rclpy_context):
-    rclpy = rclpy_context
-    executor = SingleThreadedExecutor()
-    nodes = []
-
-    def add(node):
-        nodes.append(node)
-        executor.add_node(node)
-        return node
-
-    helper = add(rclpy.create_node("test_graph_helper"))
-    yield executor, add, helper
-    executor.shutdown()
-    for node in nodes:
-        node.destroy_node()
-
-
 def start_state_joint_message(stance="left"):
     """A JointState of the robot standing on the 0.6 m orbit's start (left stance)."""
     from atrias_control.gaits.library import GaitLibrary

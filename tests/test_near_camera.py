@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 from sensor_msgs.msg import Image, JointState
-from test_graph import RELIABLE, graph, spin_until  # noqa: F401 (graph: the node-graph fixture)
+from test_graph import RELIABLE, spin_until
 
 from atrias_perception.estimator import Estimate, with_near_look
 from atrias_perception.near_stone import DepthImageError, NearLook, check_depth
@@ -42,8 +42,8 @@ def near_views():
 
 def look(depth, positions):
     from atrias_description.model import default_model
-    from atrias_perception.estimator import near_look_at_impact
     from atrias_interfaces.joints import JOINT_NAMES
+    from atrias_perception.estimator import near_look_at_impact
 
     return near_look_at_impact(default_model(), JOINT_NAMES, positions, depth)
 

@@ -33,11 +33,11 @@ from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     FUSION_KINDS,
     MAX_USABLE_SIGMA_M,
+    NEAR_CAMERA_MODES,
     SECOND_LOOK_WEIGHTS,
     SEEING_TRUNK_WEIGHTS,
     SEEING_WEIGHTS,
     THIRD_LOOK_WEIGHTS,
-    NEAR_CAMERA_MODES,
     StepLengthEstimator,
     camera_x,
     check_near_camera_mode,
@@ -81,6 +81,9 @@ class WalkSettings:
     record_looks: bool = False
     # the near depth camera (estimator.NEAR_CAMERA_MODES): "off", "fill" or "fuse"
     near_camera: str = DEFAULT_NEAR_CAMERA
+    # the near camera's noise stress: its depth noise times this, its dropout share this (None: the mount's)
+    near_noise_scale: float = 1.0
+    near_dropout: float | None = None
 
 
 def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
@@ -90,6 +93,10 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     if not (math.isfinite(settings.error_sigma_m) and settings.error_sigma_m >= 0):
         raise ValueError(f"error_sigma_m must be finite and >= 0, got {settings.error_sigma_m}")
     check_near_camera_mode(settings.near_camera)
+    if not (math.isfinite(settings.near_noise_scale) and settings.near_noise_scale >= 0):
+        raise ValueError(f"near_noise_scale must be finite and >= 0, got {settings.near_noise_scale}")
+    if settings.near_dropout is not None and not 0 <= settings.near_dropout < 1:
+        raise ValueError(f"near_dropout must be in [0, 1), got {settings.near_dropout}")
     from atrias_control.gaits.library import GaitLibrary
     from atrias_description.model import PlanarAtriasModel
     from atrias_description.params import load_robot_params
@@ -117,7 +124,11 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
         sim.model.cam_pos[sim.model.camera("torso_camera").id] += (forward, 0.0, up)
         mujoco_forward(sim)
     camera = TorsoCamera(sim.model, params.camera)
-    near_camera = NearDepthCamera(sim.model, params.near_camera) if settings.near_camera != "off" else None
+    mount = params.near_camera
+    mount = dataclasses.replace(mount, noise_base_m=mount.noise_base_m * settings.near_noise_scale,
+                                noise_per_m2=mount.noise_per_m2 * settings.near_noise_scale,
+                                dropout=mount.dropout if settings.near_dropout is None else settings.near_dropout)
+    near_camera = NearDepthCamera(sim.model, mount) if settings.near_camera != "off" else None
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
                                     seeing=settings.seeing or None, second_look=settings.second_look or None,
                                     third_look=settings.third_look or None)
@@ -287,6 +298,7 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
     return {
         "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
         "camera_shift_m": list(settings.camera_shift_m), "near_camera": settings.near_camera,
+        "near_noise_scale": settings.near_noise_scale, "near_dropout": settings.near_dropout,
         "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
         "errors": sum(r["state"] == "error" for r in results),
         "steps_walked": walked, "steps_walked_total": int(sum(walked)),
@@ -434,6 +446,10 @@ def parse_args(argv=None):
     parser.add_argument("--near-camera", choices=NEAR_CAMERA_MODES, default=WalkSettings.near_camera,
                         help="the near depth camera: off; fill (only where the torso camera cannot answer); fuse "
                              "(wherever it sees the next stone whole; estimator.with_near_look)")
+    parser.add_argument("--near-noise-scale", type=float, default=1.0,
+                        help="the near camera's depth noise times this (its stress test; 1: the mount's model)")
+    parser.add_argument("--near-dropout", type=float, default=None,
+                        help="the share of the near camera's pixels without a depth (default: the mount's)")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     args = parser.parse_args(argv)
     if args.third_look and not args.second_look:
@@ -448,6 +464,12 @@ def parse_args(argv=None):
         parser.error("--error-sigma perturbs the true step lengths: give --control truth")
     if not args.max_sigma > 0:
         parser.error(f"--max-sigma must be positive (inf: none refused), got {args.max_sigma}")
+    if not (math.isfinite(args.near_noise_scale) and 0 <= args.near_noise_scale <= 100):
+        parser.error(f"--near-noise-scale must be within 0-100, got {args.near_noise_scale}")
+    if args.near_dropout is not None and not 0 <= args.near_dropout < 1:
+        parser.error(f"--near-dropout must be in [0, 1), got {args.near_dropout}")
+    if (args.near_noise_scale != 1.0 or args.near_dropout is not None) and args.near_camera == "off":
+        parser.error("--near-noise-scale / --near-dropout stress the near camera: give --near-camera fill or fuse")
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:
@@ -477,7 +499,8 @@ def main(argv=None) -> int:
                             error_sigma_m=args.error_sigma,
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
-                            camera_shift_m=tuple(args.camera_shift), near_camera=args.near_camera)
+                            camera_shift_m=tuple(args.camera_shift), near_camera=args.near_camera,
+                            near_noise_scale=args.near_noise_scale, near_dropout=args.near_dropout)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -182,7 +182,8 @@ def _near_camera(raw: dict) -> NearCameraMount:
     noise = [float(raw["noise_base_m"]), float(raw["noise_per_m2"])]
     if not all(math.isfinite(v) and v >= 0 for v in noise):
         raise ValueError(f"near_camera noise terms must be finite and >= 0, got {noise}")
-    return NearCameraMount(forward=float(raw["forward"]), up=float(raw["up"]), pitch_down=math.radians(float(raw["pitch_down_deg"])),
+    return NearCameraMount(forward=float(raw["forward"]), up=float(raw["up"]),
+                           pitch_down=math.radians(float(raw["pitch_down_deg"])),
                            fovy=math.radians(_positive("near_camera.fovy_deg", raw["fovy_deg"])), image_size=size,
                            noise_base_m=noise[0], noise_per_m2=noise[1], dropout=dropout)
 

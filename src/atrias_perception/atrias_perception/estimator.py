@@ -500,7 +500,7 @@ MAX_USABLE_SIGMA_M = 0.04
 # agree, the near camera's alone when they do not (a geometric reading of a whole stone does not
 # read the wrong stone; the network's tail does).
 NEAR_CAMERA_MODES = ("off", "fill", "fuse")
-DEFAULT_NEAR_CAMERA = "off"
+DEFAULT_NEAR_CAMERA = "fuse"
 
 
 def check_near_camera_mode(mode: str) -> str:

@@ -182,8 +182,8 @@ class SimulatorNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, graph.MARKERS, graph.SCENE)
         self.next_steps: dict[int, markers.NextStep] = {}  # by step index, for the estimates' markers
         self.published_topics = {pub.topic_name for pub in (self.pub_joints, self.pub_image, self.pub_camera_joints,
-                                                            self.pub_info, self.pub_near_depth, self.pub_impact, self.pub_truth, self.pub_tf,
-                                                            self.pub_markers)}
+                                                            self.pub_info, self.pub_near_depth, self.pub_impact, self.pub_truth,
+                                                            self.pub_tf, self.pub_markers)}
         self.create_subscription(JointTorqueCommand, graph.TORQUE, self._on_command, graph.STREAM)
         self.create_subscription(NodeReady, graph.READY, self._on_ready, graph.LATEST_OF_MANY)
         self.create_subscription(ControllerRequest, graph.CONTROLLER_REQUEST, self._on_request, graph.REQUESTS)
