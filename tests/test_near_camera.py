@@ -110,6 +110,11 @@ def picture_estimate(step_length_m, sigma_m, valid=True, source="picture"):
                     source=source)
 
 
+def said(estimate):
+    """What the controller is told: NaN as a string, so that two NaNs compare equal."""
+    return tuple(str(v) for v in (estimate.step_length_m, estimate.uncertainty_m, estimate.valid, estimate.source))
+
+
 NEAR = NearLook(True, "ok", step_length_m=0.50, uncertainty_m=0.01)
 
 
@@ -118,11 +123,14 @@ def test_each_near_camera_mode_joins_the_look_as_documented():
     invalid = picture_estimate(math.nan, math.nan, valid=False)
     previous = picture_estimate(0.52, 0.01, source="previous picture")
     for mode in ("off", "fill", "fuse"):
-        for estimate in (agreeing, wrong, invalid):  # a look not whole changes nothing
-            assert with_near_look(estimate, NearLook(False, "cut"), mode) is estimate
+        for estimate in (agreeing, wrong, invalid):  # a look not whole changes nothing but the record of it
+            joined = with_near_look(estimate, NearLook(False, "cut"), mode)
+            assert said(joined) == said(estimate)
+            assert joined.near_look_status == ("" if mode == "off" else "cut")
     assert with_near_look(wrong, NEAR, "off") is wrong
     # fill: the picture's own answer stands; the near look only where there is none
-    assert with_near_look(wrong, NEAR, "fill") is wrong
+    assert said(with_near_look(wrong, NEAR, "fill")) == said(wrong)
+    assert with_near_look(wrong, NEAR, "fill").near_look_step_length_m == 0.50  # recorded beside it
     for estimate in (invalid, previous):
         filled = with_near_look(estimate, NEAR, "fill")
         assert filled.valid and filled.step_length_m == 0.50 and filled.source == "near camera"

@@ -155,7 +155,7 @@ def test_clock_nanoseconds_reads_both_byte_orders_and_refuses_a_short_message():
 
 def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
     """`make eval-mc` walks without ROS; it must call what the nodes call, in their order."""
-    from atrias_bringup.monte_carlo import WalkSettings, walk_vision
+    from atrias_bringup.monte_carlo import WalkSettings, pooled_figures, walk_vision
 
     _, graph_rows = plain_walk
     result = walk_vision(4, WalkSettings(steps=3, low=0.45, high=0.85))
@@ -164,6 +164,10 @@ def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
         for key in ("true_step_length_m", "predicted_step_length_m", "predicted_sigma_m", "foot_placement_error_m"):
             assert mine[key] == float(theirs[key]), key  # bit for bit: both are lockstep and deterministic
     assert all(row["next_stone_view"] in ("whole", "cut", "hidden") for row in result["rows"])
+    # the default walks the near camera's look beside the torso camera's, in the graph as here
+    assert all("near camera" in row["source"] for row in result["rows"]), [row["source"] for row in result["rows"]]
+    near = pooled_figures([result], WalkSettings(steps=3, low=0.45, high=0.85))["near_look"]
+    assert near["pictures"] == near["whole"] == 3 and near["error_m"]["max"] < 0.015
 
 
 def test_the_next_stones_place_in_the_picture_is_told_from_the_true_geometry():
@@ -289,7 +293,12 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
                                            (["--seeds", "1", "--third-look", "absent.pt"], "no such file"),
                                            (["--seeds", "1", "--error-sigma", "0.02"], "--control truth"),
                                            (["--seeds", "1", "--control", "truth", "--error-sigma", "-1"],
-                                            "--error-sigma")])
+                                            "--error-sigma"),
+                                           (["--seeds", "1", "--near-dropout", "1.0"], "--near-dropout"),
+                                           (["--seeds", "1", "--near-noise-scale", "nan"], "--near-noise-scale"),
+                                           (["--seeds", "1", "--near-camera", "off", "--near-noise-scale", "3"],
+                                            "--near-camera fill or fuse"),
+                                           (["--seeds", "1", "--near-camera", "sonar"], "--near-camera")])
 def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.monte_carlo import parse_args
 

@@ -225,7 +225,10 @@ def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_
             "predicted_sigma_m": estimate.uncertainty_m, "source": estimate.source,
             "in_view_probability": estimate.in_view_probability, "estimate_valid": estimate.valid,
             "camera_offset_m": view.camera_offset_m,
-            "foot_placement_error_m": foot_placement_error_m, "on_stone": on_stone}
+            "foot_placement_error_m": foot_placement_error_m, "on_stone": on_stone,
+            # the near camera's own look, before any fusion (NaN where it saw no whole stone)
+            "near_look_error_m": estimate.near_look_step_length_m - view.step_length_m,
+            "near_look_sigma_m": estimate.near_look_uncertainty_m, "near_look_status": estimate.near_look_status}
 
 
 NEXT_STONE_VIEWS = ("whole", "cut", "hidden")
@@ -325,9 +328,29 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
         # which look each walked step stood on (estimator.Estimate.source)
         "per_source": {source: _view_figures([r for r in rows if r.get("source") == source], len(rows))
                        for source in sorted({r.get("source", "") for r in rows})},
+        **({"near_look": near_look_figures(rows)} if settings.near_camera != "off" else {}),
         "retakes": sum(r["controller"]["retakes"] for r in results),
         "clamped": sum(r["controller"]["clamped"] for r in results),
     }
+
+
+def near_look_figures(rows: list[dict]) -> dict:
+    """The near camera's own looks over a walk's pictures: how often it saw the next stone whole,
+    its Table II on those, its sigma's calibration, and why it saw none whole where it did not."""
+    looked = [r for r in rows if r.get("near_look_status")]
+    whole = [r for r in looked if r["near_look_status"] == "ok"]
+    errors = np.abs([r["near_look_error_m"] for r in whole])
+    sigmas = np.asarray([r["near_look_sigma_m"] for r in whole])
+    reasons: dict[str, int] = {}
+    for r in looked:
+        if r["near_look_status"] != "ok":
+            reasons[r["near_look_status"]] = reasons.get(r["near_look_status"], 0) + 1
+    return {"pictures": len(looked), "whole": len(whole), "whole_share": len(whole) / len(looked) if looked else None,
+            "error_m": _abs_stats(errors) if len(errors) else None,
+            "above_5cm": int(np.sum(errors > 0.05)),
+            "within_1_sigma": float(np.mean(errors <= sigmas)) if len(errors) else None,
+            "within_2_sigma": float(np.mean(errors <= 2 * sigmas)) if len(errors) else None,
+            "not_whole": dict(sorted(reasons.items(), key=lambda item: -item[1]))}
 
 
 def seed_line(result: dict) -> str:

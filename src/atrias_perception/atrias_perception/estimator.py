@@ -136,6 +136,10 @@ class Estimate:
     next_but_two_camera_to_stone_m: float = math.nan
     next_but_two_uncertainty_m: float = math.nan
     source: str = "picture"  # or "fused with the previous picture", "previous picture"
+    # the near depth camera's own look at the next stone (NaN without one, or where it saw none whole)
+    near_look_step_length_m: float = math.nan
+    near_look_uncertainty_m: float = math.nan
+    near_look_status: str = ""
 
     @property
     def next_in_view(self) -> bool:
@@ -522,7 +526,11 @@ def near_look_at_impact(model, joint_names, joint_positions, depth: np.ndarray):
 
 def with_near_look(estimate: Estimate, near_look, mode: str, lowest_visible_m: float = math.nan) -> Estimate:
     """The torso camera's (fused) estimate with the near camera's look joined by `mode`."""
-    if mode == "off" or near_look is None or not near_look.whole:
+    if mode == "off" or near_look is None:
+        return estimate
+    estimate = dataclasses.replace(estimate, near_look_step_length_m=near_look.step_length_m,
+                                   near_look_uncertainty_m=near_look.uncertainty_m, near_look_status=near_look.status)
+    if not near_look.whole:
         return estimate
     near = dataclasses.replace(estimate, step_length_m=near_look.step_length_m,
                                camera_to_stone_m=near_look.step_length_m - estimate.camera_offset_m,
