@@ -173,7 +173,8 @@ def estimator_under_test(graph, **params):
     from atrias_perception.estimator_node import EstimatorNode
 
     executor, add, helper = graph
-    add(EstimatorNode(**params))
+    # the torso camera's path alone: these tests publish no near depth (tests/test_near_camera.py does)
+    add(EstimatorNode(**{"near_camera": "off", **params}))
     estimates = []
     helper.create_subscription(StepLengthEstimate, "/atrias/step_length_estimate", estimates.append, RELIABLE)
     pub_image = helper.create_publisher(Image, "/camera/image_raw", interface.PICTURE)

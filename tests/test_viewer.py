@@ -7,12 +7,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from atrias_description.urdf import CAMERA_LINK, CAMERA_OPTICAL_FRAME
+from atrias_description.urdf import CAMERA_LINK, CAMERA_OPTICAL_FRAME, NEAR_CAMERA_LINK, NEAR_CAMERA_OPTICAL_FRAME
 from atrias_description.urdf_kinematics import ODOM_FRAME, UrdfKinematics, planar_base, rotation_matrix
 from atrias_sim.world import scene_spec
 
 RNG = np.random.default_rng(11)
-STATIC_CHILDREN = {"left_toe", "right_toe", CAMERA_LINK, CAMERA_OPTICAL_FRAME}
+CAMERA_FRAMES = (CAMERA_LINK, CAMERA_OPTICAL_FRAME, NEAR_CAMERA_LINK, NEAR_CAMERA_OPTICAL_FRAME)
+STATIC_CHILDREN = {"left_toe", "right_toe", *CAMERA_FRAMES}
 
 
 @pytest.fixture(scope="module")
@@ -70,16 +71,17 @@ def test_tf_frames_pose_every_link_where_mujoco_has_it_in_odom(mj):
             pose = kinematics.pose(link, angles, odom_torso)
             if link in (f"{side}_toe" for side in ("left", "right")):
                 np.testing.assert_allclose(pose[:3, 3], data.site(link).xpos, atol=1e-9, err_msg=link)
-            elif link not in (CAMERA_LINK, CAMERA_OPTICAL_FRAME):
+            elif link not in CAMERA_FRAMES:
                 body = model.body(link)
                 np.testing.assert_allclose(pose[:3, 3], data.xpos[body.id], atol=1e-9, err_msg=link)
                 np.testing.assert_allclose(pose[:3, :3], data.xmat[body.id].reshape(3, 3), atol=1e-9, err_msg=link)
-        camera = model.camera("torso_camera").id
-        optical = kinematics.pose(CAMERA_OPTICAL_FRAME, angles, odom_torso)
-        np.testing.assert_allclose(optical[:3, 3], data.cam_xpos[camera], atol=1e-9)
-        # MuJoCo's camera looks along -z with y up; the optical frame looks along +z with y down
-        np.testing.assert_allclose(optical[:3, :3], data.cam_xmat[camera].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0]),
-                                   atol=1e-9)
+        for name, frame in (("torso_camera", CAMERA_OPTICAL_FRAME), ("near_camera", NEAR_CAMERA_OPTICAL_FRAME)):
+            camera = model.camera(name).id
+            optical = kinematics.pose(frame, angles, odom_torso)
+            np.testing.assert_allclose(optical[:3, 3], data.cam_xpos[camera], atol=1e-9, err_msg=name)
+            # MuJoCo's camera looks along -z with y up; the optical frame looks along +z with y down
+            np.testing.assert_allclose(optical[:3, :3], data.cam_xmat[camera].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0]),
+                                       atol=1e-9, err_msg=name)
 
 
 def test_static_and_moving_transforms_make_one_tree_from_odom():

@@ -201,7 +201,7 @@ def test_a_fusion_replayed_on_recorded_looks_gives_the_walks_own_estimates():
     from atrias_bringup.fusion_study import replay, score
     from atrias_bringup.monte_carlo import WalkSettings, walk_vision
 
-    settings = WalkSettings(steps=6, low=0.30, high=0.90, control="truth")
+    settings = WalkSettings(steps=6, low=0.30, high=0.90, control="truth", near_camera="off")
     recorded = walk_vision(401, dataclasses.replace(settings, fusion="none", record_looks=True))
     looks = [{"seed": 401, **look} for look in recorded["looks"]]
     assert len(looks) == 6 and {look["next_stone_view"] for look in looks} <= {"whole", "cut", "hidden"}

@@ -26,8 +26,9 @@ from atrias_perception.estimator import FUSION_KINDS, MAX_USABLE_SIGMA_M, Estima
 def record(seeds: list[int], steps: int, low: float, high: float, workers: int = 2, progress: bool = True,
            third_look: str = "") -> list[dict]:
     """Every picture's looks of truth-controlled walks, in walk order (each record with its seed)."""
+    # the torso camera's looks alone: the fusions replayed here are of its pictures (no near camera)
     settings = WalkSettings(steps=steps, low=low, high=high, control="truth", fusion="none",
-                            max_sigma_m=math.inf, record_looks=True, third_look=third_look)
+                            max_sigma_m=math.inf, record_looks=True, third_look=third_look, near_camera="off")
     results = run_sweep(seeds, settings, workers=workers, progress=progress)
     broken = [f"seed {r['seed']}: {r['reason']}" for r in results if r["state"] == "error"]
     if broken:
