@@ -252,3 +252,16 @@ def test_the_depth_message_round_trips_to_the_same_array(first_view):
     depth.data = depth.data[:-4]
     with pytest.raises(ValueError, match="holds"):
         depth_to_array(depth)
+
+
+def test_near_camera_off_on_the_command_line_reads_as_the_mode_not_a_boolean():
+    """`-p near_camera:=off` is YAML's false; the estimator takes it as the mode "off"."""
+    import subprocess
+    import sys
+
+    code = ("import rclpy; from atrias_perception.estimator_node import EstimatorNode; rclpy.init(args=sys.argv); "
+            "node = EstimatorNode(); print('mode', node.near_camera); node.destroy_node(); rclpy.shutdown()")
+    for value, mode in (("off", "off"), ("fuse", "fuse")):
+        result = subprocess.run([sys.executable, "-c", "import sys; " + code, "--ros-args", "-p", f"near_camera:={value}"],
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 0 and f"mode {mode}" in result.stdout, result.stderr[-2000:]

@@ -88,7 +88,8 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                   "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s,
                   "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else "",
                   "lockstep": args.lockstep, "real_time_factor": args.real_time_factor,
-                  "look_randomization": args.looks}
+                  "look_randomization": args.looks,
+                  "near_camera": args.near_camera != "off"}  # off: the paper's single camera at both ends
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout, "provisional_start": not args.lockstep,
                   "policy_ticks": args.policy_ticks if args.lockstep else 1}
     processes = []

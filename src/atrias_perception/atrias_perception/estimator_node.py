@@ -16,6 +16,7 @@ import time
 from collections import OrderedDict
 
 import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
@@ -98,7 +99,9 @@ class EstimatorNode(Node):
     def __init__(self, **overrides):
         super().__init__(graph.ESTIMATOR)
         for name, default in PARAMETERS.items():
-            self.declare_parameter(name, overrides.get(name, default))
+            # `near_camera:=off` arrives as YAML's boolean false: that one is typed loosely, read below
+            self.declare_parameter(name, overrides.get(name, default),
+                                   ParameterDescriptor(dynamic_typing=name == "near_camera"))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         try:
             self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]),
@@ -113,7 +116,7 @@ class EstimatorNode(Node):
         except ValueError as error:
             raise ParameterError(str(error)) from error
         try:
-            self.near_camera = check_near_camera_mode(str(p["near_camera"]))
+            self.near_camera = check_near_camera_mode("off" if p["near_camera"] is False else str(p["near_camera"]))
         except ValueError as error:
             raise ParameterError(str(error)) from error
         self.max_uncertainty_m = float(p["max_uncertainty_m"])
