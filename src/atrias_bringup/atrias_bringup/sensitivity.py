@@ -81,7 +81,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps must be at least 1, got {args.steps}")
-    base = WalkSettings(steps=args.steps, low=0.45, high=0.85, control="truth")
+    # the torso camera's network is what this studies (the paper's figure): no near camera beside it
+    base = WalkSettings(steps=args.steps, low=0.45, high=0.85, control="truth", near_camera="off")
     jobs = [(seed, dataclasses.replace(base, low=0.20, high=0.90)) for seed in args.seeds]
     jobs += [(seed, dataclasses.replace(base, camera_shift_m=shift)) for shift in CAMERA_SHIFTS_M for seed in args.seeds[:2]]
     args.out.mkdir(parents=True, exist_ok=True)

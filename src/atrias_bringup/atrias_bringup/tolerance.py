@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     # the estimator's second look is not needed to step on the truth: one network per picture
     jobs = [WalkSettings(steps=args.steps, low=args.low, high=args.high, control="truth", error_sigma_m=sigma,
-                         second_look="") for sigma in args.sigmas for _ in args.seeds]
+                         second_look="", near_camera="off") for sigma in args.sigmas for _ in args.seeds]
     results = run_sweep(list(args.seeds) * len(args.sigmas), jobs, workers=args.workers, address=args.address,
                         progress=args.progress)
     per_sigma = [summary(sigma, results[k * len(args.seeds):(k + 1) * len(args.seeds)])
