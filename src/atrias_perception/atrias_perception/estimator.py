@@ -85,7 +85,7 @@ def near_camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[flo
         return math.nan, math.nan, math.nan
     mount = model.params.near_camera
     camera = model.camera_position(q7, mount)
-    toe = min((np.asarray(t).ravel() for t in model.toes7(q7)[:2]), key=lambda t: -t[0])
+    toe = max((np.asarray(t).ravel() for t in model.toes7(q7)[:2]), key=lambda t: t[0])  # the leading toe
     # a positive torso pitch leans back and turns the camera up
     return float(camera[0] - toe[0]), float(camera[1] - toe[1]), float(mount.pitch_down - q7[2])
 
