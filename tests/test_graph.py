@@ -502,8 +502,9 @@ def test_a_free_running_walk_starts_its_steps_from_the_estimate(graph):
     executor, add, helper = graph
     impacts = []
     helper.create_subscription(ImpactEvent, "/atrias/impact", impacts.append, RELIABLE)
-    sim = add(SimulatorNode(steps=2, seed=2, lockstep=False, real_time_factor=0.15))
-    add(EstimatorNode())
+    # the torso camera alone: this tests the free-running step hand-over, not the near camera
+    sim = add(SimulatorNode(steps=2, seed=2, lockstep=False, real_time_factor=0.15, near_camera=False))
+    add(EstimatorNode(near_camera="off"))
     controller = add(ControllerNode(mode="perception"))
     result = sim.run(executor)
     sim.camera.close()
@@ -586,7 +587,7 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
     # torque a tick or two late at random makes a rough impact's step marginal (a 1-in-20 fall at 0.3).
     real_time_factor = 0.15
     sim = add(SimulatorNode(steps=3, seed=6, lockstep=False, real_time_factor=real_time_factor,
-                            wait_for_nodes="atrias_controller"))
+                            wait_for_nodes="atrias_controller", near_camera=False))  # its estimates are made here
     controller = add(ControllerNode(mode="perception", provisional_start=True))
     assert controller.hold_ticks == 1  # free-running: torques only, the simulator never waits
     switched, provisional = [], []
