@@ -559,13 +559,16 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
     executor, add, helper = graph
     publish = helper.create_publisher(StepLengthEstimate, interface.ESTIMATE, interface.ESTIMATES).publish
     pending = []
+    # the near camera's agreement keeps the torso camera's second look (session 19 lost it so)
+    SOURCES = ("picture", "picture, fused with the near camera", "fused with the previous picture, fused with the near camera")
 
     def answer(truth):
         # with a second look 0.9 m ahead of a camera 0.1 m ahead of the toe: the next step starts on it
         estimate = StepLengthEstimate(step_index=truth.step_index, step_length_m=truth.step_length_m + 0.01,
                                       uncertainty_m=0.01, valid=True, status="ok", in_view_probability=1.0,
                                       camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
-                                      next_but_one_uncertainty_m=0.02, source="picture")
+                                      next_but_one_uncertainty_m=0.02,
+                                      source=SOURCES[truth.step_index % len(SOURCES)])
         estimate.header.stamp = truth.header.stamp
         publish(estimate)
 
@@ -610,6 +613,19 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
     # paced: never faster than the real-time factor asks, over the walk (slower, on a loaded machine).
     # Not the median tick: a tick that ran late is followed by shorter ones that catch up.
     assert result["real_time_factor"] <= real_time_factor * 1.02, result
+
+
+def test_a_second_look_starts_the_next_step_only_from_a_picture_that_saw_its_own_stone():
+    from atrias_control.controller_node import second_look_usable
+
+    for source in ("picture", "fused with the previous picture", "picture, fused with the near camera",
+                   "fused with the previous picture, fused with the near camera"):
+        assert second_look_usable(source, 0.02), source
+    # the near camera vetoed the torso camera (it read another stone), or the look is a guess
+    for source in ("near camera", "previous picture", "previous picture, fused with the near camera", "stone map (2 looks)"):
+        assert not second_look_usable(source, 0.02), source
+    assert not second_look_usable("picture", 0.0) and not second_look_usable("picture", 0.05)
+    assert not second_look_usable("picture", float("nan"))
 
 
 def test_a_video_that_fails_is_said_and_the_walk_goes_on(graph, tmp_path):

@@ -64,9 +64,19 @@ EMPTY_SEQUENCE = graph.float64_sequence([])
 # is at least this certain (the estimator's own limit for a step, estimator.MAX_USABLE_SIGMA_M)
 PROVISIONAL_LOOK_SIGMA_M = 0.04
 # ... and when its picture saw its own next stone: after a hidden or read-past one ("previous
-# picture") the fusion itself takes that second look for one stone too far
+# picture") the fusion itself takes that second look for one stone too far. The near camera's
+# agreement keeps the torso camera's look (", fused with the near camera"); its veto ("near
+# camera") says the torso camera read the wrong stone, and so the wrong stone after it.
 PROVISIONAL_LOOK_SOURCES = ("picture", "fused with the previous picture")
+NEAR_CAMERA_AGREES = ", fused with the near camera"
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
+
+
+def second_look_usable(source: str, next_but_one_sigma_m: float) -> bool:
+    """Whether an estimate's second look may start the next step (free-running); a sigma of 0 is
+    the message's default: an estimator without a second look."""
+    return (source.removesuffix(NEAR_CAMERA_AGREES) in PROVISIONAL_LOOK_SOURCES
+            and 0.0 < next_but_one_sigma_m <= PROVISIONAL_LOOK_SIGMA_M)
 
 
 def stamp_key(stamp) -> tuple[int, int]:
@@ -256,8 +266,7 @@ class ControllerNode(Node):
         estimate = self.estimates.get(key) if self.p["mode"] == "perception" else None
         self.look_ahead = math.nan
         # a sigma of 0 is the message's default: an estimator without a second look
-        if (estimate is not None and estimate.source in PROVISIONAL_LOOK_SOURCES
-                and 0.0 < estimate.next_but_one_uncertainty_m <= PROVISIONAL_LOOK_SIGMA_M):
+        if estimate is not None and second_look_usable(estimate.source, estimate.next_but_one_uncertainty_m):
             self.look_ahead = estimate.camera_offset_m + estimate.next_but_one_camera_to_stone_m  # NaN stays NaN
 
     def _forget_up_to(self, key):
