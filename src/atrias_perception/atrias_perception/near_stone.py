@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from atrias_description.params import NearCameraMount
+from atrias_sim.terrain import TerrainConfig
 
 TOP_TOLERANCE_M = 0.04  # a point this close to the stance toe's level is on a stone top
 GROUND_BELOW_M = 0.07  # a point this far below it is on the ground between stones
@@ -29,7 +30,15 @@ MIN_GAP_BINS = 2  # ground bins that part two stones
 BEYOND_M = 0.30  # ground seen this far past the far edge makes the stone whole
 MIN_BEYOND_POINTS = 10
 MIN_EDGE_COLUMNS = 4  # image columns that show both the stone's top and the ground past it
-STONE_LENGTH_M = (0.04, 0.45)  # a run outside this is no stone
+# A far edge this close to where the picture's top row meets the top level may be the picture's
+# edge: a column that shows the top there can show ground past the stone's side, not its far edge
+FAR_ROW_MARGIN_M = 0.02
+# A run of tops outside the terrain's stone lengths (plus what noise at the far edge adds) is no
+# one stone: a part of one cut by a leg, or two stones a short step apart read as one (session 20:
+# the dataset's 0.15 m steps after the next stone; the bound was 0.04-0.45 m, which took them)
+STONE_LENGTH_MARGIN_M = 0.04
+STONE_LENGTH_M = (TerrainConfig().stone_length_range[0] - STONE_LENGTH_MARGIN_M,
+                  TerrainConfig().stone_length_range[1] + STONE_LENGTH_MARGIN_M)
 
 
 class DepthImageError(ValueError):
@@ -81,6 +90,19 @@ def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_
     return np.stack([x, z]), footprint, columns
 
 
+def top_row_reach(mount: NearCameraMount, camera_forward_m: float, camera_up_m: float, pitch_down_rad: float,
+                  top_level_m: float) -> float:
+    """Where the picture's top row meets the level of the stone tops, along x [m] (a pitched planar
+    camera's rows are lines of constant x on a level plane); inf if it looks above that level."""
+    size = mount.image_size
+    yn = ((size - 1) / 2) / ((size / 2) / math.tan(mount.fovy / 2))
+    s, co = math.sin(pitch_down_rad), math.cos(pitch_down_rad)
+    ray_x, ray_z = yn * s + co, yn * co - s
+    if ray_z >= 0 or camera_up_m <= top_level_m:
+        return math.inf
+    return camera_forward_m + (top_level_m - camera_up_m) / ray_z * ray_x
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(first, last) index of each run of True."""
     padded = np.concatenate([[False], mask, [False]])
@@ -116,6 +138,9 @@ def find_next_stone(depth: np.ndarray, mount: NearCameraMount, camera_forward_m:
     stance = [r for r in runs if r[0] - BRIDGE_BINS <= toe_bin <= r[1] + BRIDGE_BINS]
     if not stance:
         return NearLook(False, "the stance stone is not in the near picture")
+    if (stance[0][1] - stance[0][0] + 1) * BIN_M > STONE_LENGTH_M[1]:
+        # a step shorter than the stones: the next stone's top runs on from the stance stone's
+        return NearLook(False, "no gap seen between the stance stone and the next")
     after = [r for r in runs if r[0] > stance[0][1]]
     for first, last in after:
         gap = slice(stance[0][1] + 1, first)
@@ -126,6 +151,9 @@ def find_next_stone(depth: np.ndarray, mount: NearCameraMount, camera_forward_m:
         length = far_edge - near_edge
         if not STONE_LENGTH_M[0] <= length <= STONE_LENGTH_M[1]:
             return NearLook(False, f"the run of tops ahead is {100 * length:.0f} cm long: no stone",
+                            near_edge_m=float(near_edge), far_edge_m=float(far_edge))
+        if far_edge > top_row_reach(mount, camera_forward_m, camera_up_m, pitch_down_rad, top_level_m) - FAR_ROW_MARGIN_M:
+            return NearLook(False, "the next stone runs out of the near picture",
                             near_edge_m=float(near_edge), far_edge_m=float(far_edge))
         # A pitched planar camera's rows are lines of constant x on a level top, so a picture that
         # cuts the stone cuts it in every column; ground beyond it seen beside the stone (in

@@ -82,17 +82,22 @@ class NearDepthCamera:
     mount's noise model (std growing with depth squared) and dropouts (NaN) drawn from `rng`.
 
     The robot's own geoms are rendered: a real depth camera under the torso sees the legs, and
-    the stone finder must look past them."""
+    the stone finder must look past them (hide_robot: for dataset scenes, whose robot stands
+    parked at the origin, not under the camera)."""
 
-    def __init__(self, model: mujoco.MjModel, mount: NearCameraMount, camera_name: str = "near_camera"):
+    def __init__(self, model: mujoco.MjModel, mount: NearCameraMount, camera_name: str = "near_camera",
+                 hide_robot: bool = False):
         ensure_gl_backend()
         self.mount = mount
         self.renderer = mujoco.Renderer(model, mount.image_size, mount.image_size)
         self.renderer.enable_depth_rendering()
         self.camera = model.camera(camera_name).id
+        self.scene_option = mujoco.MjvOption()
+        if hide_robot:
+            self.scene_option.geomgroup[1] = 0
 
     def render(self, data: mujoco.MjData, rng: np.random.Generator) -> np.ndarray:
-        self.renderer.update_scene(data, camera=self.camera)
+        self.renderer.update_scene(data, camera=self.camera, scene_option=self.scene_option)
         depth = self.renderer.render().astype(np.float64)
         noisy = depth + rng.normal(0.0, 1.0, depth.shape) * self.mount.noise_std_m(depth)
         noisy[rng.random(depth.shape) < self.mount.dropout] = np.nan

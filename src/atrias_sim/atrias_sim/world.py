@@ -24,6 +24,7 @@ ROBOT_INCLUDE = 'file="atrias_planar.xml"'
 
 DATASET_CAMERA = "dataset_camera"
 DATASET_RIG = "dataset_rig"
+DATASET_NEAR_CAMERA = "dataset_near_camera"
 STONE_PREFIX = "stone_"
 PARKED_Z = -50.0  # an unused slot sits under the ground, out of sight and out of reach
 # How far ahead of the stance stone the window reaches: the torso camera's top row looks 20 deg
@@ -51,7 +52,8 @@ def scene_spec() -> mujoco.MjSpec:
 def build_spec(terrain: Terrain, textures=None, dataset_camera: bool = False, slots: int | None = None) -> mujoco.MjSpec:
     """slots: stone geoms to compile (default: one per terrain stone, placed on them).
 
-    dataset_camera adds a free-floating (mocap) copy of the torso camera, for dataset scenes.
+    dataset_camera adds a free-floating (mocap) copy of the torso camera, for dataset scenes, and
+    beside it the near camera where the torso holds it (the rig is the torso, at its camera).
     """
     spec = scene_spec()
     if dataset_camera:
@@ -59,11 +61,13 @@ def build_spec(terrain: Terrain, textures=None, dataset_camera: bool = False, sl
         rig = spec.worldbody.add_body()
         rig.name = DATASET_RIG
         rig.mocap = True
-        camera = rig.add_camera()
-        camera.name = DATASET_CAMERA
-        camera.fovy = torso_camera.fovy
-        camera.alt = torso_camera.alt  # same orientation (xyaxes) as on the torso
-        camera.quat = torso_camera.quat
+        for name, on_torso in ((DATASET_CAMERA, torso_camera), (DATASET_NEAR_CAMERA, spec.camera("near_camera"))):
+            camera = rig.add_camera()
+            camera.name = name
+            camera.fovy = on_torso.fovy
+            camera.alt = on_torso.alt  # same orientation (xyaxes) as on the torso
+            camera.quat = on_torso.quat
+            camera.pos = np.asarray(on_torso.pos) - np.asarray(torso_camera.pos)
     if textures is not None:
         textures.add_to_spec(spec)
     terrain_default = spec.find_default("terrain")
