@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-tail eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-near-test eval-tail eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -211,6 +211,11 @@ train-seeing: setup
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod
+
+# Table II of the estimator that walks (the torso network and the near depth camera, fused) on
+# sod-4's 6,000 test scenes, each scene's near depth rendered on the dataset rig (`make dataset-sod4-test`)
+eval-near-test: setup
+	@$(ENV) python -m atrias_perception.near_test --data $${DATA:-data/sod4_test}
 
 # the second looks on the test splits of the walks' distribution and of sod-4-walk-wide, by where the
 # next stone lies (whole, cut, below the picture): `make dataset-walk`, `make dataset-walk-wide`

@@ -265,3 +265,56 @@ def test_near_camera_off_on_the_command_line_reads_as_the_mode_not_a_boolean():
         result = subprocess.run([sys.executable, "-c", "import sys; " + code, "--ros-args", "-p", f"near_camera:={value}"],
                                 capture_output=True, text=True, timeout=120)
         assert result.returncode == 0 and f"mode {mode}" in result.stdout, result.stderr[-2000:]
+
+
+@pytest.fixture(scope="module")
+def dataset_rig():
+    """A dataset world (sod-4's randomization) with its near camera, as `make eval-near-test` uses it."""
+    from atrias_description.params import load_robot_params
+    from atrias_perception.dataset import PRESETS, SceneRenderer
+    from atrias_sim.camera import NearDepthCamera
+    from atrias_sim.world import DATASET_NEAR_CAMERA
+
+    renderer = SceneRenderer(PRESETS["sod-4"])
+    camera = NearDepthCamera(renderer.model, load_robot_params().near_camera, camera_name=DATASET_NEAR_CAMERA,
+                             hide_robot=True)
+    yield renderer, camera
+    camera.close()
+    renderer.camera.close()
+
+
+def dataset_scene(xs, lengths, camera=(0.0, 0.0, 0.95), jitter_deg=0.0, widths=None, ys=None):
+    """A dataset scene record: stones at xs (behind, stance, next, ...), by default on alternating
+    sides; the stance foot at x = 0, the torso camera at `camera` from it (up: above the tops)."""
+    ys = ys or [0.32 if k % 2 else -0.32 for k in range(len(xs))]
+    stones = [{"x": x, "y": y, "length": length, "width": width, "height": 0.15}
+              for x, y, length, width in zip(xs, ys, lengths, widths or [0.75] * len(xs))]
+    return {"stones": stones, "stance_x": 0.0, "step_length": xs[2], "camera": [camera[0], camera[1], 0.15 + camera[2]],
+            "pitch_jitter": math.radians(jitter_deg), "background": 0, "stone_texture": 0, "light_seed": 5}
+
+
+def test_on_dataset_scenes_the_near_look_reads_one_stone_or_says_it_cannot(dataset_rig):
+    from atrias_perception.near_test import near_look_of_scene
+
+    renderer, camera = dataset_rig
+
+    def near_look(scene):
+        return near_look_of_scene(renderer, camera, scene, np.random.default_rng(3))[0]
+
+    # the rig holds the near camera where the torso does: a plain step is read to the centimetre
+    for step, camera_x, jitter in ((0.45, 0.05, 0.0), (0.62, -0.05, 2.0), (0.70, 0.15, -2.0)):
+        result = near_look(dataset_scene([-0.6, 0.0, step, step + 0.6], [0.15, 0.16, 0.14, 0.15], (camera_x, 0.0, 0.95),
+                                         jitter_deg=jitter))
+        assert result.whole and abs(result.step_length_m - step) < 0.01, (step, result)
+    # the next but one 0.16 m after the next: their tops run into one 0.30 m "stone" (was read whole, 7.7 cm off)
+    result = near_look(dataset_scene([-0.6, 0.0, 0.79, 0.95], [0.15, 0.18, 0.16, 0.16], (0.156, 0.0, 0.95)))
+    assert not result.whole and "no stone" in result.status, result
+    # a step shorter than the stones: the next stone's top runs on from the stance stone's (was
+    # read whole as the stone after it, 40 cm off)
+    result = near_look(dataset_scene([-0.9, 0.02, 0.16, 0.57], [0.18, 0.19, 0.11, 0.17], (-0.09, 0.0, 0.95)))
+    assert not result.whole and "no gap" in result.status, result
+    # the next stone past the picture's top row: columns beside it show ground past its side, not
+    # its far edge (sod-4's test scene 155: read whole, 7.7 cm short)
+    result = near_look(dataset_scene([-0.837, 0.001, 0.825, 0.989], [0.13, 0.172, 0.198, 0.12], (-0.091, -0.061, 0.954),
+                                     1.67, widths=[0.877, 0.835, 0.662, 0.769], ys=[-0.349, 0.304, -0.317, 0.308]))
+    assert not result.whole and "runs out" in result.status, result
