@@ -886,3 +886,29 @@ def test_the_second_look_reads_the_stone_after_the_next():
         assert (estimate.next_but_one_camera_to_stone_m, estimate.next_but_one_uncertainty_m) == (
             float(second[0]), float(second_sigma[0]))
     assert len(errors) >= 6 and np.median(errors) < 0.05  # validation: mean 2.1 cm
+
+
+def test_the_walking_estimators_table_renders_each_test_scene_again_and_refuses_records_that_do_not_match(
+        small_dataset, tmp_path, capsys):
+    import json
+    import shutil
+
+    from atrias_perception import near_test
+
+    assert near_test.main(["--data", str(small_dataset), "--no-progress"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for table in ("torso_network", "near_look", "walking_estimator"):
+        assert out[table]["n"] >= 1 and math.isfinite(out[table]["mean_cm"]), out
+    assert out["walking_estimator"]["n"] == out["torso_network"]["n"] == out["pictures"]
+    # a scene record that is not its picture's: named, nothing scored
+    tampered = tmp_path / "sod"
+    shutil.copytree(small_dataset, tampered)
+    shard = sorted(tampered.glob("shard_*.json"))[-1]
+    meta = json.loads(shard.read_text())
+    for scene in meta["scenes"]:
+        scene["camera"][2] += 0.05
+    shard.write_text(json.dumps(meta))
+    assert near_test.main(["--data", str(tampered), "--no-progress"]) == 2
+    assert "differs from the stored one" in capsys.readouterr().err
+    assert near_test.main(["--data", str(tmp_path / "none")]) == 2
+    assert "make dataset-sod4-test" in capsys.readouterr().err

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -84,7 +85,7 @@ def score(data_dir: Path, weights: Path | None = None, limit: int | None = None,
                                   hide_robot=True)
     rows = []
     try:
-        for i in tqdm(range(count), unit="scene", desc="near looks", disable=not progress):
+        for i in tqdm(range(count), unit="scene", desc="near looks", disable=not progress, mininterval=1.0):
             scene = scenes[i]
             look, picture = near_look_of_scene(renderer, near_camera, scene,
                                                np.random.default_rng([seed, first_index + i, NOISE_STREAM]))
@@ -118,7 +119,8 @@ def score(data_dir: Path, weights: Path | None = None, limit: int | None = None,
     reasons: dict[str, int] = {}
     for (look, _), keep in zip(rows, whole):
         if keep and not look.whole:
-            reasons[look.status] = reasons.get(look.status, 0) + 1
+            reason = re.sub(r"is \d+ cm long", "is N cm long", look.status)  # one count for every length
+            reasons[reason] = reasons.get(reason, 0) + 1
     return {
         "dataset": str(data_dir), "preset": preset, "weights": str(weights), "pictures": int(whole.sum()),
         "torso_network": table(pred, sigma, whole),
