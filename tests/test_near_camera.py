@@ -293,6 +293,13 @@ def dataset_scene(xs, lengths, camera=(0.0, 0.0, 0.95), jitter_deg=0.0, widths=N
             "pitch_jitter": math.radians(jitter_deg), "background": 0, "stone_texture": 0, "light_seed": 5}
 
 
+def test_the_finders_stone_lengths_are_the_terrains():
+    from atrias_perception.near_stone import STONE_LENGTH_PRIOR_M
+    from atrias_sim.terrain import TerrainConfig
+
+    assert STONE_LENGTH_PRIOR_M == TerrainConfig().stone_length_range
+
+
 def test_on_dataset_scenes_the_near_look_reads_one_stone_or_says_it_cannot(dataset_rig):
     from atrias_perception.near_test import near_look_of_scene
 

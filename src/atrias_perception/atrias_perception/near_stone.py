@@ -18,7 +18,6 @@ import math
 import numpy as np
 
 from atrias_description.params import NearCameraMount
-from atrias_sim.terrain import TerrainConfig
 
 TOP_TOLERANCE_M = 0.04  # a point this close to the stance toe's level is on a stone top
 GROUND_BELOW_M = 0.07  # a point this far below it is on the ground between stones
@@ -36,9 +35,11 @@ FAR_ROW_MARGIN_M = 0.02
 # A run of tops outside the terrain's stone lengths (plus what noise at the far edge adds) is no
 # one stone: a part of one cut by a leg, or two stones a short step apart read as one (session 20:
 # the dataset's 0.15 m steps after the next stone; the bound was 0.04-0.45 m, which took them)
+# The finder's prior is its own (the estimator loads no simulator); a test holds it to
+# atrias_sim.terrain's stone lengths.
+STONE_LENGTH_PRIOR_M = (0.10, 0.20)
 STONE_LENGTH_MARGIN_M = 0.04
-STONE_LENGTH_M = (TerrainConfig().stone_length_range[0] - STONE_LENGTH_MARGIN_M,
-                  TerrainConfig().stone_length_range[1] + STONE_LENGTH_MARGIN_M)
+STONE_LENGTH_M = (STONE_LENGTH_PRIOR_M[0] - STONE_LENGTH_MARGIN_M, STONE_LENGTH_PRIOR_M[1] + STONE_LENGTH_MARGIN_M)
 
 
 class DepthImageError(ValueError):
