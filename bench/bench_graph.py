@@ -94,9 +94,16 @@ def transport_round_trip(count: int = 3000, warm_up: int = 500) -> dict:
             msg = JointState(name=graph.JOINT_NAMES, position=zeros, velocity=zeros, effort=zeros)
             msg.header.stamp.nanosec = i
             pub.publish(msg)
+            sent = start
             while answered[0] != i:
-                if time.perf_counter() - start > 5:
+                now = time.perf_counter()
+                if echo.poll() is not None or now - start > 30:
                     raise RuntimeError("the echo process stopped answering")
+                if i < warm_up and now - sent > 0.5:
+                    # discovery is not symmetric: the echo's reply may not reach us until its writer
+                    # has matched our reader, so the warm-up pings are sent again until one comes back
+                    pub.publish(msg)
+                    sent = now
                 executor.spin_once(timeout_sec=0.01)
             trips.append(time.perf_counter() - start)
         trips_us = np.array(trips[warm_up:]) * 1e6
