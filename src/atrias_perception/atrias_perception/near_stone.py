@@ -68,6 +68,12 @@ def check_depth(depth: np.ndarray, mount: NearCameraMount) -> np.ndarray:
     return depth
 
 
+def _ray(yn, pitch_down_rad: float):
+    """A pixel row's ray (yn along the camera's up, 1 along its optical axis) in the planar frame."""
+    s, co = math.sin(pitch_down_rad), math.cos(pitch_down_rad)
+    return yn * s + co, yn * co - s
+
+
 def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_m: float, camera_up_m: float,
                       pitch_down_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, z) of every pixel with a depth, in the stance toe's frame, each point's pixel
@@ -81,9 +87,7 @@ def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_
     yn = np.broadcast_to(rows[:, None], d.shape)[usable]
     columns = np.broadcast_to(np.arange(size)[None, :], d.shape)[usable]
     d = d[usable]
-    s, co = math.sin(pitch_down_rad), math.cos(pitch_down_rad)
-    # the ray (yn along the camera's up, 1 along its optical axis) in the planar frame
-    ray_x, ray_z = yn * s + co, yn * co - s
+    ray_x, ray_z = _ray(yn, pitch_down_rad)
     x = camera_forward_m + d * ray_x
     z = camera_up_m + d * ray_z
     # one row's step of the ray, at that depth, where it meets a level top: d / f / sin(grazing)
@@ -96,9 +100,7 @@ def top_row_reach(mount: NearCameraMount, camera_forward_m: float, camera_up_m: 
     """Where the picture's top row meets the level of the stone tops, along x [m] (a pitched planar
     camera's rows are lines of constant x on a level plane); inf if it looks above that level."""
     size = mount.image_size
-    yn = ((size - 1) / 2) / ((size / 2) / math.tan(mount.fovy / 2))
-    s, co = math.sin(pitch_down_rad), math.cos(pitch_down_rad)
-    ray_x, ray_z = yn * s + co, yn * co - s
+    ray_x, ray_z = _ray(((size - 1) / 2) / ((size / 2) / math.tan(mount.fovy / 2)), pitch_down_rad)
     if ray_z >= 0 or camera_up_m <= top_level_m:
         return math.inf
     return camera_forward_m + (top_level_m - camera_up_m) / ray_z * ray_x

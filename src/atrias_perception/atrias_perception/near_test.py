@@ -5,7 +5,7 @@ Each test scene of a dataset folder is applied again in a dataset world that als
 camera where the torso carries it (world.DATASET_NEAR_CAMERA, on the same rig as the torso
 camera), its depth is rendered with the mount's noise, and `near_stone.find_next_stone` reads it;
 the torso network reads the stored picture (mirror averaged, as it walks), and
-`estimator.with_near_look` joins the two as the walks do (mode fuse). The scene is the picture's
+`estimator.with_near_look` joins the two as the walks do (the default mode, fuse). The scene is the picture's
 scene: the torso picture rendered again must equal the stored one, and the command stops if it
 does not.
 
@@ -55,7 +55,14 @@ def score(data_dir: Path, weights: Path | None = None, limit: int | None = None,
 
     from atrias_description.params import load_robot_params
     from atrias_perception.dataset import PRESETS, SceneRenderer, SODataset
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, MAX_USABLE_SIGMA_M, Estimate, load_weights, with_near_look
+    from atrias_perception.estimator import (
+        DEFAULT_NEAR_CAMERA,
+        DEFAULT_WEIGHTS,
+        MAX_USABLE_SIGMA_M,
+        Estimate,
+        load_weights,
+        with_near_look,
+    )
     from atrias_perception.evaluate import calibration, test_scenes
     from atrias_perception.inference import downsample_images, predict
     from atrias_perception.train import error_table
@@ -95,7 +102,7 @@ def score(data_dir: Path, weights: Path | None = None, limit: int | None = None,
             offset = float(scene["camera_offset"][0])
             torso = Estimate(float(pred[i]), offset, float(pred[i]) + offset, float(sigma[i]), 0.0, True, "ok",
                              source="picture")
-            fused = with_near_look(torso, look, "fuse")
+            fused = with_near_look(torso, look, DEFAULT_NEAR_CAMERA)  # as the walks join them
             rows.append((look, fused))
     finally:
         near_camera.close()
@@ -145,6 +152,8 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", type=Path, default=None, help="the torso network (default: the walking one)")
     parser.add_argument("--limit", type=int, default=None, help="the first N test scenes only")
     parser.add_argument("--no-progress", action="store_true")
+    from atrias_perception.estimator import DEFAULT_NEAR_CAMERA
+
     args = parser.parse_args(argv)
     if args.limit is not None and args.limit < 1:
         parser.error(f"--limit must be at least 1, got {args.limit}")
@@ -160,7 +169,7 @@ def main(argv=None) -> int:
     print(f"{out['dataset']} ({out['preset']}), next stone wholly in view:")
     print(_line("torso network alone", out["torso_network"]))
     print(_line(f"near look alone (whole in {out['near_look']['pct_whole']:.1f} %)", out["near_look"]))
-    print(_line("walking estimator (torso + near camera, fuse)", out["walking_estimator"]))
+    print(_line(f"walking estimator (torso + near camera, {DEFAULT_NEAR_CAMERA})", out["walking_estimator"]))
     print(json.dumps(out))
     return 0
 
