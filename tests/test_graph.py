@@ -350,13 +350,21 @@ def test_a_free_running_step_starts_on_the_second_look_only_of_a_picture_that_sa
 
     _, add, _ = graph
     controller = add(ControllerNode(mode="perception", provisional_start=True))
-    for source, sigma, expected in (("picture", 0.02, 1.0), ("fused with the previous picture", 0.04, 1.0),
-                                    ("previous picture", 0.02, math.nan), ("picture", 0.0, math.nan),
-                                    ("picture", 0.05, math.nan), ("", 0.02, math.nan)):
+    # the source names the estimator's fusion gives are for people; the controller reads the flag
+    for saw, source, sigma, expected in ((True, "picture", 0.02, 1.0), (True, "fused with the previous picture", 0.04, 1.0),
+                                         (False, "previous picture", 0.02, math.nan), (True, "picture", 0.0, math.nan),
+                                         (True, "picture", 0.05, math.nan), (False, "picture", 0.02, math.nan),
+                                         (True, "", 0.02, 1.0), (True, "picture", math.nan, math.nan)):
         controller.estimates[(0, 0)] = StepLengthEstimate(camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
-                                                          next_but_one_uncertainty_m=sigma, source=source)
+                                                          next_but_one_uncertainty_m=sigma, source=source,
+                                                          picture_saw_next_stone=saw)
         controller._remember_look_ahead((0, 0))
-        assert controller.look_ahead == pytest.approx(expected, nan_ok=True), (source, sigma)
+        assert controller.look_ahead == pytest.approx(expected, nan_ok=True), (saw, source, sigma)
+    # a message's default (an estimator that does not fill the field) starts nothing on its look
+    controller.estimates[(0, 0)] = StepLengthEstimate(camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
+                                                      next_but_one_uncertainty_m=0.02, source="picture")
+    controller._remember_look_ahead((0, 0))
+    assert math.isnan(controller.look_ahead)
 
 
 def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph, rclpy_context):
@@ -559,7 +567,8 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
     executor, add, helper = graph
     publish = helper.create_publisher(StepLengthEstimate, interface.ESTIMATE, interface.ESTIMATES).publish
     pending = []
-    # the near camera's agreement keeps the torso camera's second look (session 19 lost it so)
+    # the source names change with the fusion (session 19's near camera renamed them, and the
+    # controller, which then matched them, lost the look): it goes by picture_saw_next_stone
     SOURCES = ("picture", "picture, fused with the near camera", "fused with the previous picture, fused with the near camera")
 
     def answer(truth):
@@ -567,7 +576,7 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
         estimate = StepLengthEstimate(step_index=truth.step_index, step_length_m=truth.step_length_m + 0.01,
                                       uncertainty_m=0.01, valid=True, status="ok", in_view_probability=1.0,
                                       camera_offset_m=0.1, next_but_one_camera_to_stone_m=0.9,
-                                      next_but_one_uncertainty_m=0.02,
+                                      next_but_one_uncertainty_m=0.02, picture_saw_next_stone=True,
                                       source=SOURCES[truth.step_index % len(SOURCES)])
         estimate.header.stamp = truth.header.stamp
         publish(estimate)
@@ -613,19 +622,6 @@ def test_a_free_running_controller_starts_on_the_previous_look_and_switches_to_t
     # paced: never faster than the real-time factor asks, over the walk (slower, on a loaded machine).
     # Not the median tick: a tick that ran late is followed by shorter ones that catch up.
     assert result["real_time_factor"] <= real_time_factor * 1.02, result
-
-
-def test_a_second_look_starts_the_next_step_only_from_a_picture_that_saw_its_own_stone():
-    from atrias_control.controller_node import second_look_usable
-
-    for source in ("picture", "fused with the previous picture", "picture, fused with the near camera",
-                   "fused with the previous picture, fused with the near camera"):
-        assert second_look_usable(source, 0.02), source
-    # the near camera vetoed the torso camera (it read another stone), or the look is a guess
-    for source in ("near camera", "previous picture", "previous picture, fused with the near camera", "stone map (2 looks)"):
-        assert not second_look_usable(source, 0.02), source
-    assert not second_look_usable("picture", 0.0) and not second_look_usable("picture", 0.05)
-    assert not second_look_usable("picture", float("nan"))
 
 
 def test_a_video_that_fails_is_said_and_the_walk_goes_on(graph, tmp_path):

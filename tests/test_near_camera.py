@@ -144,6 +144,10 @@ def test_each_near_camera_mode_joins_the_look_as_documented():
     overruled = with_near_look(wrong, NEAR, "fuse")
     assert overruled.step_length_m == 0.50 and "disagrees" in overruled.status
     assert with_near_look(invalid, NEAR, "fuse").step_length_m == 0.50
+    # the near camera's agreement keeps the picture's own look (and so its second look); its veto does not
+    assert fused.picture_saw_next_stone and with_near_look(wrong, NEAR, "fill").picture_saw_next_stone
+    assert not any(e.picture_saw_next_stone for e in (overruled, at_lowest_row, with_near_look(invalid, NEAR, "fuse"),
+                                                      with_near_look(previous, NEAR, "fill")))
 
 
 # ---- the estimator node, over real DDS ---------------------------------------------------------

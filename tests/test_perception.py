@@ -243,6 +243,9 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
     below = fusion.fuse(5, _estimate(1.3, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7)
     assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
+    # what tells the controller whether the picture's second look is of the stone after the target
+    assert agreeing.picture_saw_next_stone and nearer.picture_saw_next_stone
+    assert not any(e.picture_saw_next_stone for e in (farther, unseen, below))
 
 
 def test_the_picture_two_steps_back_gives_its_third_look_when_the_previous_one_cannot_see():

@@ -63,20 +63,16 @@ EMPTY_SEQUENCE = graph.float64_sequence([])
 # Free-running: a step starts on its picture's second look at the next step's stone when that look
 # is at least this certain (the estimator's own limit for a step, estimator.MAX_USABLE_SIGMA_M)
 PROVISIONAL_LOOK_SIGMA_M = 0.04
-# ... and when its picture saw its own next stone: after a hidden or read-past one ("previous
-# picture") the fusion itself takes that second look for one stone too far. The near camera's
-# agreement keeps the torso camera's look (", fused with the near camera"); its veto ("near
-# camera") says the torso camera read the wrong stone, and so the wrong stone after it.
-PROVISIONAL_LOOK_SOURCES = ("picture", "fused with the previous picture")
-NEAR_CAMERA_AGREES = ", fused with the near camera"
+# ... and when its picture saw its own next stone (the estimate's picture_saw_next_stone): after a
+# hidden or read-past one the fusion takes the previous picture's look, and after the near camera's
+# veto the torso camera read another stone: either way that second look is of a stone too far.
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
 
 
-def second_look_usable(source: str, next_but_one_sigma_m: float) -> bool:
+def second_look_usable(picture_saw_next_stone: bool, next_but_one_sigma_m: float) -> bool:
     """Whether an estimate's second look may start the next step (free-running); a sigma of 0 is
     the message's default: an estimator without a second look."""
-    return (source.removesuffix(NEAR_CAMERA_AGREES) in PROVISIONAL_LOOK_SOURCES
-            and 0.0 < next_but_one_sigma_m <= PROVISIONAL_LOOK_SIGMA_M)
+    return picture_saw_next_stone and 0.0 < next_but_one_sigma_m <= PROVISIONAL_LOOK_SIGMA_M
 
 
 def stamp_key(stamp) -> tuple[int, int]:
@@ -266,7 +262,7 @@ class ControllerNode(Node):
         estimate = self.estimates.get(key) if self.p["mode"] == "perception" else None
         self.look_ahead = math.nan
         # a sigma of 0 is the message's default: an estimator without a second look
-        if estimate is not None and second_look_usable(estimate.source, estimate.next_but_one_uncertainty_m):
+        if estimate is not None and second_look_usable(estimate.picture_saw_next_stone, estimate.next_but_one_uncertainty_m):
             self.look_ahead = estimate.camera_offset_m + estimate.next_but_one_camera_to_stone_m  # NaN stays NaN
 
     def _forget_up_to(self, key):

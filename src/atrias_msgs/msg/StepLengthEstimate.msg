@@ -15,3 +15,7 @@ float64 in_view_probability      # that the next stone is wholly in the picture;
 float64 next_but_one_camera_to_stone_m  # camera -> the stone after the next (the next picture fuses it)
 float64 next_but_one_uncertainty_m
 string source                    # "picture", "fused with the previous picture" or "previous picture"
+# step_length_m rests on this picture's own look at the next stone (alone or fused with another);
+# false where the previous picture's look or the near camera replaced it (the picture read another
+# stone, so its next-but-one look is not of the stone after the target), and by default
+bool picture_saw_next_stone

@@ -136,6 +136,10 @@ class Estimate:
     next_but_two_camera_to_stone_m: float = math.nan
     next_but_two_uncertainty_m: float = math.nan
     source: str = "picture"  # or "fused with the previous picture", "previous picture"
+    # step_length_m rests on this picture's own look at the next stone (alone or fused); False
+    # where the previous picture's look, the near camera or a stone map took its place: the
+    # picture read another stone, so its next-but-one look is not of the stone after the target
+    picture_saw_next_stone: bool = True
     # the near depth camera's own look at the next stone (NaN without one, or where it saw none whole)
     near_look_step_length_m: float = math.nan
     near_look_uncertainty_m: float = math.nan
@@ -382,7 +386,7 @@ class LookFusion:
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
                                        uncertainty_m=prior_sigma, valid=True, source="previous picture",
-                                       status=f"ok: {why}; the previous picture's look")
+                                       picture_saw_next_stone=False, status=f"ok: {why}; the previous picture's look")
         if not estimate.valid:
             return estimate
         if not agrees:
@@ -394,7 +398,7 @@ class LookFusion:
                 self._keep_first_look(step_index, estimate, camera_x_m, prior[0])
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
-                                       uncertainty_m=prior_sigma, source="previous picture",
+                                       uncertainty_m=prior_sigma, source="previous picture", picture_saw_next_stone=False,
                                        status="ok; this picture reads a farther stone than the previous one's look")
         w_this, w_prior = 1 / sigma**2, 1 / prior_sigma**2
         fused = (w_this * estimate.step_length_m + w_prior * prior_step) / (w_this + w_prior)
@@ -463,6 +467,7 @@ class StoneMap:
         step = x - toe_x
         return dataclasses.replace(estimate, step_length_m=step, camera_to_stone_m=step - estimate.camera_offset_m,
                                    uncertainty_m=sigma, valid=True, source=f"stone map ({looks} look{'s' if looks > 1 else ''})",
+                                   picture_saw_next_stone=False,
                                    status="ok" if estimate.valid else f"ok: {estimate.status}; the stone map's look")
 
 
@@ -534,7 +539,8 @@ def with_near_look(estimate: Estimate, near_look, mode: str, lowest_visible_m: f
         return estimate
     near = dataclasses.replace(estimate, step_length_m=near_look.step_length_m,
                                camera_to_stone_m=near_look.step_length_m - estimate.camera_offset_m,
-                               uncertainty_m=near_look.uncertainty_m, valid=True, source="near camera")
+                               uncertainty_m=near_look.uncertainty_m, valid=True, source="near camera",
+                               picture_saw_next_stone=False)
     usable = estimate.valid and math.isfinite(estimate.step_length_m) and math.isfinite(estimate.uncertainty_m)
     if mode == "fill":
         at_lowest_row = usable and estimate.camera_to_stone_m - LookFusion.NEAR_EDGE_M < lowest_visible_m

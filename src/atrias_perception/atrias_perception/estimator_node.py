@@ -283,6 +283,7 @@ class EstimatorNode(Node):
             out.next_but_one_camera_to_stone_m = result.next_but_one_camera_to_stone_m
             out.next_but_one_uncertainty_m = result.next_but_one_uncertainty_m
             out.source = result.source
+            out.picture_saw_next_stone = result.picture_saw_next_stone
         if result is not None and result.valid:
             out.valid = True
             out.step_length_m = result.step_length_m
