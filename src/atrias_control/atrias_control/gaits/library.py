@@ -67,8 +67,11 @@ class GaitLibrary:
             raise ValueError(f"{names[0]} and {names[1]} must be finite, got {low}, {high}")
         if low >= high:
             raise ValueError(f"{names[0]} ({low}) must be below {names[1]} ({high})")
-        if low < self.step_length_min or high > self.step_length_max:
-            raise ValueError(f"{names[0]}-{names[1]} {low}-{high} m lies outside the gait library's "
+        # name the bound that is out, so a user knows which argument to change
+        outside = [f"{name} {value} m" for name, value, out in
+                   ((names[0], low, low < self.step_length_min), (names[1], high, high > self.step_length_max)) if out]
+        if outside:
+            raise ValueError(f"{' and '.join(outside)} outside the gait library's "
                              f"{self.step_length_min}-{self.step_length_max} m")
 
     def clamp(self, step_length: float) -> float:
