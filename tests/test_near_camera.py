@@ -105,9 +105,10 @@ def test_a_near_camera_mode_needs_its_depth_and_a_known_name():
 
 
 def picture_estimate(step_length_m, sigma_m, valid=True, source="picture"):
+    # as the fusion makes them: only the picture's own look (alone or fused) saw its next stone
     return Estimate(camera_to_stone_m=step_length_m - 0.1, camera_offset_m=0.1, step_length_m=step_length_m,
                     uncertainty_m=sigma_m, latency_s=0.01, valid=valid, status="ok" if valid else "not in view",
-                    source=source)
+                    source=source, picture_saw_next_stone=valid and source != "previous picture")
 
 
 def said(estimate):
@@ -146,8 +147,10 @@ def test_each_near_camera_mode_joins_the_look_as_documented():
     assert with_near_look(invalid, NEAR, "fuse").step_length_m == 0.50
     # the near camera's agreement keeps the picture's own look (and so its second look); its veto does not
     assert fused.picture_saw_next_stone and with_near_look(wrong, NEAR, "fill").picture_saw_next_stone
+    previous_fused = with_near_look(previous, NEAR, "fuse")  # the near camera agrees with the previous picture
+    assert "fused with the near camera" in previous_fused.source
     assert not any(e.picture_saw_next_stone for e in (overruled, at_lowest_row, with_near_look(invalid, NEAR, "fuse"),
-                                                      with_near_look(previous, NEAR, "fill")))
+                                                      with_near_look(previous, NEAR, "fill"), previous_fused))
 
 
 # ---- the estimator node, over real DDS ---------------------------------------------------------
@@ -215,6 +218,8 @@ def test_the_estimator_node_fuses_the_near_depth_of_the_same_exposure(graph, fir
     estimate = estimates[0]
     assert estimate.valid and "near camera" in estimate.source, (estimate.source, estimate.status)
     assert estimate.step_length_m == pytest.approx(first_view.step_length_m, abs=0.015)
+    # the node passes on whether the picture's own look stands (the message's default is False)
+    assert estimate.picture_saw_next_stone == (estimate.source != "near camera")
 
 
 @pytest.mark.parametrize("send_depth, says", [(False, "no near depth on /camera/near/depth within 0.3 s"),
@@ -231,6 +236,7 @@ def test_a_missing_or_malformed_near_depth_leaves_the_torso_cameras_estimate_and
     estimate = estimates[0]
     assert says in estimate.status and "near camera" not in estimate.source
     assert estimate.valid and estimate.step_length_m == pytest.approx(first_view.step_length_m, abs=0.05)
+    assert estimate.picture_saw_next_stone  # the torso camera's own look, passed on as such
 
 
 def test_the_simulator_renders_the_near_depth_unless_told_not_to(graph):

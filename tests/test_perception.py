@@ -244,6 +244,8 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     below = fusion.fuse(5, _estimate(1.3, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7)
     assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70) and "below" in below.status
     # what tells the controller whether the picture's second look is of the stone after the target
+    first_picture = LookFusion().fuse(5, _estimate(0.7), camera_x_m=1.6)  # no earlier look: the picture alone
+    assert first_picture.source == "picture" and first_picture.picture_saw_next_stone
     assert agreeing.picture_saw_next_stone and nearer.picture_saw_next_stone
     assert not any(e.picture_saw_next_stone for e in (farther, unseen, below))
 
@@ -351,6 +353,7 @@ def test_the_stone_map_steps_onto_a_hidden_stone_an_earlier_picture_saw():
     stones = StoneMap()
     first = stones.fuse(0, _estimate(0.51, sigma=0.01, further=0.9, further_sigma=0.02), camera_x_m=1.1)
     assert first.step_length_m == pytest.approx(0.51) and first.source == "stone map (1 look)"
+    assert not first.picture_saw_next_stone  # the map's stone, not the picture's own look, is walked on
     hidden = stones.fuse(1, _estimate(0.85, sigma=0.01, further=1.3, further_sigma=0.03, offset=0.2),
                          camera_x_m=1.7)
     assert hidden.step_length_m == pytest.approx(0.50) and hidden.uncertainty_m == pytest.approx(0.02)
@@ -377,7 +380,8 @@ def test_the_stone_map_steps_onto_a_hidden_stone_an_earlier_picture_saw():
     again = retaken.fuse(0, _estimate(0.5, sigma=0.02), camera_x_m=1.0)
     assert again.uncertainty_m == once.uncertainty_m == pytest.approx(0.02) and again.source == "stone map (1 look)"
     assert StoneMap().fuse(0, _estimate(0.15, sigma=0.01), camera_x_m=1.0).valid  # the picture alone, as it came
-    assert StoneMap().fuse(0, _estimate(0.15, sigma=0.01), camera_x_m=1.0).source == "picture"
+    as_it_came = StoneMap().fuse(0, _estimate(0.15, sigma=0.01), camera_x_m=1.0)
+    assert as_it_came.source == "picture" and as_it_came.picture_saw_next_stone
     # An invalid picture still walks onto a stone an earlier picture mapped.
     blind_now = StoneMap()
     blind_now.fuse(0, _estimate(0.5, sigma=0.01, further=1.0, further_sigma=0.02), camera_x_m=1.0)
@@ -805,6 +809,9 @@ def test_seeing_heads_train_on_the_dataset_and_are_refused_on_another_trunk(smal
     assert 0.0 <= estimate.in_view_probability <= 1.0 and math.isfinite(estimate.next_but_one_camera_to_stone_m)
     assert estimate.valid == (estimate.in_view_probability > 0.5)
     assert estimate.valid or "out of view" in estimate.status
+    assert estimate.picture_saw_next_stone == estimate.valid  # an out-of-view picture saw no next stone
+    blind = estimator.estimate(image, math.nan)
+    assert not blind.valid and not blind.picture_saw_next_stone and "not finite" in blind.status
     plain = StepLengthEstimator(PREVIOUS_WEIGHTS)  # the heads change nothing of the step length
     assert plain.estimate(image, scene["camera_offset"][0]).camera_to_stone_m == pytest.approx(estimate.camera_to_stone_m,
                                                                                                abs=1e-6)

@@ -239,8 +239,10 @@ def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [(["--steps", "0"], "--steps"), (["--low", "0.8", "--high", "0.5"], "--low"),
-                                           (["--low", "0.1"], "--low 0.1 m outside the gait library"),
-                                           (["--high", "0.95"], "--high 0.95 m outside the gait library")])
+                                           (["--low", "0.1"], "--low 0.1 m lies outside the gait library"),
+                                           (["--high", "0.95"], "--high 0.95 m lies outside the gait library"),
+                                           (["--low", "0.95", "--high", "1.0"],
+                                            "--low 0.95 m and --high 1.0 m lie outside the gait library")])
 def test_bad_walk_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.walk import main
 

@@ -64,8 +64,9 @@ EMPTY_SEQUENCE = graph.float64_sequence([])
 # is at least this certain (the estimator's own limit for a step, estimator.MAX_USABLE_SIGMA_M)
 PROVISIONAL_LOOK_SIGMA_M = 0.04
 # ... and when its picture saw its own next stone (the estimate's picture_saw_next_stone): after a
-# hidden or read-past one the fusion takes the previous picture's look, and after the near camera's
-# veto the torso camera read another stone: either way that second look is of a stone too far.
+# hidden or read-past one the fusion takes the previous picture's look (or a stone map's), and after
+# the near camera's veto or fill the torso camera read another stone or none: that second look is
+# of a stone too far, or of nothing.
 RECENT_STATES = 200  # joint states kept by stamp (free-running: the impact may come a few ticks late)
 
 

@@ -14,8 +14,10 @@ string status                # "ok", or why the estimate is invalid
 float64 in_view_probability      # that the next stone is wholly in the picture; <= 0.5: not valid
 float64 next_but_one_camera_to_stone_m  # camera -> the stone after the next (the next picture fuses it)
 float64 next_but_one_uncertainty_m
-string source                    # "picture", "fused with the previous picture" or "previous picture"
+string source                    # for people: "picture", "fused with the previous picture",
+                                 # "previous picture", "stone map (N looks)", "near camera", "..., fused with the near camera"
 # step_length_m rests on this picture's own look at the next stone (alone or fused with another);
-# false where the previous picture's look or the near camera replaced it (the picture read another
-# stone, so its next-but-one look is not of the stone after the target), and by default
+# false where the previous picture's look, a stone map or the near camera (its veto or its fill)
+# replaced it, where the picture gave no estimate (invalid, next stone out of view), and by
+# default: the picture read another stone, so its next-but-one look is not of the stone after the target
 bool picture_saw_next_stone

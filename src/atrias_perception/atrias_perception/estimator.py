@@ -135,9 +135,10 @@ class Estimate:
     # the third look (a third-look network): camera -> the stone after the next but one
     next_but_two_camera_to_stone_m: float = math.nan
     next_but_two_uncertainty_m: float = math.nan
-    source: str = "picture"  # or "fused with the previous picture", "previous picture"
+    source: str = "picture"  # for people: "fused with the previous picture", "previous picture", "stone map", ...
     # step_length_m rests on this picture's own look at the next stone (alone or fused); False
-    # where the previous picture's look, the near camera or a stone map took its place: the
+    # where the previous picture's look, a stone map or the near camera (its veto, its fill) took
+    # its place, and where the picture gave no estimate (invalid, next stone out of view): the
     # picture read another stone, so its next-but-one look is not of the stone after the target
     picture_saw_next_stone: bool = True
     # the near depth camera's own look at the next stone (NaN without one, or where it saw none whole)
@@ -259,13 +260,16 @@ class StepLengthEstimator:
         height only matters to a network with pose inputs, which refuses to guess without it)."""
         start = time.perf_counter()
         if not math.isfinite(camera_offset_m):
-            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera offset is not finite")
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera offset is not finite",
+                            picture_saw_next_stone=False)
         if self.pose_inputs > 1 and not math.isfinite(camera_height_m):
-            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera height is not finite")
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera height is not finite",
+                            picture_saw_next_stone=False)
         try:
             check_image(image)
         except ImageError as error:
-            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error))
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, str(error),
+                            picture_saw_next_stone=False)
         small = downsample_images(image[None], self.downsample)
         second_look = self._second_look_thread.submit(self._second_look, small) if self.second_look is not None else None
         mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m]]))
@@ -277,7 +281,8 @@ class StepLengthEstimator:
         sigma = float(sigma[0]) if sigma is not None else self.default_sigma
         latency = time.perf_counter() - start
         if not math.isfinite(distance):
-            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite")
+            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite",
+                            picture_saw_next_stone=False)
         estimate = Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, True, "ok")
         if seen is not None:
             estimate.in_view_probability = float(seen[0][0])
@@ -289,6 +294,7 @@ class StepLengthEstimator:
                 # never a number the controller trusts: the network reads some other stone
                 estimate.valid = False
                 estimate.status = f"next stone out of view (p = {estimate.in_view_probability:.2f})"
+                estimate.picture_saw_next_stone = False
         return estimate
 
 

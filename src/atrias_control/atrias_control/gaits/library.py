@@ -67,12 +67,12 @@ class GaitLibrary:
             raise ValueError(f"{names[0]} and {names[1]} must be finite, got {low}, {high}")
         if low >= high:
             raise ValueError(f"{names[0]} ({low}) must be below {names[1]} ({high})")
-        # name the bound that is out, so a user knows which argument to change
-        outside = [f"{name} {value} m" for name, value, out in
-                   ((names[0], low, low < self.step_length_min), (names[1], high, high > self.step_length_max)) if out]
+        # name each bound that is out, so a user knows which argument to change
+        lowest, highest = self.step_length_min, self.step_length_max
+        outside = [f"{name} {value} m" for name, value in zip(names, (low, high)) if not lowest <= value <= highest]
         if outside:
-            raise ValueError(f"{' and '.join(outside)} outside the gait library's "
-                             f"{self.step_length_min}-{self.step_length_max} m")
+            verb = "lies" if len(outside) == 1 else "lie"
+            raise ValueError(f"{' and '.join(outside)} {verb} outside the gait library's {lowest}-{highest} m")
 
     def clamp(self, step_length: float) -> float:
         """Clamp into the library range (never extrapolate; `gait` says how many it clamped)."""
