@@ -220,6 +220,7 @@ def test_the_estimator_node_fuses_the_near_depth_of_the_same_exposure(graph, fir
     assert estimate.step_length_m == pytest.approx(first_view.step_length_m, abs=0.015)
     # the node passes on whether the picture's own look stands (the message's default is False)
     assert estimate.picture_saw_next_stone == (estimate.source != "near camera")
+    assert estimate.header.stamp == image.header.stamp and estimate.header.frame_id == "odom"  # REP 105
 
 
 @pytest.mark.parametrize("send_depth, says", [(False, "no near depth on /camera/near/depth within 0.3 s"),

@@ -1,7 +1,7 @@
 # Estimate of the upcoming step length, made from one torso-camera image taken at foot impact.
 # All distances are along the walking direction (+x of the odom frame, REP 103/105) in metres.
 
-std_msgs/Header header       # stamp: sim time of the image; frame_id: the stance toe frame
+std_msgs/Header header       # stamp: the image's (sim time of the impact); frame_id: odom, the frame the distances lie along
 uint32 step_index            # index of the step this estimate is for (the step about to start)
 float64 step_length_m        # stance toe -> next stone centre = camera_to_stone_m + camera_offset_m
 float64 camera_to_stone_m    # what the CNN predicts: camera -> next stone centre

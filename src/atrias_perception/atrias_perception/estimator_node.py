@@ -23,6 +23,7 @@ from sensor_msgs.msg import Image, JointState
 
 from atrias_control.node_main import ParameterError, spin_node
 from atrias_description.model import default_model
+from atrias_description.urdf_kinematics import ODOM_FRAME
 from atrias_interfaces import graph
 from atrias_msgs.msg import ImpactEvent, NodeReady, StepLengthEstimate
 from atrias_perception.estimator import (
@@ -276,7 +277,8 @@ class EstimatorNode(Node):
     def _publish(self, msg: Image, offset: float, result, status: str):
         step_index = self._step_index(self._key(msg.header.stamp))
         out = StepLengthEstimate(step_index=step_index, camera_offset_m=offset, status=status)
-        out.header = msg.header
+        # the picture's stamp; the distances lie along odom's x (from the stance toe), as the impact's
+        out.header.stamp, out.header.frame_id = msg.header.stamp, ODOM_FRAME
         out.in_view_probability = out.next_but_one_camera_to_stone_m = out.next_but_one_uncertainty_m = math.nan
         if result is not None:
             out.in_view_probability = result.in_view_probability
