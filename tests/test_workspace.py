@@ -12,7 +12,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["atrias_msgs", "atrias_interfaces", "atrias_control", "atrias_sim", "atrias_perception", "atrias_bringup"]
+PACKAGES = ["atrias_msgs", "tf2_msgs", "atrias_description", "atrias_interfaces", "atrias_control", "atrias_sim",
+            "atrias_perception", "atrias_bringup"]
+# Python modules that are not ROS packages, by the rosdep key a package.xml names them with
+PYTHON_KEYS = {"numpy": "python3-numpy", "torch": "python3-torch", "cv2": "python3-opencv", "mujoco": "python3-mujoco",
+               "casadi": "python3-casadi", "matplotlib": "python3-matplotlib", "yaml": "python3-yaml",
+               "tqdm": "python3-tqdm", "ray": "python3-ray", "rosbags": "python3-rosbags"}
 
 
 @pytest.mark.parametrize("name", PACKAGES)
@@ -24,7 +29,39 @@ def test_package_xml_is_valid_format_3(name):
     assert package.name == name
     assert package.package_format == 3
     build_type = package.get_build_type()
-    assert build_type == ("ament_cmake" if name == "atrias_msgs" else "ament_python")
+    assert build_type == ("ament_cmake" if name in ("atrias_msgs", "tf2_msgs") else "ament_python")
+
+
+def _imported_roots(name):
+    """The top-level modules a package's Python code imports (at module level or inside functions)."""
+    roots = set()
+    for path in (ROOT / "src" / name / name).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                roots.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                roots.add(node.module.split(".")[0])
+    return roots
+
+
+@pytest.mark.parametrize("name", [n for n in PACKAGES if (ROOT / "src" / n / "setup.py").exists()])
+def test_package_xml_declares_what_the_package_imports(name):
+    """Every ROS package and third-party module a package imports is an exec_depend of its
+    package.xml (a full ROS install resolves them with rosdep)."""
+    import sys
+
+    from catkin_pkg.package import parse_package
+
+    package = parse_package(str(ROOT / "src" / name / "package.xml"))
+    declared = {d.name for d in package.exec_depends}
+    ros_packages = {p.parent.name for p in (ROOT / "src").glob("*/package.xml")}
+    needed = set()
+    for root in _imported_roots(name) - {name, "__future__"} - set(sys.stdlib_module_names):
+        if root in PYTHON_KEYS:
+            needed.add(PYTHON_KEYS[root])
+        elif root in ros_packages or root.endswith(("_msgs", "_interfaces")) or root in ("rclpy", "ament_index_python"):
+            needed.add(root)
+    assert needed <= declared, f"{name}/package.xml lacks exec_depend {sorted(needed - declared)}"
 
 
 def _console_scripts(name):

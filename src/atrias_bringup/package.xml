@@ -18,6 +18,17 @@
   <exec_depend>atrias_control</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
 
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-mujoco</exec_depend>
+  <exec_depend>python3-ray</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -18,6 +18,10 @@
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
 
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-mujoco</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

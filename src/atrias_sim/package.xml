@@ -22,6 +22,7 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-mujoco</exec_depend>
 
+  <exec_depend>builtin_interfaces</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

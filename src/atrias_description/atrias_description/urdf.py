@@ -5,7 +5,8 @@ committed file equals what the parameters generate and that its kinematics match
 
 The URDF is the kinematic tree of the MJCF without the planar base joints (the torso pose comes
 from /tf, odom -> torso) and without the four-bar closure, which a URDF cannot hold: every hinge
-is a joint, so the published joint states (all eight hinges) pose it exactly. Rotor inertia
+is a joint, so /tf's hinge angles (all eight, the passive ones as MuJoCo has them) pose it exactly
+(/joint_states carries the base and the four motors only). Rotor inertia
 (MuJoCo armature) has no URDF field and is left out; the URDF is for visualization, the
 dynamics live in the CasADi model and the MJCF.
 """

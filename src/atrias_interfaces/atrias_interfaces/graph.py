@@ -20,7 +20,10 @@ MONITOR = "atrias_walk_monitor"
 
 # ---- topics -----------------------------------------------------------------------------------
 CLOCK = "/clock"
-JOINT_STATES = "/joint_states"  # every control tick
+# The state a command answers: every tick the controller is asked (each held policy's first, every
+# 8th by default; every tick with --policy-ticks 1). frame_id odom: base_x, base_z are odom
+# coordinates; position and velocity joint side [m, rad], effort motor side [N m] (0 on the base).
+JOINT_STATES = "/joint_states"
 IMAGE = "/camera/image_raw"  # one picture per step, at the impact
 CAMERA_INFO = "/camera/camera_info"
 # The near depth camera's picture of the same exposure (32FC1, metres along its optical axis,
@@ -38,8 +41,9 @@ CONTROLLER_REQUEST = "/atrias/controller_request"
 SIM_STATUS = "/atrias/sim_status"
 READY = "/atrias/ready"
 ROBOT_DESCRIPTION = "/robot_description"  # the URDF (atrias_description), latched
-# REP 105 frames: odom -> torso and the leg hinges every 10 ms of sim time and at each impact;
-# the URDF's fixed frames (toes, camera link, camera optical frame) once, latched.
+# REP 105 frames: odom -> torso and the leg hinges every 10 ms of sim time and at each impact,
+# while a reader is matched (a viewer, a recorder); the URDF's fixed frames (toes, camera link,
+# camera optical frame) once, latched.
 TF = "/tf"
 TF_STATIC = "/tf_static"
 MARKERS = "/atrias/markers"  # the stones, the true and the predicted next step, for viewers

@@ -9,7 +9,7 @@ string[] joint_names         # e.g. left_motor_a, left_motor_b, right_motor_a, r
 float64[] motor_torque       # [N m], same order as joint_names (saturated)
 
 # A held policy (atrias_control.policy), when hold_ticks > 1: on ticks tick .. tick + hold_ticks - 1
-# of the same step the simulator applies
+# of the same step a lockstep simulator applies (free-running: the last motor_torque holds until the next command)
 #   clip(feedforward_torque + feedback_gain (x - reference_state), -torque_limit, torque_limit)
 # with x the pinned state (q5 = [torso pitch, stance leg a, b, swing leg a, b] and its rates, in the
 # stance of step_index), and asks for a new command only after. hold_ticks 0 or 1: this tick only.

@@ -2,7 +2,7 @@
 # subscription it needs exists. The simulator starts the walk only once each node it was told
 # to wait for has said so (by node name, not by counting subscribers).
 
-std_msgs/Header header
+std_msgs/Header header       # unused (readiness is latched, not timed)
 string node_name             # fully qualified, e.g. /atrias_step_length_estimator
-string role                  # "estimator" or "controller"
+string role                  # "estimator", "controller" or "monitor" (the walk's own reader)
 string[] subscribed_topics   # the simulator checks that its publishers see these readers

@@ -44,7 +44,7 @@ class NextStep:
     """Where the step about to start should land, as known at its picture (the impact)."""
     step_index: int
     next_stone_index: int
-    stance_toe_x: float  # the step length is measured from here (the estimate's frame: the stance toe)
+    stance_toe_x: float  # the step length is measured from here, along odom's x
     foot_y: float  # the swing foot's plane
     top_z: float  # the next stone's top face
     true_step_length_m: float

@@ -37,7 +37,7 @@ from atrias_control.node_main import ParameterError, make_or_exit
 from atrias_control.policy import STATE_SIZE, HeldPolicy, PolicyError
 from atrias_control.stepping import initial_state
 from atrias_description.urdf import CAMERA_OPTICAL_FRAME, NEAR_CAMERA_OPTICAL_FRAME, ROBOT_URDF
-from atrias_description.urdf_kinematics import UrdfKinematics
+from atrias_description.urdf_kinematics import ODOM_FRAME, UrdfKinematics
 from atrias_interfaces import graph
 from atrias_interfaces.executors import make_executor
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
@@ -292,7 +292,7 @@ class SimulatorNode(Node):
         msg.position, msg.velocity = graph.float64_sequence(positions), graph.float64_sequence(velocities)
         msg.effort = graph.float64_sequence(efforts)
         msg.header.stamp = stamp
-        msg.header.frame_id = "odom"
+        msg.header.frame_id = ODOM_FRAME  # base_x, base_z are odom coordinates
         return msg
 
     def _publish_impact(self, impact: Impact):
@@ -307,7 +307,7 @@ class SimulatorNode(Node):
                             camera_position=Point(x=float(impact.camera_position[0]), y=float(impact.camera_position[1]),
                                                   z=float(impact.camera_position[2])))
         event.header.stamp = now
-        event.header.frame_id = "odom"
+        event.header.frame_id = ODOM_FRAME
         self._publish_tf()  # the pose the picture is taken at, whatever the tf period
         self.pub_impact.publish(event)
         if impact.on_stone:
@@ -414,7 +414,7 @@ class SimulatorNode(Node):
         truth = GroundTruthStep(step_index=view.step_index, step_length_m=view.step_length_m,
                                 camera_to_stone_m=view.camera_to_stone_m, camera_offset_m=view.camera_offset_m,
                                 next_stone_index=view.next_stone_index)
-        truth.header.stamp = now
+        truth.header.stamp, truth.header.frame_id = now, ODOM_FRAME
         image = view.image
         img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
                     step=image.shape[1] * 3, data=image.tobytes())
