@@ -271,9 +271,36 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     ("atrias_sim", "simulator_node", "steps:=abc", "expecting type 'INTEGER'"),  # rclpy's own refusal
     ("atrias_perception", "step_length_estimator", "weights:=/no/such.pt", "weights"),
     ("atrias_perception", "step_length_estimator", "max_uncertainty_m:=0.0", "max_uncertainty_m must be positive"),
+    ("atrias_perception", "step_length_estimator", "weights:=''", "weights must name the step-length network"),
 ])
 def test_a_node_with_a_bad_parameter_says_which_and_exits_2(package, node, parameter, says):
     result = _cli("run", package, node, "--ros-args", "-p", parameter)
+    assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+NODE_CONFIGS = [("atrias_sim", "simulator_node", "simulator.yaml", "atrias_sim.simulator_node", "steps:=-3",
+                 "steps must be at least 1"),
+                ("atrias_perception", "step_length_estimator", "step_length_estimator.yaml",
+                 "atrias_perception.estimator_node", "fusion:=kalman", "fusion must be one of"),
+                ("atrias_control", "controller_node", "controller.yaml", "atrias_control.controller_node", "mode:=blind",
+                 "mode must be 'perception' or 'truth'")]
+
+
+@pytest.mark.parametrize("package, node, config, module, parameter, says", NODE_CONFIGS)
+def test_each_node_ships_its_parameter_defaults_as_a_ros_params_file(package, node, config, module, parameter, says):
+    """config/<node>.yaml (installed to share/<package>/config) holds every declared parameter at
+    its default, of its type; the node takes the file (a bad -p after it is still refused)."""
+    import importlib
+
+    from ament_index_python.packages import get_package_share_directory
+    from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
+
+    path = Path(get_package_share_directory(package)) / "config" / config
+    assert path.is_file(), f"{path} missing: setup.py must install config/{config}"
+    from_file = {name: parameter_value_to_python(p.value) for name, p in parameter_dict_from_yaml_file(str(path)).items()}
+    declared = importlib.import_module(module).PARAMETERS
+    assert from_file == declared and all(type(from_file[k]) is type(v) for k, v in declared.items())
+    result = _cli("run", package, node, "--ros-args", "--params-file", str(path), "-p", parameter)
     assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr
 
 

@@ -10,6 +10,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", ["config/step_length_estimator.yaml"]),  # the node's parameters at their defaults
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -38,6 +38,7 @@ from atrias_interfaces.joints import stance_swing_to_motors
 from atrias_msgs.msg import ControllerRequest, GroundTruthStep, ImpactEvent, JointTorqueCommand, NodeReady, StepLengthEstimate
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
+# The defaults, also in config/controller.yaml (a test holds the two equal).
 PARAMETERS = {
     "mode": "perception",  # or "truth"
     "control_period": 0.001,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
@@ -32,6 +33,7 @@ from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
+    WEIGHTS_DIR,
     StepLengthEstimator,
     WeightsError,
     camera_offset_at_impact,
@@ -42,12 +44,14 @@ from atrias_perception.estimator import (
 from atrias_perception.near_stone import DepthImageError, check_depth
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
+# The defaults, also in config/step_length_estimator.yaml (a test holds the two equal). Weights:
+# a path, or a file name in this package's weights/ folder.
 PARAMETERS = {
-    "weights": str(DEFAULT_WEIGHTS),
+    "weights": DEFAULT_WEIGHTS.name,
     # in-view and next-but-one heads on the weights' trunk (estimator.SEEING_WEIGHTS); "" = none
     "seeing_weights": "",
     # the network that reads the stone after the next, for LookFusion; "" = none
-    "second_look_weights": str(SECOND_LOOK_WEIGHTS),
+    "second_look_weights": SECOND_LOOK_WEIGHTS.name,
     # the network that reads the stone after that one (`make train PRESET=third_look_walk`), for
     # the steps two pictures into the blind zone; "" = none
     "third_look_weights": "",
@@ -74,6 +78,14 @@ PARAMETERS = {
 }
 SUBSCRIBED = [graph.IMAGE, graph.CAMERA_JOINT_STATES, graph.IMPACT]
 KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
+
+
+def weights_path(value: str) -> Path | None:
+    """A weights parameter as a path: "" is none; a name that is no file here is one of weights/."""
+    if not value:
+        return None
+    path = Path(value)
+    return path if path.is_absolute() or path.exists() else WEIGHTS_DIR / path
 
 
 def depth_to_array(msg: Image) -> np.ndarray:
@@ -104,12 +116,14 @@ class EstimatorNode(Node):
             self.declare_parameter(name, overrides.get(name, default),
                                    ParameterDescriptor(dynamic_typing=name == "near_camera"))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        if not p["weights"]:
+            raise ParameterError("weights must name the step-length network (a path, or a file of weights/)")
         try:
-            self.estimator = StepLengthEstimator(p["weights"], threads=int(p["threads"]),
+            self.estimator = StepLengthEstimator(weights_path(p["weights"]), threads=int(p["threads"]),
                                                  mirror_average=bool(p["mirror_average"]),
-                                                 seeing=p["seeing_weights"] or None,
-                                                 second_look=p["second_look_weights"] or None,
-                                                 third_look=p["third_look_weights"] or None)
+                                                 seeing=weights_path(p["seeing_weights"]),
+                                                 second_look=weights_path(p["second_look_weights"]),
+                                                 third_look=weights_path(p["third_look_weights"]))
         except WeightsError as error:
             raise ParameterError(f"weights / seeing_weights / second_look_weights / third_look_weights: {error}") from error
         try:

@@ -51,6 +51,7 @@ from atrias_sim.tf_frames import RobotFrames
 from atrias_sim.view import take_view
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
+# The defaults, also in config/simulator.yaml (a test holds the two equal).
 PARAMETERS = {
     "seed": 0,
     "steps": 100,
