@@ -200,7 +200,8 @@ def framed_walk(rclpy_context):
 
     rclpy = rclpy_context
     helper = rclpy.create_node("test_frames_viewer")
-    got = {key: [] for key in ("tf", "tf_static", "info", "image", "camera_joints", "markers", "truth")}
+    got = {key: [] for key in ("tf", "tf_static", "info", "image", "camera_joints", "markers", "truth", "near_info",
+                               "near_depth")}
     pub_estimate = helper.create_publisher(StepLengthEstimate, graph.ESTIMATE, graph.ESTIMATES)
 
     def on_truth(msg):
@@ -213,13 +214,14 @@ def framed_walk(rclpy_context):
     for key, kind, topic in (("tf", TFMessage, graph.TF), ("tf_static", TFMessage, graph.TF_STATIC),
                              ("info", CameraInfo, graph.CAMERA_INFO), ("image", Image, graph.IMAGE),
                              ("camera_joints", JointState, graph.CAMERA_JOINT_STATES),
-                             ("markers", MarkerArray, graph.MARKERS)):
+                             ("markers", MarkerArray, graph.MARKERS), ("near_info", CameraInfo, graph.NEAR_CAMERA_INFO),
+                             ("near_depth", Image, graph.NEAR_DEPTH)):
         helper.create_subscription(kind, topic, got[key].append, graph.TOPIC_QOS[topic])
     helper.create_subscription(GroundTruthStep, graph.GROUND_TRUTH, on_truth, graph.READER)
     # the walk starts once this viewer is seen on /tf and the picture topics: it misses no frame
     helper.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(NodeReady(
         node_name="/test_frames_viewer", role="viewer",
-        subscribed_topics=[graph.TF, graph.MARKERS, graph.CAMERA_INFO, graph.GROUND_TRUTH]))
+        subscribed_topics=[graph.TF, graph.MARKERS, graph.CAMERA_INFO, graph.NEAR_DEPTH, graph.GROUND_TRUTH]))
     executor = SingleThreadedExecutor()
     sim = SimulatorNode(steps=3, seed=3, wait_for_nodes="atrias_controller,test_frames_viewer")
     controller = ControllerNode(mode="truth")
@@ -277,6 +279,40 @@ def test_tf_chain_and_camera_info_project_the_next_stone_where_the_simulators_ca
         assert 0 <= v_tf < info.height  # the next stone's centre row is in the picture
         checked += 1
     assert checked >= 4  # step 0's picture and the three impacts'
+
+
+def test_the_near_depth_and_its_camera_info_put_each_pixel_on_the_stone_tops_or_the_ground(framed_walk):
+    """Each near depth picture, back-projected through its CameraInfo's K and /tf (odom -> torso ->
+    near camera optical frame), lands on the terrain: a stone's top or the ground at z = 0 (the
+    robot's own legs in view are the few points elsewhere)."""
+    from atrias_description.urdf import NEAR_CAMERA_OPTICAL_FRAME
+    from atrias_perception.estimator_node import depth_to_array
+
+    result, got, terrain, _ = framed_walk
+    assert result["state"] == "finished", result
+    tf_at = {(m.transforms[0].header.stamp.sec, m.transforms[0].header.stamp.nanosec): m.transforms for m in got["tf"]}
+    levels = np.array(sorted({0.0, *(stone.height for stone in terrain.stones)}))
+    assert len(got["near_info"]) == len(got["near_depth"]) >= 4
+    for info, depth_msg in zip(got["near_info"], got["near_depth"]):
+        assert info.header == depth_msg.header and info.header.frame_id == NEAR_CAMERA_OPTICAL_FRAME
+        assert (info.width, info.height) == (depth_msg.width, depth_msg.height)
+        depth = depth_to_array(depth_msg).astype(float)
+        k = np.array(info.k).reshape(3, 3)
+        v, u = np.nonzero(np.isfinite(depth))
+        d = depth[v, u]
+        rays = np.linalg.inv(k) @ np.stack([u, v, np.ones_like(u)]).astype(float)  # optical frame: z along the axis
+        stamp = (info.header.stamp.sec, info.header.stamp.nanosec)
+        optical = _lookup(list(tf_at[stamp]) + list(got["tf_static"][0].transforms), NEAR_CAMERA_OPTICAL_FRAME)
+        world = optical[:3, :3] @ (rays * d) + optical[:3, 3:4]
+        off_terrain = np.min(np.abs(world[2][:, None] - levels[None, :]), axis=1)
+        assert np.mean(off_terrain < 0.02) > 0.9, (stamp, np.percentile(off_terrain, 90))
+        # the ground row by row, its noise (a few mm a pixel) averaged over the row: a focal length
+        # or principal point a few percent or pixels off tilts the rows by centimetres
+        ground = np.abs(world[2]) < 0.03
+        rows = [world[2][ground & (v == row)] for row in np.unique(v[ground])]
+        row_means = [float(np.mean(z)) for z in rows if len(z) >= 20]
+        # (a few rows at the picture's far edge or beside a stone's side are noisier: the 80th percentile)
+        assert len(row_means) >= 20 and np.percentile(np.abs(row_means), 80) < 0.0025, (stamp, np.round(row_means, 4))
 
 
 def test_tf_comes_every_10_ms_of_sim_time_and_at_each_impact(framed_walk):

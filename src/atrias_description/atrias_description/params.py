@@ -57,6 +57,16 @@ class NearCameraMount:
     def noise_std_m(self, depth_m):
         return self.noise_base_m + self.noise_per_m2 * depth_m**2
 
+    @property
+    def focal_length_px(self) -> float:
+        """The pinhole's focal length in pixels (square pixels; the field of view spans the image)."""
+        return (self.image_size / 2) / math.tan(self.fovy / 2)
+
+    @property
+    def principal_point_px(self) -> float:
+        """The image centre, in pixels from the first row's (column's) centre."""
+        return (self.image_size - 1) / 2
+
 
 @dataclasses.dataclass(frozen=True)
 class RobotParams:

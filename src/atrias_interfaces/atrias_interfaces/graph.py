@@ -29,6 +29,7 @@ CAMERA_INFO = "/camera/camera_info"
 # The near depth camera's picture of the same exposure (32FC1, metres along its optical axis,
 # NaN where it has no depth), stamped like the image.
 NEAR_DEPTH = "/camera/near/depth"
+NEAR_CAMERA_INFO = "/camera/near/camera_info"  # its pinhole, stamped like it
 # The encoders read at the exposure, stamped like the image: the estimator's camera offset needs
 # only this one state per step, not the 1 kHz stream.
 CAMERA_JOINT_STATES = "/camera/joint_states"
@@ -53,6 +54,7 @@ TOPIC_TYPES = {
     JOINT_STATES: "sensor_msgs/msg/JointState",
     IMAGE: "sensor_msgs/msg/Image",
     CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    NEAR_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
     NEAR_DEPTH: "sensor_msgs/msg/Image",
     CAMERA_JOINT_STATES: "sensor_msgs/msg/JointState",
     IMPACT: "atrias_msgs/msg/ImpactEvent",
@@ -98,7 +100,7 @@ TF_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabil
 SCENE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TOPIC_QOS = {
     CLOCK: STREAM, JOINT_STATES: STREAM, TORQUE: STREAM,
-    IMAGE: PICTURE, CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE, NEAR_DEPTH: PICTURE,
+    IMAGE: PICTURE, CAMERA_INFO: PICTURE, NEAR_CAMERA_INFO: PICTURE, CAMERA_JOINT_STATES: PICTURE, NEAR_DEPTH: PICTURE,
     IMPACT: EVENTS, GROUND_TRUTH: EVENTS, ESTIMATE: ESTIMATES,
     CONTROLLER_REPORT: LATEST, SIM_STATUS: LATEST, READY: LATEST, CONTROLLER_REQUEST: REQUESTS,
     ROBOT_DESCRIPTION: LATEST, TF: TF_DYNAMIC, TF_STATIC: TF_LATCHED, MARKERS: SCENE,

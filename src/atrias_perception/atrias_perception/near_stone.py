@@ -78,9 +78,7 @@ def points_from_depth(depth: np.ndarray, mount: NearCameraMount, camera_forward_
                       pitch_down_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, z) of every pixel with a depth, in the stance toe's frame, each point's pixel
     footprint along x [m] (how finely that part of the ground is seen), and its image column."""
-    size = depth.shape[0]
-    f = (size / 2) / math.tan(mount.fovy / 2)
-    c = (size - 1) / 2
+    size, f, c = depth.shape[0], mount.focal_length_px, mount.principal_point_px  # check_depth: size is the mount's
     rows = (c - np.arange(size, dtype=np.float64)) / f  # y up in the camera frame, per row
     d = depth.astype(np.float64)
     usable = np.isfinite(d) & (d > 0.05) & (d < 10.0)
@@ -99,8 +97,7 @@ def top_row_reach(mount: NearCameraMount, camera_forward_m: float, camera_up_m: 
                   top_level_m: float) -> float:
     """Where the picture's top row meets the level of the stone tops, along x [m] (a pitched planar
     camera's rows are lines of constant x on a level plane); inf if it looks above that level."""
-    size = mount.image_size
-    ray_x, ray_z = _ray(((size - 1) / 2) / ((size / 2) / math.tan(mount.fovy / 2)), pitch_down_rad)
+    ray_x, ray_z = _ray(mount.principal_point_px / mount.focal_length_px, pitch_down_rad)
     if ray_z >= 0 or camera_up_m <= top_level_m:
         return math.inf
     return camera_forward_m + (top_level_m - camera_up_m) / ray_z * ray_x

@@ -38,6 +38,12 @@ def intrinsics(mount: CameraMount) -> Intrinsics:
                       (mount.image_height - 1) / 2)
 
 
+def near_intrinsics(mount: NearCameraMount) -> Intrinsics:
+    """The near depth camera's pinhole (the mount's, which the stone finder reads the depth with)."""
+    f, centre = mount.focal_length_px, mount.principal_point_px
+    return Intrinsics(mount.image_size, mount.image_size, f, f, centre, centre)
+
+
 class TorsoCamera:
     def __init__(self, model: mujoco.MjModel, mount: CameraMount, camera_name: str = "torso_camera"):
         ensure_gl_backend()
@@ -91,6 +97,7 @@ class NearDepthCamera:
         self.mount = mount
         self.renderer = mujoco.Renderer(model, mount.image_size, mount.image_size)
         self.renderer.enable_depth_rendering()
+        self.intrinsics = near_intrinsics(mount)
         self.camera = model.camera(camera_name).id
         self.scene_option = mujoco.MjvOption()
         if hide_robot:

@@ -128,6 +128,16 @@ class TickPeriods:
         return {"p50": self.percentile_ms(50), "p99": self.percentile_ms(99), "max": round(self.longest * 1e3, 3)}
 
 
+def camera_info(k, header) -> CameraInfo:
+    """A pinhole without distortion (the renders have none), in the image's frame and stamp."""
+    info = CameraInfo(height=k.height, width=k.width, distortion_model="plumb_bob", d=[0.0] * 5,
+                      k=[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
+                      r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                      p=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+    info.header = header
+    return info
+
+
 def stamp_of(seconds: float) -> Time:
     nanoseconds = int(round(seconds * 1e9))
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
@@ -165,6 +175,7 @@ class SimulatorNode(Node):
         self.pub_camera_joints = self.create_publisher(JointState, graph.CAMERA_JOINT_STATES, graph.PICTURE)
         self.pub_info = self.create_publisher(CameraInfo, graph.CAMERA_INFO, graph.PICTURE)
         self.pub_near_depth = self.create_publisher(Image, graph.NEAR_DEPTH, graph.PICTURE)
+        self.pub_near_info = self.create_publisher(CameraInfo, graph.NEAR_CAMERA_INFO, graph.PICTURE)
         self.pub_impact = self.create_publisher(ImpactEvent, graph.IMPACT, graph.EVENTS)
         self.pub_truth = self.create_publisher(GroundTruthStep, graph.GROUND_TRUTH, graph.EVENTS)
         self.pub_status = self.create_publisher(String, graph.SIM_STATUS, graph.LATEST)
@@ -421,29 +432,25 @@ class SimulatorNode(Node):
                     step=image.shape[1] * 3, data=image.tobytes())
         img.header.stamp = now
         img.header.frame_id = CAMERA_OPTICAL_FRAME
-        k = self.camera.intrinsics
-        info = CameraInfo(height=k.height, width=k.width, distortion_model="plumb_bob", d=[0.0] * 5,
-                          k=[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
-                          r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                          p=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
-        info.header = img.header
+        info = camera_info(self.camera.intrinsics, img.header)
         joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
-        near = None
+        near = near_info = None
         if view.near_depth is not None:
             depth = view.near_depth
             near = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1", is_bigendian=0,
                          step=depth.shape[1] * 4, data=depth.astype("<f4").tobytes())
             near.header.stamp = now
             near.header.frame_id = NEAR_CAMERA_OPTICAL_FRAME
-        self.view = (truth, info, near, joints, img)
+            near_info = camera_info(self.near_camera.intrinsics, near.header)
+        self.view = (truth, info, near_info, near, joints, img)
         if self.video is not None and view.step_index in self.next_steps:
             self._video_call(self.video.on_view, image, self.next_steps[view.step_index], self.sim.data)
         self._publish_picture()
 
     def _publish_picture(self):
         # the near depth before the joint state and the image: the estimator pairs on those two
-        for publisher, message in zip((self.pub_truth, self.pub_info, self.pub_near_depth, self.pub_camera_joints,
-                                       self.pub_image), self.view):
+        for publisher, message in zip((self.pub_truth, self.pub_info, self.pub_near_info, self.pub_near_depth,
+                                       self.pub_camera_joints, self.pub_image), self.view):
             if message is not None:
                 publisher.publish(message)
 
