@@ -1,6 +1,7 @@
 """The near depth camera: real MuJoCo depth renders, the geometric stone finder, and how its look
 joins the torso camera's estimate (in the library and in the estimator node)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -151,6 +152,10 @@ def test_each_near_camera_mode_joins_the_look_as_documented():
     assert "fused with the near camera" in previous_fused.source
     assert not any(e.picture_saw_next_stone for e in (overruled, at_lowest_row, with_near_look(invalid, NEAR, "fuse"),
                                                       with_near_look(previous, NEAR, "fill"), previous_fused))
+    # the near camera's own answer clears the flag whatever came in
+    flagged = dataclasses.replace(invalid, picture_saw_next_stone=True)
+    assert not with_near_look(flagged, NEAR, "fuse").picture_saw_next_stone
+    assert not with_near_look(flagged, NEAR, "fill").picture_saw_next_stone
 
 
 # ---- the estimator node, over real DDS ---------------------------------------------------------

@@ -221,7 +221,8 @@ def framed_walk(rclpy_context):
     # the walk starts once this viewer is seen on /tf and the picture topics: it misses no frame
     helper.create_publisher(NodeReady, graph.READY, graph.LATEST).publish(NodeReady(
         node_name="/test_frames_viewer", role="viewer",
-        subscribed_topics=[graph.TF, graph.MARKERS, graph.CAMERA_INFO, graph.NEAR_DEPTH, graph.GROUND_TRUTH]))
+        subscribed_topics=[graph.TF, graph.MARKERS, graph.CAMERA_INFO, graph.NEAR_DEPTH, graph.NEAR_CAMERA_INFO,
+                           graph.GROUND_TRUTH]))
     executor = SingleThreadedExecutor()
     sim = SimulatorNode(steps=3, seed=3, wait_for_nodes="atrias_controller,test_frames_viewer")
     controller = ControllerNode(mode="truth")

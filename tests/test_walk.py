@@ -90,6 +90,8 @@ def test_a_recorded_walk_holds_what_a_viewer_needs_and_a_viewer_can_decode_it(re
     assert counts["/robot_description"] == counts["/tf_static"] == 1, counts
     assert counts["/tf"] >= counts["/joint_states"] // 10, counts  # a 1 kHz tick, /tf every 10 ticks
     assert counts["/atrias/markers"] >= 7, counts  # 4 scenes (step 0 and 3 impacts), 3+ predictions
+    pictures = counts["/camera/image_raw"]
+    assert pictures >= 4 and counts["/camera/near/depth"] == counts["/camera/near/camera_info"] == pictures, counts
     assert check_bag(bag)["problems"] == []
 
 

@@ -18,6 +18,7 @@ PACKAGES = ["atrias_msgs", "tf2_msgs", "atrias_description", "atrias_interfaces"
 PYTHON_KEYS = {"numpy": "python3-numpy", "torch": "python3-torch", "cv2": "python3-opencv", "mujoco": "python3-mujoco",
                "casadi": "python3-casadi", "matplotlib": "python3-matplotlib", "yaml": "python3-yaml",
                "tqdm": "python3-tqdm", "ray": "python3-ray", "rosbags": "python3-rosbags"}
+RUN_ELSEWHERE = {"bpy", "mathutils"}  # Blender's own modules: blender_worker.py runs inside Blender
 
 
 @pytest.mark.parametrize("name", PACKAGES)
@@ -48,18 +49,18 @@ def _imported_roots(name):
 def test_package_xml_declares_what_the_package_imports(name):
     """Every ROS package and third-party module a package imports is an exec_depend of its
     package.xml (a full ROS install resolves them with rosdep)."""
-    import sys
-
     from catkin_pkg.package import parse_package
 
     package = parse_package(str(ROOT / "src" / name / "package.xml"))
     declared = {d.name for d in package.exec_depends}
     ros_packages = {p.parent.name for p in (ROOT / "src").glob("*/package.xml")}
     needed = set()
-    for root in _imported_roots(name) - {name, "__future__"} - set(sys.stdlib_module_names):
+    for root in _imported_roots(name) - {name, "__future__"} - set(sys.stdlib_module_names) - RUN_ELSEWHERE:
         if root in PYTHON_KEYS:
             needed.add(PYTHON_KEYS[root])
-        elif root in ros_packages or root.endswith(("_msgs", "_interfaces")) or root in ("rclpy", "ament_index_python"):
+        else:
+            assert root in ros_packages or root.endswith(("_msgs", "_interfaces")) or root in ("rclpy", "ament_index_python"), \
+                f"{name} imports {root}: give it a rosdep key in PYTHON_KEYS and an exec_depend"
             needed.add(root)
     assert needed <= declared, f"{name}/package.xml lacks exec_depend {sorted(needed - declared)}"
 
@@ -269,7 +270,7 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     ("atrias_sim", "simulator_node", "steps:=-3", "steps must be at least 1"),
     ("atrias_control", "controller_node", "mode:=blind", "mode must be 'perception' or 'truth'"),
     ("atrias_sim", "simulator_node", "steps:=abc", "expecting type 'INTEGER'"),  # rclpy's own refusal
-    ("atrias_perception", "step_length_estimator", "weights:=/no/such.pt", "weights"),
+    ("atrias_perception", "step_length_estimator", "weights:=/no/such.pt", "/no/such.pt not found"),
     ("atrias_perception", "step_length_estimator", "max_uncertainty_m:=0.0", "max_uncertainty_m must be positive"),
     ("atrias_perception", "step_length_estimator", "weights:=''", "weights must name the step-length network"),
 ])
@@ -295,10 +296,16 @@ def test_each_node_ships_its_parameter_defaults_as_a_ros_params_file(package, no
     from ament_index_python.packages import get_package_share_directory
     from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
 
+    from atrias_interfaces import graph
+
     path = Path(get_package_share_directory(package)) / "config" / config
     assert path.is_file(), f"{path} missing: setup.py must install config/{config}"
-    from_file = {name: parameter_value_to_python(p.value) for name, p in parameter_dict_from_yaml_file(str(path)).items()}
-    declared = importlib.import_module(module).PARAMETERS
+    node_module = importlib.import_module(module)
+    node_name = {"simulator_node": graph.SIMULATOR, "step_length_estimator": graph.ESTIMATOR,
+                 "controller_node": graph.CONTROLLER}[node]
+    parameters = parameter_dict_from_yaml_file(str(path), target_nodes=[node_name])  # the node's own key
+    from_file = {name: parameter_value_to_python(p.value) for name, p in parameters.items()}
+    declared = node_module.PARAMETERS
     assert from_file == declared and all(type(from_file[k]) is type(v) for k, v in declared.items())
     result = _cli("run", package, node, "--ros-args", "--params-file", str(path), "-p", parameter)
     assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr

@@ -2,7 +2,7 @@
 # It never steps on a guess: without a usable step length it asks for the picture again, and
 # after `max_retakes` it ends the walk before the step, saying why.
 
-uint8 RETAKE=0               # publish the step's picture again (image, camera info, joint state, near depth, ground truth)
+uint8 RETAKE=0               # publish the step's picture again (image, camera info, joint state, near depth and its camera info, ground truth)
 uint8 HALT=1                 # end the walk now, before this step: no usable step length
 
 std_msgs/Header header       # stamp: the step's (its impact's; 0 for step 0)

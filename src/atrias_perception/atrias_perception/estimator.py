@@ -596,7 +596,7 @@ def fused_step(fusion: LookFusion | StoneMap | None, step_index: int, estimate: 
     if math.isfinite(estimate.camera_offset_m):
         estimate = with_near_look(estimate, near_look, near_camera, lowest_visible_m)
     if estimate.valid and estimate.uncertainty_m > max_sigma_m:
-        estimate = dataclasses.replace(estimate, valid=False, status=(
+        estimate = dataclasses.replace(estimate, valid=False, picture_saw_next_stone=False, status=(
             f"too uncertain to step on: sigma {100 * estimate.uncertainty_m:.1f} cm > {100 * max_sigma_m:.1f} cm "
             f"({estimate.source})"))
     return estimate

@@ -81,11 +81,13 @@ KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
 
 
 def weights_path(value: str) -> Path | None:
-    """A weights parameter as a path: "" is none; a name that is no file here is one of weights/."""
+    """A weights parameter as a path: "" is none; a bare file name is one of weights/ where that
+    folder has it (so the defaults do not depend on the working directory), else a path as given."""
     if not value:
         return None
     path = Path(value)
-    return path if path.is_absolute() or path.exists() else WEIGHTS_DIR / path
+    shipped = WEIGHTS_DIR / path
+    return shipped if len(path.parts) == 1 and shipped.is_file() else path
 
 
 def depth_to_array(msg: Image) -> np.ndarray:

@@ -36,7 +36,7 @@ class Impact:
     stance_leg: str  # the new stance leg
     stone_index: int  # stone landed on, -1 if none
     on_stone: bool
-    foot_placement_error: float  # toe contact x minus the target stone's centre x
+    foot_placement_error: float  # toe x (the foot sphere's centre) minus the target stone's centre x
     target_stone_index: int
     actual_step_length: float
     toe_position: np.ndarray

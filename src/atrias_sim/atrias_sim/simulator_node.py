@@ -1,9 +1,10 @@
 """Simulator node: owns MuJoCo, publishes /clock, the joint state each command answers and, at each
-impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the impact
-event and (on its own topic) the ground truth. For viewers: /robot_description and /tf_static
-(latched), /tf (every tf_period_s of sim time and at each impact) and the scene's markers (at
-each impact, and the prediction when the step's estimate comes). In lockstep (default) a tick advances only once
-that tick's torque command, computed for the current step, came. A command may hold a policy for
+impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the near depth
+camera's picture and its CameraInfo, the impact event and (on its own topic) the ground truth.
+For viewers: /robot_description and /tf_static (latched), /tf (every tf_period_s of sim time and
+at each impact) and the scene's markers (at each impact, and the prediction when the step's
+estimate comes). In lockstep (default) a tick advances only once that tick's torque command,
+computed for the current step, came. A command may hold a policy for
 the next ticks (the controller's `policy_ticks`, atrias_control.policy): the simulator applies it
 and publishes the next joint state (and waits) only when it runs out, or at the next impact.
 
@@ -74,7 +75,8 @@ PARAMETERS = {
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
     "look_randomization": False,
-    # Render the near depth camera at each impact and publish it on /camera/near/depth (the
+    # Render the near depth camera at each impact and publish it on /camera/near/depth, with its
+    # CameraInfo on /camera/near/camera_info (the
     # estimator's near_camera reads it); false: the torso camera alone, as in the paper.
     "near_camera": True,
     # /clock every this much sim time (rounded to whole ticks; at least every tick), while a reader
@@ -194,8 +196,8 @@ class SimulatorNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, graph.MARKERS, graph.SCENE)
         self.next_steps: dict[int, markers.NextStep] = {}  # by step index, for the estimates' markers
         self.published_topics = {pub.topic_name for pub in (self.pub_joints, self.pub_image, self.pub_camera_joints,
-                                                            self.pub_info, self.pub_near_depth, self.pub_impact, self.pub_truth,
-                                                            self.pub_tf, self.pub_markers)}
+                                                            self.pub_info, self.pub_near_depth, self.pub_near_info,
+                                                            self.pub_impact, self.pub_truth, self.pub_tf, self.pub_markers)}
         self.create_subscription(JointTorqueCommand, graph.TORQUE, self._on_command, graph.STREAM)
         self.create_subscription(NodeReady, graph.READY, self._on_ready, graph.LATEST_OF_MANY)
         self.create_subscription(ControllerRequest, graph.CONTROLLER_REQUEST, self._on_request, graph.REQUESTS)

@@ -20,7 +20,7 @@ atrias_simulator:
     background_texture: ""       # by name (textures.json); "" = drawn from the seed
     stone_texture: ""
     look_randomization: false    # each picture under a random photometric look, as in sod-6
-    near_camera: true            # render and publish /camera/near/depth at each impact
+    near_camera: true            # render and publish /camera/near/depth (and its camera_info) at each impact
     clock_period_s: 0.01         # /clock while a reader is matched
     tf_period_s: 0.01            # /tf of the moving frames (and at each impact); 0: impacts only
     video_path: ""               # the walk's MP4 (and its PNG strip); "" = none
