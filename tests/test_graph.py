@@ -391,6 +391,39 @@ def test_the_simulator_refuses_a_malformed_held_policy_with_the_reason(graph, rc
     assert "feedback_gain holds 39 values" in result["reason"]
 
 
+@pytest.mark.parametrize("setting, says", [({"control_period_s": 0.002}, "runs a 0.002 s control_period, this simulator 0.001 s"),
+                                           ({"initial_stance_leg": "right"}, "starts on the right leg")])
+def test_the_simulator_refuses_a_controller_on_other_settings_before_the_first_tick(graph, rclpy_context, setting, says):
+    from atrias_msgs.msg import NodeReady
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, _ = graph
+    # a name of its own per case: a latched NodeReady can outlive its node in DDS
+    name = f"test_controller_{next(iter(setting))}"
+    helper = add(rclpy_context.create_node(name))
+    helper.create_publisher(NodeReady, "/atrias/ready", interface.LATEST).publish(
+        NodeReady(node_name=f"/{name}", role="controller", subscribed_topics=[], **setting))
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes=name, command_timeout_s=5.0, startup_timeout_s=20.0))
+    result = sim.run(executor)
+    sim.camera.close()
+    assert result["state"] == "aborted" and says in result["reason"] and "give both the same" in result["reason"], result
+    assert sim.tick == 0
+
+
+def test_the_controller_says_its_control_period_and_first_stance_leg_when_ready(graph, rclpy_context):
+    from atrias_control.controller_node import ControllerNode
+    from atrias_msgs.msg import NodeReady
+
+    executor, add, helper = graph
+    said = []
+    reader = add(rclpy_context.create_node("test_ready_reader"))
+    reader.create_subscription(NodeReady, "/atrias/ready", said.append, interface.LATEST_OF_MANY)
+    add(ControllerNode(mode="truth"))  # the defaults: what every other test's simulator expects too
+    assert spin_until(executor, lambda: any(m.node_name == "/atrias_controller" for m in said), timeout_s=10)
+    ready = next(m for m in said if m.node_name == "/atrias_controller")
+    assert ready.control_period_s == 0.001 and ready.initial_stance_leg == "left"
+
+
 def test_simulator_starts_when_the_named_nodes_are_ready_not_when_anyone_listens(graph, rclpy_context):
     """Readiness by node: a reader of every topic (a recorder) does not start the walk; the named
     node saying it is ready, and being seen on the topics it reads, does. An unready graph

@@ -136,7 +136,8 @@ class ControllerNode(Node):
         # timer would never fire while the lockstep simulator waits for us.
         self.create_timer(0.05, self._check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.pub_ready.publish(NodeReady(node_name=self.get_fully_qualified_name(), role="controller",
-                                         subscribed_topics=SUBSCRIBED))
+                                         subscribed_topics=SUBSCRIBED, control_period_s=float(self.p["control_period"]),
+                                         initial_stance_leg=str(self.p["initial_stance_leg"])))
 
     # ---- step inputs ------------------------------------------------------------------------
     def _on_estimate(self, msg: StepLengthEstimate):

@@ -6,3 +6,6 @@ std_msgs/Header header       # unused (readiness is latched, not timed)
 string node_name             # fully qualified, e.g. /atrias_step_length_estimator
 string role                  # "estimator", "controller" or "monitor" (the walk's own reader)
 string[] subscribed_topics   # the simulator checks that its publishers see these readers
+# A controller's settings that must be the simulator's (it refuses to start otherwise); 0 / "": none
+float64 control_period_s     # [s]
+string initial_stance_leg    # "left" or "right"

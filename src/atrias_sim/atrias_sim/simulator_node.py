@@ -411,6 +411,21 @@ class SimulatorNode(Node):
                     missing.append(f"{name} (not yet seen on {topic})")
         return missing
 
+    def _disagreeing(self) -> list[str]:
+        """Settings of the ready nodes that must be this simulator's: a controller on another
+        control period would answer other ticks (lockstep waits for ever), one on another first
+        stance leg would read the joints in the wrong order."""
+        said = []
+        for name in self.required_nodes:
+            ready = self.ready[name]
+            if ready.control_period_s > 0 and abs(ready.control_period_s - float(self.p["control_period"])) > 1e-12:
+                said.append(f"{name} runs a {ready.control_period_s} s control_period, this simulator "
+                            f"{self.p['control_period']} s")
+            if ready.initial_stance_leg and ready.initial_stance_leg != self.p["initial_stance_leg"]:
+                said.append(f"{name} starts on the {ready.initial_stance_leg} leg (initial_stance_leg), "
+                            f"this simulator on the {self.p['initial_stance_leg']}")
+        return said
+
     def _wait_for_graph(self, executor) -> bool:
         deadline = time.monotonic() + float(self.p["startup_timeout_s"])
         while time.monotonic() < deadline and rclpy.ok():
@@ -461,6 +476,9 @@ class SimulatorNode(Node):
         if not self._wait_for_graph(executor):
             self._finish("aborted", f"the graph was not ready within {self.p['startup_timeout_s']} s: "
                                     + ", ".join(self._not_ready()))
+            return self.result
+        if disagreeing := self._disagreeing():
+            self._finish("aborted", "; ".join(disagreeing) + ": give both the same")
             return self.result
         self._loop_started = time.monotonic()  # the real-time factor excludes start-up
         self._publish_state()

@@ -8,12 +8,12 @@ atrias_simulator:
     steps: 100                   # the walk ends, finished, after this many impacts
     step_length_min: 0.45        # the stones' spacing is drawn from [min, max] [m]
     step_length_max: 0.85
-    control_period: 0.001        # [s]; the controller's must be the same
+    control_period: 0.001        # [s]; a controller on another is refused before the first tick
     lockstep: true               # a tick waits for its command (deterministic); false: free-running
     command_timeout_s: 20.0      # wall time a tick waits for its command before the walk aborts
     resend_after_s: 0.5          # lockstep: the tick's state again if no command came by then
     real_time_factor: 1.0        # free-running only
-    initial_stance_leg: left     # the controller's must be the same
+    initial_stance_leg: left     # a controller on another is refused before the first tick
     # start once these nodes said they are ready (atrias_msgs/NodeReady); "" = at once
     wait_for_nodes: atrias_controller,atrias_step_length_estimator
     startup_timeout_s: 120.0
