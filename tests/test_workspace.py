@@ -311,6 +311,12 @@ def test_each_node_ships_its_parameter_defaults_as_a_ros_params_file(package, no
     assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr, result.stderr
 
 
+def test_a_simulator_whose_walk_cannot_start_says_why_and_exits_1():
+    result = _cli("run", "atrias_sim", "simulator_node", "--ros-args", "-p", "steps:=2", "-p", "wait_for_nodes:=nobody",
+                  "-p", "startup_timeout_s:=0.5")
+    assert result.returncode == 1 and "nobody (not ready)" in result.stdout + result.stderr, result
+
+
 def test_cli_run_reports_unknown_executable():
     result = _cli("run", "atrias_control", "no_such_node")
     assert result.returncode != 0

@@ -17,6 +17,7 @@ may ask for the step's picture again (a retake) or end the walk before a step (s
 from __future__ import annotations
 
 import json
+import sys
 import time
 
 import numpy as np
@@ -574,9 +575,13 @@ def main(args=None):
     node = make_or_exit(SimulatorNode)
     executor = make_executor()
     executor.add_node(node)
+    aborted = False
     try:
         result = node.run(executor)
         node.get_logger().info(json.dumps(result))
+        # a walk that could not run (graph not ready, a silent or mismatched controller) is an
+        # error for a script; finished, fell and stopped are the walk's outcomes
+        aborted = result.get("state") == "aborted"
         if not node.flush():
             node.get_logger().warning("a reader did not acknowledge the walk's last events within 2 s")
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -588,6 +593,8 @@ def main(args=None):
         node.close()
         node.destroy_node()
         rclpy.try_shutdown()
+    if aborted:
+        sys.exit(1)
 
 
 if __name__ == "__main__":
