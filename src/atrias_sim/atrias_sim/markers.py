@@ -20,10 +20,10 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from atrias_description.urdf_kinematics import ODOM_FRAME
 from atrias_sim.simulator import AtriasSimulator, other
 from atrias_sim.terrain import Stone
 
-FRAME = "odom"
 NS_STONES = "stones"
 NS_TRUTH = "next_step_truth"
 NS_PREDICTION = "next_step_prediction"
@@ -68,7 +68,7 @@ def next_step(sim: AtriasSimulator) -> NextStep | None:
 def _marker(ns: str, marker_id: int, kind: int, stamp: Time) -> Marker:
     marker = Marker(ns=ns, id=marker_id, type=kind, action=Marker.ADD)
     marker.header.stamp = stamp
-    marker.header.frame_id = FRAME
+    marker.header.frame_id = ODOM_FRAME
     marker.pose.orientation.w = 1.0
     return marker
 

@@ -76,9 +76,8 @@ PARAMETERS = {
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
     "look_randomization": False,
-    # Render the near depth camera at each impact and publish it on /camera/near/depth, with its
-    # CameraInfo on /camera/near/camera_info (the
-    # estimator's near_camera reads it); false: the torso camera alone, as in the paper.
+    # Render the near depth camera at each impact and publish it on /camera/near/depth (the
+    # estimator's near_camera reads it) with its CameraInfo; false: the torso camera alone, as in the paper.
     "near_camera": True,
     # /clock every this much sim time (rounded to whole ticks; at least every tick), while a reader
     # is matched (a use_sim_time node, a recorder, an echo). Every message of the graph carries its
