@@ -284,6 +284,8 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert result["state"] == "finished", result
     assert len(impacts) == 4 and all(i.on_stone for i in impacts)
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
+    # nobody read the pictures: the cameras rendered none (the ground truth was walked on all the same)
+    assert sim.view_taken.image is None and sim.view_taken.near_depth is None
     # the URDF is latched on /robot_description for viewers that join late
     from std_msgs.msg import String
 
@@ -294,6 +296,59 @@ def test_truth_mode_walk_through_the_graph(graph):
                                interface.TOPIC_QOS[interface.ROBOT_DESCRIPTION])
     assert spin_until(executor, lambda: descriptions, timeout_s=5)
     assert descriptions[0].data == ROBOT_URDF.read_text()
+
+
+def test_a_truth_walk_renders_its_pictures_for_a_reader(graph):
+    """A reader of the pictures (a recorder, a viewer) makes the simulator render them."""
+    from atrias_control.controller_node import ControllerNode
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    images, depths = [], []
+    helper.create_subscription(Image, interface.IMAGE, images.append, interface.PICTURE)
+    helper.create_subscription(Image, interface.NEAR_DEPTH, depths.append, interface.PICTURE)
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="atrias_controller"))
+    add(ControllerNode(mode="truth"))
+    assert spin_until(executor, lambda: sim.pub_image.get_subscription_count() and sim.pub_near_depth.get_subscription_count())
+    result = sim.run(executor)
+    sim.camera.close()
+    assert result["state"] == "finished", result
+    assert spin_until(executor, lambda: len(images) == len(depths) == 3, timeout_s=5), (len(images), len(depths))
+    picture = np.frombuffer(images[-1].data, np.uint8).reshape(images[-1].height, images[-1].width, 3)
+    assert picture.shape == (223, 149, 3) and picture.std() > 5
+    assert np.array_equal(picture, sim.view_taken.image)
+
+
+def test_a_retake_renders_the_pictures_a_view_was_taken_without(graph):
+    """The step's view was taken with no reader; one joins and asks for a retake (lockstep: the
+    walk still stands at the view): the pictures are rendered then, and sent."""
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="", command_timeout_s=4.0))
+    images, depths = [], []
+    pub_request = helper.create_publisher(ControllerRequest, interface.CONTROLLER_REQUEST, interface.REQUESTS)
+    joined, asked = [], []
+
+    def join_then_ask():
+        if sim.view_taken is None or asked:
+            return
+        if not joined:  # after the view was taken: it has no pictures
+            helper.create_subscription(Image, interface.IMAGE, images.append, interface.PICTURE)
+            helper.create_subscription(Image, interface.NEAR_DEPTH, depths.append, interface.PICTURE)
+            joined.append(sim.view_taken.image is None)
+        if sim.pub_image.get_subscription_count() and pub_request.get_subscription_count():
+            pub_request.publish(ControllerRequest(step_index=0, request=ControllerRequest.RETAKE, reason="a test's"))
+            asked.append(True)
+
+    helper.create_timer(0.05, join_then_ask)
+    result = sim.run(executor)  # no controller: it ends aborted after command_timeout_s
+    sim.camera.close()
+    assert joined == [True] and asked and result["state"] == "aborted", result
+    assert sim.retakes == 1 and sim.view_taken.image is not None and sim.view_taken.near_depth is not None
+    assert spin_until(executor, lambda: images and depths, timeout_s=5)
+    picture = np.frombuffer(images[0].data, np.uint8).reshape(images[0].height, images[0].width, 3)
+    assert np.array_equal(picture, sim.view_taken.image) and picture.std() > 5
 
 
 def test_a_held_policy_walks_through_the_graph_as_in_the_one_process_loop_with_a_state_per_policy(graph):

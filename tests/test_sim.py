@@ -198,3 +198,39 @@ def test_the_view_and_the_walk_do_not_depend_on_the_walks_length():
     assert np.array_equal(runs[12][2][1], runs[1002][2][1])  # first impact: 10 vs 1,000 steps
     assert all(np.array_equal(runs[40][2][k], runs[1002][2][k]) for k in (1, 10, 24))
     assert runs[12][2][1].std() > 5
+
+
+def test_a_view_taken_without_its_pictures_renders_them_later_as_they_would_have_been():
+    """take_view without cameras (no reader wants the pictures) keeps the light's and look's draws;
+    render_pictures while the simulator stands at the view gives the same pictures, and refuses
+    once the simulator moved on."""
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_control.stepping import initial_state
+    from atrias_sim.camera import NearDepthCamera, TorsoCamera
+    from atrias_sim.look import LookRanges
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.textures import Scenery, TextureSet
+    from atrias_sim.view import render_pictures, take_view
+
+    library, textures, terrain = GaitLibrary.load(), TextureSet(), generate(6, 17)
+    views = []
+    for cameras in (True, False):
+        sim = AtriasSimulator(terrain, textures=textures)
+        sim.reset(*initial_state(library, terrain.stones[1].x - terrain.stones[0].x), stance=terrain.stones[0].side)
+        scenery = Scenery(sim.model, textures, seed=17, looks=LookRanges())
+        camera, near = TorsoCamera(sim.model, sim.robot.params.camera), NearDepthCamera(sim.model, sim.robot.params.near_camera)
+        first = take_view(sim, scenery, camera if cameras else None, near if cameras else None)
+        second = take_view(sim, scenery, camera if cameras else None, near if cameras else None)  # the next draws
+        if not cameras:
+            assert first.image is None and first.near_depth is None
+            second = render_pictures(second, sim, scenery, camera, near)
+        views.append(second)
+        if not cameras:
+            sim.step()
+            with pytest.raises(ValueError, match="moved on"):
+                render_pictures(second, sim, scenery, camera, near)
+        camera.close()
+        near.close()
+    with_cameras, later = views
+    assert np.array_equal(with_cameras.image, later.image) and with_cameras.image.std() > 5
+    assert np.array_equal(with_cameras.near_depth, later.near_depth, equal_nan=True)

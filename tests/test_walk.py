@@ -172,6 +172,21 @@ def test_the_in_process_loop_gives_the_graphs_numbers(plain_walk):
     assert near["pictures"] == near["whole"] == 3 and near["error_m"]["max"] < 0.015
 
 
+def test_a_walk_on_textures_no_network_trained_on_draws_its_pair_from_that_pool():
+    """--texture-pool held_out: the robustness walks on photos the estimators never saw."""
+    import json
+
+    from atrias_bringup.monte_carlo import WalkSettings, walk_vision
+    from atrias_sim.textures import MANIFEST
+
+    held_out = {e["name"] for e in json.loads(MANIFEST.read_text())["textures"] if e.get("pool") == "held_out"}
+    result = walk_vision(6, WalkSettings(steps=2, low=0.45, high=0.85, texture_pool="held_out"))
+    background, stone = result["texture_pair"].split("/")
+    assert result["state"] == "finished" and {background, stone} <= held_out, result["texture_pair"]
+    with pytest.raises(ValueError, match="texture pools must be among"):
+        walk_vision(6, WalkSettings(steps=2, low=0.45, high=0.85, texture_pool="photos"))
+
+
 def test_the_next_stones_place_in_the_picture_is_told_from_the_true_geometry():
     """eval-mc's next_stone_view: whole, cut by the picture's lowest row, or below it."""
     from types import SimpleNamespace
@@ -303,7 +318,8 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
                                            (["--seeds", "1", "--near-noise-scale", "nan"], "--near-noise-scale"),
                                            (["--seeds", "1", "--near-camera", "off", "--near-noise-scale", "3"],
                                             "--near-camera fill or fuse"),
-                                           (["--seeds", "1", "--near-camera", "sonar"], "--near-camera")])
+                                           (["--seeds", "1", "--near-camera", "sonar"], "--near-camera"),
+                                           (["--seeds", "1", "--texture-pool", "photos"], "--texture-pool")])
 def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.monte_carlo import parse_args
 

@@ -268,6 +268,7 @@ def test_cli_topic_list_and_hz(rclpy_context, unique_topic):
     ("atrias_perception", "step_length_estimator", "fusion:=kalman", "fusion must be one of"),
     ("atrias_perception", "step_length_estimator", "near_camera:=lidar", "near_camera must be one of"),
     ("atrias_sim", "simulator_node", "steps:=-3", "steps must be at least 1"),
+    ("atrias_sim", "simulator_node", "texture_pool:=photos", "texture_pool must be one of walk, train, held_out"),
     ("atrias_control", "controller_node", "mode:=blind", "mode must be 'perception' or 'truth'"),
     ("atrias_sim", "simulator_node", "steps:=abc", "expecting type 'INTEGER'"),  # rclpy's own refusal
     ("atrias_perception", "step_length_estimator", "weights:=/no/such.pt", "/no/such.pt not found"),

@@ -47,6 +47,7 @@ class WalkConfig:
     video: bool = False  # video_<mode>.mp4 (+ _strip.png) in the run folder (the simulator writes it)
     lockstep: bool = True  # False: the simulator runs free at real_time_factor, as a robot would
     real_time_factor: float = 1.0  # free-running only
+    texture_pool: str = "walk"  # the simulator's texture_pool (atrias_sim.textures.POOLS)
     looks: bool = False  # the simulator's look_randomization: a random photometric look per picture
     policy_ticks: int = DEFAULT_HOLD_TICKS  # lockstep: the law every N ticks, a held policy between (policy.py)
     fusion: str = ""  # the estimator's `fusion` (estimator.make_fusion: looks, map, none); "": its default
@@ -88,14 +89,14 @@ def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
                   "wait_for_nodes": ",".join(wait_for), "tf_period_s": args.tf_period_s,
                   "video_path": str((out_dir / f"video_{mode}.mp4").resolve()) if args.video else "",
                   "lockstep": args.lockstep, "real_time_factor": args.real_time_factor,
-                  "look_randomization": args.looks,
+                  "look_randomization": args.looks, "texture_pool": args.texture_pool,
                   "near_camera": args.near_camera != "off"}  # off: the paper's single camera at both ends
     ctl_params = {"mode": mode, "estimate_timeout_s": args.estimate_timeout, "provisional_start": not args.lockstep,
                   "policy_ticks": args.policy_ticks if args.lockstep else 1}
     processes = []
     bag = None
     rclpy.init()
-    monitor = Monitor()
+    monitor = Monitor(image_latency=mode == "perception")  # truth walks leave the pictures unread (unrendered)
     executor = make_executor()
     executor.add_node(monitor)
     started = time.monotonic()

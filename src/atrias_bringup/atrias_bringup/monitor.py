@@ -18,7 +18,9 @@ from atrias_msgs.msg import GroundTruthStep, ImpactEvent, NodeReady, StepLengthE
 class Monitor(Node):
     """Collects the walk's per-step record from the graph's topics (and records them, if asked)."""
 
-    def __init__(self):
+    def __init__(self, image_latency: bool = True):
+        """image_latency: read the pictures to time image -> estimate (a perception walk's figure;
+        a reader of the pictures makes the simulator render them)."""
         super().__init__(graph.MONITOR)
         self.impacts: dict[int, ImpactEvent] = {}
         self.truths: dict[int, GroundTruthStep] = {}
@@ -35,7 +37,8 @@ class Monitor(Node):
         # Best effort: the monitor is a viewer, never a reader the walk waits on for its pictures.
         self.image_seen: dict[tuple[int, int], float] = {}
         self.estimate_seen: dict[tuple[int, int], float] = {}
-        self._subscribe(Image, graph.IMAGE, self._on_image, qos_profile_sensor_data)
+        if image_latency:
+            self._subscribe(Image, graph.IMAGE, self._on_image, qos_profile_sensor_data)
         self._subscribe(String, graph.CONTROLLER_REPORT, self._on_report, graph.LATEST)
 
     def _subscribe(self, message_type, topic, callback, qos):

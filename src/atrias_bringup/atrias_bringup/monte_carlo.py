@@ -46,6 +46,7 @@ from atrias_perception.estimator import (
     make_fusion,
 )
 from atrias_sim.terrain import TerrainConfig
+from atrias_sim.textures import POOLS as TEXTURE_POOLS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +65,9 @@ class WalkSettings:
     footstep_correction: bool = True
     background: str = ""  # texture pair by name; "" = drawn from the seed, as the simulator node does
     stone: str = ""
+    # the photo textures the pair is drawn from (atrias_sim.textures.POOLS): "walk" (every
+    # estimator trained on it), "train" (sod-6's wider pool), "held_out" (no network saw it)
+    texture_pool: str = "walk"
     looks: bool = False  # each picture under a random look (the simulator's look_randomization)
     # "perception": walk on the estimates; "truth": walk on the true step lengths and only record
     # what the estimator says (the sensitivity study: the walk outlives the estimator's errors)
@@ -109,7 +113,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
 
     started = time.perf_counter()
     terrain = generate(settings.steps + 2, seed, TerrainConfig(step_length_range=(settings.low, settings.high)))
-    textures = TextureSet()
+    textures = TextureSet(pools=(settings.texture_pool,))
     sim = AtriasSimulator(terrain, textures=textures)
     scenery = Scenery(sim.model, textures, seed, settings.background, settings.stone,
                       looks=LookRanges() if settings.looks else None)
@@ -301,6 +305,7 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
     return {
         "seeds": [r["seed"] for r in results], "steps_requested": settings.steps, "range_m": [settings.low, settings.high],
         "camera_shift_m": list(settings.camera_shift_m), "near_camera": settings.near_camera,
+        "texture_pool": settings.texture_pool,
         "near_noise_scale": settings.near_noise_scale, "near_dropout": settings.near_dropout,
         "falls": falls, "stops": sum(r["state"] == "stopped" for r in results),
         "errors": sum(r["state"] == "error" for r in results),
@@ -450,6 +455,9 @@ def parse_args(argv=None):
                              "sigma [m] (the controller's tolerance of perception error)")
     parser.add_argument("--start-previous-step", type=float, default=START_PREVIOUS_STEP_M,
                         help="the step the walk starts after [m] (stepping.initial_state); 0: the first step's own length")
+    parser.add_argument("--texture-pool", choices=TEXTURE_POOLS, default=WalkSettings.texture_pool,
+                        help="the photo textures each walk's (background, stone) pair is drawn from: walk (what every "
+                             "estimator trained on), train (sod-6's wider pool), held_out (never trained on)")
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkSettings.looks,
                         help="each picture under a random photometric look (as in sod-6)")
     parser.add_argument("--policy-ticks", type=int, default=WalkSettings.policy_ticks,
@@ -523,6 +531,7 @@ def main(argv=None) -> int:
                             start_previous_step_m=args.start_previous_step, looks=args.looks,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
                             camera_shift_m=tuple(args.camera_shift), near_camera=args.near_camera,
+                            texture_pool=args.texture_pool,
                             near_noise_scale=args.near_noise_scale, near_dropout=args.near_dropout)
     started = time.perf_counter()
     out = Path(args.out)

@@ -25,7 +25,8 @@ def stats(values):
 
 def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = {"seed": args.seed, "steps_requested": args.steps, "range_m": [args.low, args.high]}
+    summary = {"seed": args.seed, "steps_requested": args.steps, "range_m": [args.low, args.high],
+               "texture_pool": args.texture_pool, "looks": args.looks}
     for mode, run in runs.items():
         rows = run["rows"]
         with open(out_dir / f"steps_{mode}.csv", "w", newline="", encoding="utf-8") as stream:

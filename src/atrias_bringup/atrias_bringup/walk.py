@@ -20,6 +20,7 @@ from pathlib import Path
 
 from atrias_bringup.launcher import WalkConfig, run_graph
 from atrias_bringup.report import stats, write_outputs
+from atrias_sim.textures import POOLS as TEXTURE_POOLS
 
 # estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
 FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "looks_hidden_agree", "looks_hidden_farther_agree",
@@ -52,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--real-time-factor", type=float, default=1.0, help="with --free-run")
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkConfig.looks,
                         help="each picture under a random photometric look (the simulator's look_randomization)")
+    parser.add_argument("--texture-pool", choices=TEXTURE_POOLS, default=WalkConfig.texture_pool,
+                        help="the photo textures the walk's (background, stone) pair is drawn from: walk (what the "
+                             "estimators trained on), train (sod-6's wider pool), held_out (never trained on)")
     parser.add_argument("--policy-ticks", type=int, default=WalkConfig.policy_ticks,
                         help="lockstep: the controller's law every N ticks, its first-order expansion between")
     parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkConfig.fusion,
@@ -94,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
                             timeout=args.timeout, progress=args.progress, video=args.video,
                             lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks,
+                            texture_pool=args.texture_pool,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, near_camera=args.near_camera or "")
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}

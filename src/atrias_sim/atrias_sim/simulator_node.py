@@ -48,9 +48,10 @@ from atrias_sim.camera import NearDepthCamera, TorsoCamera
 from atrias_sim.look import LookRanges
 from atrias_sim.simulator import AtriasSimulator, Fall, Impact
 from atrias_sim.terrain import TerrainConfig, TerrainError, generate
+from atrias_sim.textures import POOLS as TEXTURE_POOLS
 from atrias_sim.textures import Scenery, TextureSet
 from atrias_sim.tf_frames import RobotFrames
-from atrias_sim.view import take_view
+from atrias_sim.view import View, render_pictures, take_view
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
 # The defaults, also in config/simulator.yaml (a test holds the two equal).
@@ -73,6 +74,9 @@ PARAMETERS = {
     # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
     "background_texture": "",
     "stone_texture": "",
+    # The photo textures that pair is drawn from (atrias_sim.textures.POOLS): walk (what the
+    # estimators trained on), train (sod-6's wider pool), held_out (no network trained on it)
+    "texture_pool": "walk",
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
     "look_randomization": False,
@@ -160,7 +164,9 @@ class SimulatorNode(Node):
                                              first_side=p["initial_stance_leg"]))
         except TerrainError as error:
             raise ParameterError(f"step_length_min / step_length_max / initial_stance_leg: {error}") from error
-        textures = TextureSet()
+        if p["texture_pool"] not in TEXTURE_POOLS:
+            raise ParameterError(f"texture_pool must be one of {', '.join(TEXTURE_POOLS)}, got {p['texture_pool']!r}")
+        textures = TextureSet(pools=(p["texture_pool"],))
         self.sim = AtriasSimulator(terrain, control_period=float(p["control_period"]), textures=textures)
         self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"],
                                looks=LookRanges() if p["look_randomization"] else None)
@@ -220,6 +226,7 @@ class SimulatorNode(Node):
         self._motor_order: dict[tuple, list[int]] = {}  # the commands' joint_names -> MOTOR_JOINTS order
         self.ready: dict[str, NodeReady] = {}
         self.view: tuple | None = None  # the current step's ground truth and picture messages, for a retake
+        self.view_taken: View | None = None  # the View those messages came from
         self.halt_reason = ""
         self.retakes = 0
         self.result = {"state": "running", "steps": 0, "reason": ""}
@@ -243,7 +250,7 @@ class SimulatorNode(Node):
                 and msg.step_index == self.view[0].step_index:  # not a stale request of an earlier step
             self.get_logger().warning(f"retake for step {msg.step_index}: {msg.reason}")
             self.retakes += 1
-            self._publish_picture()
+            self._retake()
 
     def _on_estimate(self, msg: StepLengthEstimate):
         step = self.next_steps.get(msg.step_index)
@@ -436,22 +443,36 @@ class SimulatorNode(Node):
 
     def _publish_view(self):
         """The ground truth and the picture of the step about to start (step 0: standing on stone 0)."""
-        view = take_view(self.sim, self.scenery, self.camera, self.near_camera)
+        # Each camera renders for a reader (the estimator, a recorder, a viewer) or the video, as /tf
+        # and /clock publish: a truth-mode walk reads no picture, and its two renders were ~12 ms a
+        # step. Free-running renders always: a late reader's retake would come after the robot moved on.
+        always = not bool(self.p["lockstep"])
+        torso = always or self.video is not None or self.pub_image.get_subscription_count() > 0
+        near = self.near_camera is not None and (always or self.pub_near_depth.get_subscription_count() > 0)
+        view = take_view(self.sim, self.scenery, self.camera if torso else None, self.near_camera if near else None)
         if view is None:
             return
+        self._set_view(view)
+        if self.video is not None and view.step_index in self.next_steps:
+            self._video_call(self.video.on_view, view.image, self.next_steps[view.step_index], self.sim.data)
+        self._publish_picture()
+
+    def _set_view(self, view: View):
+        """The view's messages, kept for a retake."""
         now = stamp_of(view.time_s)
         truth = GroundTruthStep(step_index=view.step_index, step_length_m=view.step_length_m,
                                 camera_to_stone_m=view.camera_to_stone_m, camera_offset_m=view.camera_offset_m,
                                 next_stone_index=view.next_stone_index)
         truth.header.stamp, truth.header.frame_id = now, ODOM_FRAME
-        image = view.image
-        img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
-                    step=image.shape[1] * 3, data=image.tobytes())
-        img.header.stamp = now
-        img.header.frame_id = CAMERA_OPTICAL_FRAME
-        info = camera_info(self.camera.intrinsics, img.header)
+        img = info = near = near_info = None
+        if view.image is not None:
+            image = view.image
+            img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
+                        step=image.shape[1] * 3, data=image.tobytes())
+            img.header.stamp = now
+            img.header.frame_id = CAMERA_OPTICAL_FRAME
+            info = camera_info(self.camera.intrinsics, img.header)
         joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
-        near = near_info = None
         if view.near_depth is not None:
             depth = view.near_depth
             near = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1", is_bigendian=0,
@@ -459,9 +480,19 @@ class SimulatorNode(Node):
             near.header.stamp = now
             near.header.frame_id = NEAR_CAMERA_OPTICAL_FRAME
             near_info = camera_info(self.near_camera.intrinsics, near.header)
+        self.view_taken = view
         self.view = (truth, info, near_info, near, joints, img)
-        if self.video is not None and view.step_index in self.next_steps:
-            self._video_call(self.video.on_view, image, self.next_steps[view.step_index], self.sim.data)
+
+    def _retake(self):
+        """A retake's pictures: the view again, with the pictures it was taken without (no reader
+        then; one now) rendered, if the walk still stands at the view (lockstep)."""
+        view = self.view_taken
+        lacks = view.image is None or (self.near_camera is not None and view.near_depth is None)
+        if lacks:
+            try:
+                self._set_view(render_pictures(view, self.sim, self.scenery, self.camera, self.near_camera))
+            except ValueError as error:
+                self.get_logger().warning(f"retake of step {view.step_index} without its pictures: {error}")
         self._publish_picture()
 
     def _publish_picture(self):
@@ -498,9 +529,13 @@ class SimulatorNode(Node):
         spent = self.tick_seconds
         clock = time.perf_counter
         policy = None  # lockstep: the held policy of the last command, while it covers the tick
-        while rclpy.ok():
+        while True:
             t0 = clock()
             held = lockstep and policy is not None and policy.covers(self.tick, self.sim.step_index)
+            # a shutdown is seen on the next tick that talks (a held policy ends with its step at the
+            # latest): rclpy.ok() on every tick was ~2 % of a one-process walk
+            if not held and not rclpy.ok():
+                break
             if not first:
                 self._publish_state(joints=not held)
             first = False
