@@ -284,8 +284,8 @@ def test_truth_mode_walk_through_the_graph(graph):
     assert result["state"] == "finished", result
     assert len(impacts) == 4 and all(i.on_stone for i in impacts)
     assert max(abs(i.foot_placement_error_m) for i in impacts) < 0.03
-    # nobody read the pictures: the cameras rendered none (the ground truth was walked on all the same)
-    assert sim.view_taken.image is None and sim.view_taken.near_depth is None
+    # nobody read the pictures: past step 0 the cameras rendered none (the truth was walked on all the same)
+    assert sim.view_taken.step_index == 4 and sim.view_taken.image is None and sim.view_taken.near_depth is None
     # the URDF is latched on /robot_description for viewers that join late
     from std_msgs.msg import String
 
@@ -319,34 +319,41 @@ def test_a_truth_walk_renders_its_pictures_for_a_reader(graph):
     assert np.array_equal(picture, sim.view_taken.image)
 
 
-def test_a_retake_renders_the_pictures_a_view_was_taken_without(graph):
-    """The step's view was taken with no reader; one joins and asks for a retake (lockstep: the
-    walk still stands at the view): the pictures are rendered then, and sent."""
+def test_the_simulator_dresses_its_walk_from_the_texture_pool_it_is_given(graph):
+    import json
+
+    from atrias_control.node_main import ParameterError
     from atrias_sim.simulator_node import SimulatorNode
+    from atrias_sim.textures import MANIFEST
 
     executor, add, helper = graph
-    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes="", command_timeout_s=4.0))
-    images, depths = [], []
-    pub_request = helper.create_publisher(ControllerRequest, interface.CONTROLLER_REQUEST, interface.REQUESTS)
-    joined, asked = [], []
-
-    def join_then_ask():
-        if sim.view_taken is None or asked:
-            return
-        if not joined:  # after the view was taken: it has no pictures
-            helper.create_subscription(Image, interface.IMAGE, images.append, interface.PICTURE)
-            helper.create_subscription(Image, interface.NEAR_DEPTH, depths.append, interface.PICTURE)
-            joined.append(sim.view_taken.image is None)
-        if sim.pub_image.get_subscription_count() and pub_request.get_subscription_count():
-            pub_request.publish(ControllerRequest(step_index=0, request=ControllerRequest.RETAKE, reason="a test's"))
-            asked.append(True)
-
-    helper.create_timer(0.05, join_then_ask)
-    result = sim.run(executor)  # no controller: it ends aborted after command_timeout_s
+    pool = {e["name"]: e.get("pool", "walk") for e in json.loads(MANIFEST.read_text())["textures"]}
+    sim = add(SimulatorNode(steps=2, seed=3, texture_pool="held_out"))
     sim.camera.close()
-    assert joined == [True] and asked and result["state"] == "aborted", result
-    assert sim.retakes == 1 and sim.view_taken.image is not None and sim.view_taken.near_depth is not None
+    assert pool[sim.scenery.background] == pool[sim.scenery.stone] == "held_out"
+    with pytest.raises(ParameterError, match="texture_pool held_out"):
+        SimulatorNode(steps=2, seed=3, texture_pool="held_out", background_texture="sand")  # sand is the walk pool's
+
+
+def test_a_retake_renders_the_pictures_a_view_was_taken_without(graph):
+    """A step's view taken with no reader (past step 0) has no pictures; a reader joins and asks
+    for a retake while the walk stands at the view (lockstep): they are rendered then, and sent."""
+    from atrias_sim.simulator_node import SimulatorNode
+    from atrias_sim.view import take_view
+
+    executor, add, helper = graph
+    sim = add(SimulatorNode(steps=2, seed=3, wait_for_nodes=""))
+    sim._set_view(take_view(sim.sim, sim.scenery, None, None))  # as _publish_view takes it without a reader
+    assert sim.view_taken.image is None and sim.view_taken.near_depth is None
+    images, depths = [], []
+    helper.create_subscription(Image, interface.IMAGE, images.append, interface.PICTURE)
+    helper.create_subscription(Image, interface.NEAR_DEPTH, depths.append, interface.PICTURE)
+    pub_request = helper.create_publisher(ControllerRequest, interface.CONTROLLER_REQUEST, interface.REQUESTS)
+    assert spin_until(executor, lambda: sim.pub_image.get_subscription_count() and pub_request.get_subscription_count())
+    pub_request.publish(ControllerRequest(step_index=0, request=ControllerRequest.RETAKE, reason="a test's"))
     assert spin_until(executor, lambda: images and depths, timeout_s=5)
+    sim.camera.close()
+    assert sim.retakes == 1 and sim.view_taken.image is not None and sim.view_taken.near_depth is not None
     picture = np.frombuffer(images[0].data, np.uint8).reshape(images[0].height, images[0].width, 3)
     assert np.array_equal(picture, sim.view_taken.image) and picture.std() > 5
 

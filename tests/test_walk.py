@@ -180,7 +180,7 @@ def test_a_walk_on_textures_no_network_trained_on_draws_its_pair_from_that_pool(
     from atrias_sim.textures import MANIFEST
 
     held_out = {e["name"] for e in json.loads(MANIFEST.read_text())["textures"] if e.get("pool") == "held_out"}
-    result = walk_vision(6, WalkSettings(steps=2, low=0.45, high=0.85, texture_pool="held_out"))
+    result = walk_vision(6, WalkSettings(steps=2, low=0.45, high=0.85, texture_pool="held_out", control="truth"))
     background, stone = result["texture_pair"].split("/")
     assert result["state"] == "finished" and {background, stone} <= held_out, result["texture_pair"]
     with pytest.raises(ValueError, match="texture pools must be among"):

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="each picture under a random photometric look (the simulator's look_randomization)")
     parser.add_argument("--texture-pool", choices=TEXTURE_POOLS, default=WalkConfig.texture_pool,
                         help="the photo textures the walk's (background, stone) pair is drawn from: walk (what the "
-                             "estimators trained on), train (sod-6's wider pool), held_out (never trained on)")
+                             "estimators trained on), train (the textures sod-6 adds to it), held_out (never trained on)")
     parser.add_argument("--policy-ticks", type=int, default=WalkConfig.policy_ticks,
                         help="lockstep: the controller's law every N ticks, its first-order expansion between")
     parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkConfig.fusion,

@@ -119,6 +119,11 @@ def lowest_visible_ahead(model, joint_names, joint_positions) -> float:
     return float(height / math.tan(below_horizon))
 
 
+# The source of an estimate that is the previous picture's look alone (LookFusion, where this
+# picture cannot answer): the near camera's fill mode fills these (and unusable estimates)
+PREVIOUS_PICTURE = "previous picture"
+
+
 @dataclasses.dataclass
 class Estimate:
     camera_to_stone_m: float
@@ -391,7 +396,7 @@ class LookFusion:
                 self._keep_first_look(step_index, estimate, camera_x_m, prior[0])
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
-                                       uncertainty_m=prior_sigma, valid=True, source="previous picture",
+                                       uncertainty_m=prior_sigma, valid=True, source=PREVIOUS_PICTURE,
                                        picture_saw_next_stone=False, status=f"ok: {why}; the previous picture's look")
         if not estimate.valid:
             return estimate
@@ -404,7 +409,7 @@ class LookFusion:
                 self._keep_first_look(step_index, estimate, camera_x_m, prior[0])
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,
-                                       uncertainty_m=prior_sigma, source="previous picture", picture_saw_next_stone=False,
+                                       uncertainty_m=prior_sigma, source=PREVIOUS_PICTURE, picture_saw_next_stone=False,
                                        status="ok; this picture reads a farther stone than the previous one's look")
         w_this, w_prior = 1 / sigma**2, 1 / prior_sigma**2
         fused = (w_this * estimate.step_length_m + w_prior * prior_step) / (w_this + w_prior)
@@ -550,7 +555,7 @@ def with_near_look(estimate: Estimate, near_look, mode: str, lowest_visible_m: f
     usable = estimate.valid and math.isfinite(estimate.step_length_m) and math.isfinite(estimate.uncertainty_m)
     if mode == "fill":
         at_lowest_row = usable and estimate.camera_to_stone_m - LookFusion.NEAR_EDGE_M < lowest_visible_m
-        if not usable or estimate.source == "previous picture" or at_lowest_row:
+        if not usable or estimate.source == PREVIOUS_PICTURE or at_lowest_row:
             return dataclasses.replace(near, status=f"ok: the near camera ({estimate.status})")
         return estimate
     if not usable:

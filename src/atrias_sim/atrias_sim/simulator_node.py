@@ -30,7 +30,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
@@ -75,7 +75,7 @@ PARAMETERS = {
     "background_texture": "",
     "stone_texture": "",
     # The photo textures that pair is drawn from (atrias_sim.textures.POOLS): walk (what the
-    # estimators trained on), train (sod-6's wider pool), held_out (no network trained on it)
+    # estimators trained on), train (what sod-6 adds to it), held_out (no network trained on it)
     "texture_pool": "walk",
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
@@ -168,8 +168,11 @@ class SimulatorNode(Node):
             raise ParameterError(f"texture_pool must be one of {', '.join(TEXTURE_POOLS)}, got {p['texture_pool']!r}")
         textures = TextureSet(pools=(p["texture_pool"],))
         self.sim = AtriasSimulator(terrain, control_period=float(p["control_period"]), textures=textures)
-        self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"],
-                               looks=LookRanges() if p["look_randomization"] else None)
+        try:
+            self.scenery = Scenery(self.sim.model, textures, int(p["seed"]), p["background_texture"], p["stone_texture"],
+                                   looks=LookRanges() if p["look_randomization"] else None)
+        except ValueError as error:  # a texture by name that the pool does not hold
+            raise ParameterError(f"background_texture / stone_texture: {error} (texture_pool {p['texture_pool']})") from error
         self.get_logger().info(f"scenery: {self.scenery.background} ground, {self.scenery.stone} stones")
         library = GaitLibrary.load()
         first = terrain.stones[1].x - terrain.stones[0].x
@@ -445,10 +448,13 @@ class SimulatorNode(Node):
         """The ground truth and the picture of the step about to start (step 0: standing on stone 0)."""
         # Each camera renders for a reader (the estimator, a recorder, a viewer) or the video, as /tf
         # and /clock publish: a truth-mode walk reads no picture, and its two renders were ~12 ms a
-        # step. Free-running renders always: a late reader's retake would come after the robot moved on.
-        always = not bool(self.p["lockstep"])
-        torso = always or self.video is not None or self.pub_image.get_subscription_count() > 0
-        near = self.near_camera is not None and (always or self.pub_near_depth.get_subscription_count() > 0)
+        # step. A reader counts once discovered (the graph, as the start-up check sees the named
+        # nodes) or matched; step 0's pictures are taken whatever (a reader not yet discovered gets
+        # them from the transient-local history); free-running renders always (a late reader's
+        # retake would come after the robot moved on).
+        always = not bool(self.p["lockstep"]) or self.sim.step_index == 0
+        torso = always or self.video is not None or self._has_reader(self.pub_image)
+        near = self.near_camera is not None and (always or self._has_reader(self.pub_near_depth))
         view = take_view(self.sim, self.scenery, self.camera if torso else None, self.near_camera if near else None)
         if view is None:
             return
@@ -457,6 +463,9 @@ class SimulatorNode(Node):
             self._video_call(self.video.on_view, view.image, self.next_steps[view.step_index], self.sim.data)
         self._publish_picture()
 
+    def _has_reader(self, publisher) -> bool:
+        return publisher.get_subscription_count() > 0 or self.count_subscribers(publisher.topic_name) > 0
+
     def _set_view(self, view: View):
         """The view's messages, kept for a retake."""
         now = stamp_of(view.time_s)
@@ -464,29 +473,29 @@ class SimulatorNode(Node):
                                 camera_to_stone_m=view.camera_to_stone_m, camera_offset_m=view.camera_offset_m,
                                 next_stone_index=view.next_stone_index)
         truth.header.stamp, truth.header.frame_id = now, ODOM_FRAME
-        img = info = near = near_info = None
+        # the cameras' CameraInfo whether or not they rendered (it costs no render)
+        img = near = near_info = None
+        info = camera_info(self.camera.intrinsics, Header(stamp=now, frame_id=CAMERA_OPTICAL_FRAME))
         if view.image is not None:
             image = view.image
             img = Image(height=image.shape[0], width=image.shape[1], encoding="rgb8", is_bigendian=0,
                         step=image.shape[1] * 3, data=image.tobytes())
-            img.header.stamp = now
-            img.header.frame_id = CAMERA_OPTICAL_FRAME
-            info = camera_info(self.camera.intrinsics, img.header)
+            img.header = Header(stamp=now, frame_id=CAMERA_OPTICAL_FRAME)
         joints = self._joint_state(now, (view.joint_positions, view.joint_velocities, view.joint_efforts))
+        if self.near_camera is not None:
+            near_info = camera_info(self.near_camera.intrinsics, Header(stamp=now, frame_id=NEAR_CAMERA_OPTICAL_FRAME))
         if view.near_depth is not None:
             depth = view.near_depth
             near = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1", is_bigendian=0,
                          step=depth.shape[1] * 4, data=depth.astype("<f4").tobytes())
-            near.header.stamp = now
-            near.header.frame_id = NEAR_CAMERA_OPTICAL_FRAME
-            near_info = camera_info(self.near_camera.intrinsics, near.header)
+            near.header = Header(stamp=now, frame_id=NEAR_CAMERA_OPTICAL_FRAME)
         self.view_taken = view
         self.view = (truth, info, near_info, near, joints, img)
 
     def _retake(self):
         """A retake's pictures: the view again, with the pictures it was taken without (no reader
         then; one now) rendered, if the walk still stands at the view (lockstep)."""
-        view = self.view_taken
+        view = self.view_taken  # set with self.view, which the retake request checked
         lacks = view.image is None or (self.near_camera is not None and view.near_depth is None)
         if lacks:
             try:
@@ -528,13 +537,12 @@ class SimulatorNode(Node):
         first = True
         spent = self.tick_seconds
         clock = time.perf_counter
+        context_ok = self.context.ok
         policy = None  # lockstep: the held policy of the last command, while it covers the tick
         while True:
             t0 = clock()
             held = lockstep and policy is not None and policy.covers(self.tick, self.sim.step_index)
-            # a shutdown is seen on the next tick that talks (a held policy ends with its step at the
-            # latest): rclpy.ok() on every tick was ~2 % of a one-process walk
-            if not held and not rclpy.ok():
+            if not context_ok():  # the node's context: rclpy.ok() looks the default one up each time
                 break
             if not first:
                 self._publish_state(joints=not held)

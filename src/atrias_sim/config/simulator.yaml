@@ -19,7 +19,7 @@ atrias_simulator:
     startup_timeout_s: 120.0
     background_texture: ""       # by name (textures.json); "" = drawn from the seed
     stone_texture: ""
-    texture_pool: walk           # the pair's pool: walk (trained on), train (sod-6's), held_out (never trained on)
+    texture_pool: walk           # the pair's pool: walk (trained on), train (sod-6 adds it), held_out (never trained on)
     look_randomization: false    # each picture under a random photometric look, as in sod-6
     near_camera: true            # render and publish /camera/near/depth (and its camera_info) at each impact
     clock_period_s: 0.01         # /clock while a reader is matched
