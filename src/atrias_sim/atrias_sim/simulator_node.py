@@ -1,7 +1,7 @@
 """Simulator node: owns MuJoCo, publishes /clock, the joint state each command answers and, at each
 impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the near depth
-camera's picture and its CameraInfo, the impact event and (on its own topic) the ground truth.
-For viewers: /robot_description and /tf_static (latched), /tf (every tf_period_s of sim time and
+camera's picture and its CameraInfo, the impact event and (on its own topic) the ground truth
+(each camera renders for a reader: a walk nobody watches the pictures of renders none). For viewers: /robot_description and /tf_static (latched), /tf (every tf_period_s of sim time and
 at each impact) and the scene's markers (at each impact, and the prediction when the step's
 estimate comes). In lockstep (default) a tick advances only once that tick's torque command,
 computed for the current step, came. A command may hold a policy for
@@ -80,8 +80,8 @@ PARAMETERS = {
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look
     "look_randomization": False,
-    # Render the near depth camera at each impact and publish it on /camera/near/depth (the
-    # estimator's near_camera reads it) with its CameraInfo; false: the torso camera alone, as in the paper.
+    # Render the near depth camera at each impact (for a reader) and publish it on /camera/near/depth
+    # (the estimator's near_camera reads it) with its CameraInfo; false: the torso camera alone, as in the paper.
     "near_camera": True,
     # /clock every this much sim time (rounded to whole ticks; at least every tick), while a reader
     # is matched (a use_sim_time node, a recorder, an echo). Every message of the graph carries its
