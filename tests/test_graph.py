@@ -615,6 +615,32 @@ def test_a_free_running_walk_starts_its_steps_from_the_estimate(graph):
     assert controller.counters["steps"] == 2 and controller.counters["retakes"] == 0
 
 
+def test_a_free_running_walk_holds_late_commands_and_ends_when_the_controller_falls_silent(graph):
+    """Free-running, a tick without its own command applies the last one (counted); once the last
+    one is more than max_command_age_ticks old, the walk ends with the reason, not on a stale torque."""
+    from atrias_sim.simulator_node import SimulatorNode
+
+    executor, add, helper = graph
+    sim = add(SimulatorNode(steps=2, seed=2, lockstep=False, real_time_factor=0.2, wait_for_nodes="",
+                            max_command_age_ticks=20))
+    pub = helper.create_publisher(JointTorqueCommand, interface.TORQUE, interface.STREAM)
+    answered = []
+
+    def answer(state):  # a controller that answers its first 30 states with zero torque, then no more
+        if len(answered) < 30:
+            tick = round((state.header.stamp.sec + state.header.stamp.nanosec * 1e-9) / 1e-3)
+            pub.publish(JointTorqueCommand(tick=tick, step_index=0, joint_names=interface.MOTOR_JOINTS,
+                                           motor_torque=[0.0] * 4))
+            answered.append(tick)
+
+    helper.create_subscription(JointState, interface.JOINT_STATES, answer, interface.STREAM)
+    result = sim.run(executor)
+    sim.camera.close()
+    assert result["state"] == "aborted" and "max_command_age_ticks 20" in result["reason"], result
+    assert result["command_age_max_ticks"] == 21 and result["late_command_ticks"] >= 21, result
+    assert sim.tick <= max(answered) + 22  # it ended as the last command turned 21 ticks old
+
+
 def test_the_walk_is_the_same_under_either_executor(rclpy_context, monkeypatch):
     """The graph spins in rclpy's EventsExecutor by default (ATRIAS_EXECUTOR): a lockstep walk
     gives the same impacts to the last digit as under the SingleThreadedExecutor."""

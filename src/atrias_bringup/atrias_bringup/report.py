@@ -52,6 +52,9 @@ def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
             # where a tick's wall time went, and (free-running) the period between ticks
             "tick_breakdown_us": run["result"].get("tick_breakdown_us"),
             "tick_period_ms": run["result"].get("tick_period_ms"),
+            # free-running: ticks that held the last command (it came for an earlier tick), its oldest age
+            "late_command_ticks": run["result"].get("late_command_ticks"),
+            "command_age_max_ticks": run["result"].get("command_age_max_ticks"),
         }
     try:
         _plots(out_dir, runs)

@@ -116,6 +116,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"max {cm(s['prediction_error_m']['max'])}; "
                   f"|foot placement error| mean {cm(s['foot_placement_error_m']['mean'])} "
                   f"max {cm(s['foot_placement_error_m']['max'])}")
+            if s.get("late_command_ticks") is not None:  # free-running
+                periods = s.get("tick_period_ms") or {}
+                print(f"  free-running: tick period p50 {periods.get('p50')} ms, p99 {periods.get('p99')} ms; "
+                      f"{s['late_command_ticks']} ticks held a late command (the oldest {s['command_age_max_ticks']} ticks)")
         print(f"run folder: {out_dir}")
     failed = not all(summaries[seed][m]["completed"] for seed in seeds for m in modes)
     if args.seeds is None:

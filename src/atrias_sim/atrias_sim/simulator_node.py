@@ -65,6 +65,10 @@ PARAMETERS = {
     "command_timeout_s": 20.0,  # wall time to wait for a tick's command before giving up
     "resend_after_s": 0.5,  # lockstep: publish the tick's state again if no command came by then
     "real_time_factor": 1.0,  # free-running mode only
+    # Free-running: a tick whose command came for an earlier tick applies that last command (counted
+    # as late); a command more than this many ticks old ends the walk (aborted, with the reason)
+    # rather than let the robot walk on a silent controller's torque.
+    "max_command_age_ticks": 50,
     "initial_stance_leg": "left",
     # Start once these nodes said they are ready (atrias_msgs/NodeReady) and their subscriptions
     # are seen; comma-separated, "" = start at once. Readers that are not named (a recorder, a
@@ -158,6 +162,8 @@ class SimulatorNode(Node):
         self.p = p
         if int(p["steps"]) < 1:
             raise ParameterError(f"steps must be at least 1, got {p['steps']}")
+        if int(p["max_command_age_ticks"]) < 1:
+            raise ParameterError(f"max_command_age_ticks must be at least 1, got {p['max_command_age_ticks']}")
         try:
             terrain = generate(int(p["steps"]) + 2, int(p["seed"]),
                                TerrainConfig(step_length_range=(p["step_length_min"], p["step_length_max"]),
@@ -236,6 +242,8 @@ class SimulatorNode(Node):
         # Wall time of the loop's parts, summed over the ticks (the result reports them per tick;
         # bench/bench_graph.py prints them): where a tick's time goes.
         self.tick_periods = TickPeriods()  # free-running: from one tick's physics to the next's
+        self.late_command_ticks = 0  # free-running: ticks that applied the command of an earlier tick
+        self.command_age_max_ticks = 0
         self.tick_seconds = dict.fromkeys(("publish_state", "wait_for_command", "serve_and_pace", "physics",
                                            "tf_and_video"), 0.0)
 
@@ -348,6 +356,9 @@ class SimulatorNode(Node):
                                              for name, seconds in self.tick_seconds.items()}}
         if self.tick_periods.summary() is not None:
             self.result["tick_period_ms"] = self.tick_periods.summary()
+        if not bool(self.p["lockstep"]):
+            self.result["late_command_ticks"] = self.late_command_ticks
+            self.result["command_age_max_ticks"] = self.command_age_max_ticks
         if self.video is not None:
             self._video_call(self.video.close)  # before the status: whoever waits for it finds the file complete
         if self.video_error:
@@ -577,6 +588,14 @@ class SimulatorNode(Node):
             spent["wait_for_command" if lockstep else "serve_and_pace"] += t2 - t1
             if not lockstep:
                 self.tick_periods.tick(t2)
+                if self.command is not None and (age := self.tick - int(self.command.tick)) > 0:
+                    self.late_command_ticks += 1  # the last command is held
+                    self.command_age_max_ticks = max(self.command_age_max_ticks, age)
+                    if age > int(self.p["max_command_age_ticks"]):
+                        self._finish("aborted", f"the last torque command is {age} ticks old (for tick "
+                                                f"{self.command.tick}, now {self.tick}): more than max_command_age_ticks "
+                                                f"{self.p['max_command_age_ticks']}, the controller is silent")
+                        break
             if self.command is not None:
                 try:
                     if lockstep and not held:

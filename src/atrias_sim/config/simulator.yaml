@@ -13,6 +13,7 @@ atrias_simulator:
     command_timeout_s: 20.0      # wall time a tick waits for its command before the walk aborts
     resend_after_s: 0.5          # lockstep: the tick's state again if no command came by then
     real_time_factor: 1.0        # free-running only
+    max_command_age_ticks: 50    # free-running: a late command is held; one older than this aborts the walk
     initial_stance_leg: left     # a controller on another is refused before the first tick
     # start once these nodes said they are ready (atrias_msgs/NodeReady); "" = at once
     wait_for_nodes: atrias_controller,atrias_step_length_estimator
