@@ -1,8 +1,9 @@
 """Simulator node: owns MuJoCo, publishes /clock, the joint state each command answers and, at each
 impact, the torso-camera image, its CameraInfo, the joint state it was taken at, the near depth
 camera's picture and its CameraInfo, the impact event and (on its own topic) the ground truth
-(each camera renders for a reader: a walk nobody watches the pictures of renders none). For viewers: /robot_description and /tf_static (latched), /tf (every tf_period_s of sim time and
-at each impact) and the scene's markers (at each impact, and the prediction when the step's
+(each camera renders for a reader: a walk nobody watches the pictures of renders none). For
+viewers: /robot_description and /tf_static (latched), /tf (every tf_period_s of sim time and at
+each impact) and the scene's markers (at each impact, and the prediction when the step's
 estimate comes). In lockstep (default) a tick advances only once that tick's torque command,
 computed for the current step, came. A command may hold a policy for
 the next ticks (the controller's `policy_ticks`, atrias_control.policy): the simulator applies it
