@@ -210,6 +210,22 @@ def _estimate(step_length, sigma=0.01, in_view=0.99, further=math.nan, further_s
                     next_but_one_uncertainty_m=further_sigma)
 
 
+def test_a_look_that_puts_the_next_stone_behind_the_toe_is_no_step():
+    """fused_step (the node's and eval-mc's) refuses a step length <= 0, whatever gave it (here the
+    previous picture's look at a stone the toe has passed), rather than leave the controller to
+    clamp it to the library's shortest step; a positive one passes."""
+    from atrias_perception.estimator import LookFusion, fused_step
+
+    fusion = LookFusion()
+    fusion.fuse(4, _estimate(0.6, further=0.4, further_sigma=0.02), camera_x_m=1.0)  # stone 2 at odom 1.4 m
+    behind = fused_step(fusion, 5, _estimate(1.1, in_view=0.1), camera_x_m=1.6, lowest_visible_m=math.nan,
+                        near_camera="off")  # toe at 1.5 m: the previous look is 10 cm behind it
+    assert not behind.valid and not behind.picture_saw_next_stone and "not ahead of it" in behind.status, behind
+    assert "-10.0 cm" in behind.status and "previous picture" in behind.status
+    ahead = fused_step(LookFusion(), 5, _estimate(0.55), camera_x_m=1.6, lowest_visible_m=math.nan, near_camera="off")
+    assert ahead.valid and ahead.step_length_m == 0.55
+
+
 def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     """Step k's picture sees stone k+2 from camera x = 1.0 at 1.2 m (odom 2.2 m). At step k+1 the
     toe is at 1.5 m (camera 1.6 m, offset 0.1 m): the previous look says 0.7 m."""

@@ -600,6 +600,12 @@ def fused_step(fusion: LookFusion | StoneMap | None, step_index: int, estimate: 
         estimate = fusion.fuse(step_index, estimate, camera_x_m, lowest_visible_m)
     if math.isfinite(estimate.camera_offset_m):
         estimate = with_near_look(estimate, near_look, near_camera, lowest_visible_m)
+    if estimate.valid and not estimate.step_length_m > 0:
+        # the next stone lies ahead of the stance toe: a look that puts it behind read something
+        # else (the controller would have clamped it to the library's shortest step and walked it)
+        return dataclasses.replace(estimate, valid=False, picture_saw_next_stone=False, status=(
+            f"no step: the next stone {100 * estimate.step_length_m:.1f} cm from the stance toe, not ahead of it "
+            f"({estimate.source})"))
     if estimate.valid and estimate.uncertainty_m > max_sigma_m:
         estimate = dataclasses.replace(estimate, valid=False, picture_saw_next_stone=False, status=(
             f"too uncertain to step on: sigma {100 * estimate.uncertainty_m:.1f} cm > {100 * max_sigma_m:.1f} cm "
