@@ -47,6 +47,7 @@ from atrias_perception.estimator import (
 )
 from atrias_sim.terrain import TerrainConfig
 from atrias_sim.textures import POOLS as TEXTURE_POOLS
+from atrias_sim.textures import POOLS_HELP
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,8 +66,7 @@ class WalkSettings:
     footstep_correction: bool = True
     background: str = ""  # texture pair by name; "" = drawn from the seed, as the simulator node does
     stone: str = ""
-    # the photo textures the pair is drawn from (atrias_sim.textures.POOLS): "walk" (every
-    # estimator trained on it), "train" (what sod-6 adds to it), "held_out" (no network saw it)
+    # the photo textures the pair is drawn from (atrias_sim.textures.POOLS, POOLS_HELP)
     texture_pool: str = "walk"
     looks: bool = False  # each picture under a random look (the simulator's look_randomization)
     # "perception": walk on the estimates; "truth": walk on the true step lengths and only record
@@ -456,9 +456,7 @@ def parse_args(argv=None):
     parser.add_argument("--start-previous-step", type=float, default=START_PREVIOUS_STEP_M,
                         help="the step the walk starts after [m] (stepping.initial_state); 0: the first step's own length")
     parser.add_argument("--texture-pool", choices=TEXTURE_POOLS, default=WalkSettings.texture_pool,
-                        help="the photo textures each walk's (background, stone) pair is drawn from: walk (what every "
-                             "estimator trained on), train (the textures sod-6 adds to it; the walking network never saw "
-                             "them), held_out (never trained on)")
+                        help=f"the photo textures each walk's (background, stone) pair is drawn from: {POOLS_HELP}")
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkSettings.looks,
                         help="each picture under a random photometric look (as in sod-6)")
     parser.add_argument("--policy-ticks", type=int, default=WalkSettings.policy_ticks,

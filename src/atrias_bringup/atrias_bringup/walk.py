@@ -21,6 +21,7 @@ from pathlib import Path
 from atrias_bringup.launcher import WalkConfig, run_graph
 from atrias_bringup.report import stats, write_outputs
 from atrias_sim.textures import POOLS as TEXTURE_POOLS
+from atrias_sim.textures import POOLS_HELP
 
 # estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
 FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "looks_hidden_agree", "looks_hidden_farther_agree",
@@ -54,8 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--looks", action=argparse.BooleanOptionalAction, default=WalkConfig.looks,
                         help="each picture under a random photometric look (the simulator's look_randomization)")
     parser.add_argument("--texture-pool", choices=TEXTURE_POOLS, default=WalkConfig.texture_pool,
-                        help="the photo textures the walk's (background, stone) pair is drawn from: walk (what the "
-                             "estimators trained on), train (the textures sod-6 adds to it), held_out (never trained on)")
+                        help=f"the photo textures the walk's (background, stone) pair is drawn from: {POOLS_HELP}")
     parser.add_argument("--policy-ticks", type=int, default=WalkConfig.policy_ticks,
                         help="lockstep: the controller's law every N ticks, its first-order expansion between")
     parser.add_argument("--fusion", choices=FUSION_KINDS, default=WalkConfig.fusion,

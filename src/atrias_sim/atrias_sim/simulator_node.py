@@ -79,8 +79,7 @@ PARAMETERS = {
     # The walk's (background, stone) photo-texture pair, by name (textures.json); "" = drawn from the seed
     "background_texture": "",
     "stone_texture": "",
-    # The photo textures that pair is drawn from (atrias_sim.textures.POOLS): walk (what the
-    # estimators trained on), train (what sod-6 adds to it), held_out (no network trained on it)
+    # The photo textures that pair is drawn from (atrias_sim.textures.POOLS, POOLS_HELP)
     "texture_pool": "walk",
     # Each picture under a random photometric look (atrias_sim.look.LookRanges: shadows, light,
     # texture scale, exposure, blur, noise), as in the dataset sod-6; false: the neutral look

@@ -27,6 +27,8 @@ class TexturesMissing(FileNotFoundError):
 # The walk pool: the 12 background and 14 stone textures the walking scene draws from and every
 # dataset trains on; "train" widens sod-6's training pool; "held_out" is never trained on.
 POOLS = ("walk", "train", "held_out")
+POOLS_HELP = ("walk (what every estimator trained on), train (the textures sod-6 adds to it; the walking "
+              "network never saw them), held_out (no network trained on them)")
 
 
 class TextureSet:
