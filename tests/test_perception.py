@@ -131,6 +131,30 @@ def test_dataset_labels_and_images(small_dataset):
     assert not np.array_equal(image, SceneRenderer(PRESETS["sod-5"]).sample(7, 3)[0])  # the look is part of it
 
 
+def test_the_datasets_camera_pitch_is_the_rendered_cameras(small_dataset):
+    """poses()' third column (what a network with three pose inputs reads): the dataset camera's
+    optical axis below the horizontal as MuJoCo renders it, the mount's 50 deg and the jitter."""
+    import mujoco
+
+    from atrias_perception.dataset import PRESETS, SceneRenderer, SODataset
+    from atrias_sim.world import DATASET_CAMERA
+
+    data = SODataset(small_dataset)
+    poses = data.poses("train")
+    assert poses.shape == (data.split_slices["train"].stop, 3)
+    assert np.all(np.abs(np.degrees(poses[:, 2]) - 50.0) <= 2.0 + 1e-4)
+    renderer = SceneRenderer(PRESETS["sod-6"])
+    camera = renderer.model.camera(DATASET_CAMERA).id
+    for index in range(3):
+        scene = data.scenes[index]
+        renderer.apply(scene)
+        mujoco.mj_kinematics(renderer.model, renderer.data)
+        mujoco.mj_camlight(renderer.model, renderer.data)
+        axis = -renderer.data.cam_xmat[camera].reshape(3, 3)[:, 2]
+        assert poses[index, 2] == pytest.approx(math.asin(-axis[2]), abs=1e-6)
+        assert poses[index, 1] == pytest.approx(renderer.data.cam_xpos[camera][2] - scene["stones"][1]["height"], abs=1e-6)
+
+
 def test_the_dataset_labels_the_two_stones_after_the_next_where_they_are_whole_in_view(small_dataset):
     from atrias_perception.dataset import DatasetError, SODataset
 
@@ -674,6 +698,35 @@ def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(
         load_training_data(data, TrainConfig(**{**config.__dict__, "extra_val": 6}), None)
 
 
+def test_a_network_that_reads_the_pitch_trains_on_a_folder_with_it_and_names_the_column_it_lacks(
+        small_dataset, tmp_path):
+    from atrias_perception import image_folder
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.evaluate import score_image_folder
+    from atrias_perception.train import TrainConfig, load_training_data, train
+
+    data = SODataset(small_dataset)
+    images, labels = data.split("train")
+    poses = data.poses("train")
+    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
+             "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(6)]
+    folder = tmp_path / "extra"
+    image_folder.write(folder, rows, list(images[:6]))
+    config = TrainConfig(architecture="coord", pose_inputs=3, epochs=1, batch_size=8, lr=1e-3, loss="mse+nll",
+                         downsample=2, schedule="cosine", select_on="mean_cm", threads=1, visibility="whole",
+                         extra_folders=(str(folder),), extra_repeat=1, extra_val=2)
+    training = load_training_data(data, config, None)
+    assert training.train_pose.shape[1] == 3 and np.allclose(training.val_pose[-2:], poses[4:6], atol=1e-6)
+    train(small_dataset, tmp_path / "run", config, {}, resume=False, weights_out=tmp_path / "pitch.pt")
+    assert score_image_folder(folder, tmp_path / "pitch.pt")["n"] == 6
+    image_folder.write(folder, [{k: v for k, v in row.items() if k != "camera_pitch_rad"} for row in rows])
+    with pytest.raises(image_folder.ImageFolderError, match="camera_pitch_rad"):
+        score_image_folder(folder, tmp_path / "pitch.pt")
+    with pytest.raises(image_folder.ImageFolderError, match="camera_pitch_rad"):
+        load_training_data(data, config, None)
+    image_folder.load(folder, pose_inputs=2)  # a network of two pose inputs needs no pitch
+
+
 def test_a_second_dataset_joins_training_downsampled_with_its_own_validation(small_dataset):
     """coord_walk_more's way to more pictures: a dataset folder (index.json) as an extra folder adds
     its train split at the run's resolution and validates on its val split."""
@@ -853,7 +906,7 @@ def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose
     posed = CoordStepLengthCNN(dataclasses.replace(old.config, pose_inputs=2), *old.input_shape[1:])
     posed.load_state_dict(posed.widen_for_pose(old.state_dict()))
     images = (np.random.default_rng(0).random((3, *old.input_shape[1:], 3)) * 255).astype(np.uint8)
-    poses = np.array([[0.1, 1.0], [0.3, 0.8], [-0.15, 1.2]])
+    poses = np.array([[0.1, 1.0, math.nan], [0.3, 0.8, math.nan], [-0.15, 1.2, math.nan]])  # no pitch read
     # the same function; a wider layer may sum in another order (float32 rounding, thread count)
     np.testing.assert_allclose(predict(posed, images, poses=poses)[0], predict(old, images)[0], rtol=1e-6, atol=1e-6)
     with pytest.raises(WeightsError, match="pose"):
@@ -864,6 +917,19 @@ def test_a_network_with_pose_inputs_starts_as_the_one_without_and_needs_the_pose
     assert estimator.estimate(image, 0.1, 1.0).valid
     refused = estimator.estimate(image, 0.1)
     assert not refused.valid and "height" in refused.status
+    # and once more with the pitch: three pose inputs, the third starting at zero
+    pitched = CoordStepLengthCNN(dataclasses.replace(old.config, pose_inputs=3), *old.input_shape[1:])
+    pitched.load_state_dict(pitched.widen_for_pose(posed.state_dict()))
+    pitched_poses = np.column_stack([poses[:, :2], [0.80, 0.87, 0.95]])
+    np.testing.assert_allclose(predict(pitched, images, poses=pitched_poses)[0], predict(old, images)[0], rtol=1e-6,
+                               atol=1e-6)
+    with pytest.raises(WeightsError, match="non-finite"):
+        predict(pitched, images, poses=poses)
+    save_weights(pitched, tmp_path / "pitched.pt", {"downsample": 2})
+    estimator = StepLengthEstimator(tmp_path / "pitched.pt")
+    assert estimator.estimate(image, 0.1, 1.0, 0.87).valid
+    refused = estimator.estimate(image, 0.1, 1.0)
+    assert not refused.valid and "pitch" in refused.status
 
 
 def _pictures_seeing(estimator, seed: int, count: int, stone: str):

@@ -222,7 +222,7 @@ def test_the_blender_split_has_the_dataset_labels_resumes_and_is_scored(tmp_path
     assert index["rendered_now"] == 2 and index["images"] == 2
     again = blender_dataset.generate(out, total=2, seed=616, workers=1, samples=2)
     assert again["rendered_now"] == 0  # resume: nothing rendered twice
-    images, labels, poses, rows = image_folder.load(out, need_poses=True)
+    images, labels, poses, rows = image_folder.load(out, pose_inputs=2)
     assert images.shape == (2, 223, 149, 3) and not list((out / "raw").iterdir())
     renderer = SceneRenderer(PRESETS["sod-6"])
     for row, label in zip(rows, labels):

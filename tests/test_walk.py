@@ -212,6 +212,33 @@ def test_the_next_stones_place_in_the_picture_is_told_from_the_true_geometry():
         assert next_stone_view(sim, view, model) == expected
 
 
+def test_the_camera_pose_from_the_encoders_is_where_mujoco_puts_the_torso_camera():
+    """camera_pose_at_impact (what a network with pose inputs reads): forward and up to the leading
+    toe and the optical axis below the horizontal, against MuJoCo's own camera frame, upright and
+    with the torso pitched."""
+    from atrias_control.gaits.library import GaitLibrary
+    from atrias_description.model import default_model
+    from atrias_interfaces.joints import JOINT_NAMES
+    from atrias_perception.estimator import camera_pose_at_impact
+    from atrias_sim.simulator import AtriasSimulator
+    from atrias_sim.terrain import generate
+
+    sim = AtriasSimulator(generate(4, seed=2))
+    q5, dq5 = GaitLibrary.load().start_state(0.6, 0.6)
+    for lean in (0.0, 0.05, -0.04):  # [rad] added to the torso's absolute pitch
+        q5 = np.array(q5, dtype=float)
+        q5[0] += lean
+        sim.reset(q5, dq5)
+        forward, up, pitch = camera_pose_at_impact(default_model(), JOINT_NAMES, sim.joint_state()[0])
+        camera = sim.data.cam_xpos[sim._camera]
+        toe = max((sim.toe(side) for side in ("left", "right")), key=lambda t: t[0])
+        axis = -sim.data.cam_xmat[sim._camera].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
+        assert forward == pytest.approx(camera[0] - toe[0], abs=1e-9)
+        assert up == pytest.approx(camera[2] - toe[2], abs=1e-9)
+        assert pitch == pytest.approx(math.asin(-axis[2]), abs=1e-9), lean
+    assert all(math.isnan(v) for v in camera_pose_at_impact(default_model(), JOINT_NAMES[:-1], sim.joint_state()[0][:-1]))
+
+
 def test_a_fusion_replayed_on_recorded_looks_gives_the_walks_own_estimates():
     """fusion_study: the looks of a truth-controlled walk, recorded before any fusion and fed to
     a fusion kind, give the estimates the same walk made with that fusion, to the digit."""

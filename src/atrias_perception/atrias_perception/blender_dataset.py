@@ -24,7 +24,7 @@ from pathlib import Path
 import mujoco
 
 from atrias_perception import image_folder
-from atrias_perception.dataset import DATASET_VERSION, PRESETS, DatasetError, SceneRenderer
+from atrias_perception.dataset import DATASET_VERSION, PRESETS, DatasetError, SceneRenderer, camera_pitch
 from atrias_sim import blender_render
 from atrias_sim.look import Look, finish_image
 from atrias_sim.world import DATASET_CAMERA
@@ -59,6 +59,7 @@ def _row(index: int, scene: dict, description: dict, renderer_name: str) -> dict
     return {"file": f"images/{index:06d}.png", "camera_to_stone_m": f"{scene['label']:.6f}", "index": index,
             "renderer": renderer_name, "step_length_m": f"{scene['step_length']:.6f}",
             "camera_forward_m": f"{scene['camera_offset'][0]:.6f}", "camera_up_m": f"{scene['camera_offset'][2]:.6f}",
+            "camera_pitch_rad": f"{camera_pitch(scene):.6f}",
             "background": scene["background"], "stone_texture": scene["stone_texture"],
             "shadows": True if renderer_name == "blender" else scene["look"]["shadows"],
             "view_transform": description["view_transform"] if renderer_name == "blender" else "",

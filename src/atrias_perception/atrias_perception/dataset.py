@@ -383,6 +383,19 @@ class _Filler:
         return self._array
 
 
+MOUNT_PITCH_RAD = load_robot_params().camera.pitch_down
+
+
+def camera_pitch(scene: dict) -> float:
+    """The camera's optical axis below the horizontal [rad] in a scene record: the mount's pitch
+    and the record's torso pitch jitter (positive pitches further down, SceneRenderer.apply)."""
+    return MOUNT_PITCH_RAD + float(scene.get("pitch_jitter", 0.0))
+
+
+def camera_pitches(scenes: list[dict]) -> np.ndarray:
+    return np.array([camera_pitch(scene) for scene in scenes], dtype=np.float32)
+
+
 class SODataset:
     """Loads a generated dataset into RAM (uint8) and checks every shard against the index."""
 
@@ -414,6 +427,7 @@ class SODataset:
         self.labels = np.asarray(labels, dtype=np.float32)
         self.step_lengths = np.asarray(step_lengths, dtype=np.float32)
         self.camera_offsets = np.asarray(offsets, dtype=np.float32)
+        self.camera_pitches = camera_pitches(scenes)
         self.scenes = scenes
         splits = self.index["splits"]
         edges = np.cumsum([0, splits["train"], splits["val"], splits["test"]])
@@ -441,9 +455,11 @@ class SODataset:
         return array
 
     def poses(self, name: str) -> np.ndarray:
-        """(N, 2) camera minus stance toe, forward and up [m], of the split's positives: what a
-        network with pose inputs reads beside each image (walks get it from the encoders)."""
-        return np.ascontiguousarray(self.camera_offsets[self.split_slices[name]][:, [0, 2]])
+        """(N, 3) camera minus stance toe, forward and up [m], and the camera's pitch below the
+        horizontal [rad] of the split's positives: what a network with pose inputs reads beside
+        each image (walks get it from the encoders); a network reads the first pose_inputs."""
+        s = self.split_slices[name]
+        return np.ascontiguousarray(np.column_stack([self.camera_offsets[s][:, [0, 2]], self.camera_pitches[s]]))
 
     def next_but_one_split(self, name: str, with_poses: bool = False):
         """(images, camera -> the stone after the next [m]) of the split's positives where that

@@ -57,21 +57,23 @@ def check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[float, float]:
-    """Camera minus stance toe (forward, up) [m], from the encoders read at the exposure.
+def camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[float, float, float]:
+    """Camera minus stance toe (forward, up) [m] and the camera's optical axis below the
+    horizontal [rad], from the encoders read at the exposure.
 
     Pictures are taken at impacts, when the stance foot is the leading one: the pose is taken
     to the leading toe, so no word of which leg is stance is needed (nor its message order).
     NaN if the joint state lacks a joint or holds a non-finite value."""
     try:
-        offsets = [np.asarray(model.camera_offset(by_name(joint_names, joint_positions, floating_order(stance))),
-                              dtype=float).ravel() for stance in ("left", "right")]
+        q7s = [by_name(joint_names, joint_positions, floating_order(stance)) for stance in ("left", "right")]
+        offsets = [np.asarray(model.camera_offset(q7), dtype=float).ravel() for q7 in q7s]
     except ValueError:
-        return math.nan, math.nan
-    if not all(np.all(np.isfinite(o)) for o in offsets):
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
+    if not all(np.all(np.isfinite(o)) for o in offsets) or not math.isfinite(q7s[0][2]):
+        return math.nan, math.nan, math.nan
     leading = min(offsets, key=lambda o: o[0])
-    return float(leading[0]), float(leading[1])
+    # a positive torso pitch leans back and turns the camera up
+    return float(leading[0]), float(leading[1]), float(model.params.camera.pitch_down - q7s[0][2])
 
 
 def near_camera_pose_at_impact(model, joint_names, joint_positions) -> tuple[float, float, float]:
@@ -213,7 +215,7 @@ class StepLengthEstimator:
     def warm_up(self, n: int = 5):
         blank = np.zeros((1, *self.model.input_shape[1:], 3), np.uint8)
         for _ in range(n):
-            self._forward(blank, np.array([[0.0, 1.0]]))
+            self._forward(blank, np.array([[0.0, 1.0, 0.87]]))
             if self.second_look is not None:
                 self._second_look_thread.submit(self._second_look, blank).result()
 
@@ -232,7 +234,7 @@ class StepLengthEstimator:
 
     def _forward(self, batch: np.ndarray, poses: np.ndarray | None = None):
         """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None.
-        poses: (N, 2) camera minus stance toe, for a network with pose inputs (seeing heads need none)."""
+        poses: (N, 3) camera minus stance toe and pitch, for a network with pose inputs (seeing heads need none)."""
         if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
             return mean, sigma, None
@@ -260,16 +262,19 @@ class StepLengthEstimator:
             further, further_sigma = average(further), rms(further_sigma)
         return mean, sigma, (probability, further, further_sigma)
 
-    def estimate(self, image: np.ndarray, camera_offset_m: float, camera_height_m: float = math.nan) -> Estimate:
-        """camera_offset_m, camera_height_m: camera minus stance toe, forward and up [m] (the
-        height only matters to a network with pose inputs, which refuses to guess without it)."""
+    def estimate(self, image: np.ndarray, camera_offset_m: float, camera_height_m: float = math.nan,
+                 camera_pitch_rad: float = math.nan) -> Estimate:
+        """camera_offset_m, camera_height_m: camera minus stance toe, forward and up [m];
+        camera_pitch_rad: the optical axis below the horizontal (the height and the pitch only
+        matter to a network with pose inputs, which refuses to guess without them)."""
         start = time.perf_counter()
         if not math.isfinite(camera_offset_m):
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera offset is not finite",
                             picture_saw_next_stone=False)
-        if self.pose_inputs > 1 and not math.isfinite(camera_height_m):
-            return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, "camera height is not finite",
-                            picture_saw_next_stone=False)
+        for needed, value, name in ((2, camera_height_m, "height"), (3, camera_pitch_rad, "pitch")):
+            if self.pose_inputs >= needed and not math.isfinite(value):
+                return Estimate(math.nan, camera_offset_m, math.nan, math.nan, 0.0, False, f"camera {name} is not finite",
+                                picture_saw_next_stone=False)
         try:
             check_image(image)
         except ImageError as error:
@@ -277,7 +282,7 @@ class StepLengthEstimator:
                             picture_saw_next_stone=False)
         small = downsample_images(image[None], self.downsample)
         second_look = self._second_look_thread.submit(self._second_look, small) if self.second_look is not None else None
-        mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m]]))
+        mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m, camera_pitch_rad]]))
         third = None
         if second_look is not None:
             further, further_sigma, *third = second_look.result()
@@ -579,8 +584,8 @@ def estimate_step(estimator: StepLengthEstimator, fusion: LookFusion | StoneMap 
     check_near_camera_mode(near_camera)
     if near_camera != "off" and near_depth is None:
         raise ValueError(f"near_camera {near_camera!r} needs the near camera's depth picture")
-    offset, height = camera_pose_at_impact(model, joint_names, joint_positions)
-    estimate = estimator.estimate(image, offset, height)
+    offset, height, pitch = camera_pose_at_impact(model, joint_names, joint_positions)
+    estimate = estimator.estimate(image, offset, height, pitch)
     near_look = None
     if near_camera != "off":
         near_look = near_look_at_impact(model, joint_names, joint_positions, near_depth)

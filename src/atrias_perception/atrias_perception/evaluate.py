@@ -165,7 +165,7 @@ def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_
     from atrias_perception.inference import pose_inputs
 
     model, meta = load_weights(weights)
-    images, labels, poses, _ = image_folder.load(directory, need_poses=bool(pose_inputs(model)))
+    images, labels, poses, _ = image_folder.load(directory, pose_inputs=pose_inputs(model))
     pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))),
                           mirror_average=mirror_average, poses=poses)
     table = {k: error_table(pred, labels)[k] for k in TABLE_KEYS}

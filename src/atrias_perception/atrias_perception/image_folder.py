@@ -22,8 +22,12 @@ from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH
 
 LABELS_FILE = "labels.csv"
 REQUIRED_COLUMNS = ("file", "camera_to_stone_m")
-# Networks that read the camera pose beside the image need it per picture (camera minus stance toe).
-POSE_COLUMNS = ("camera_forward_m", "camera_up_m")
+# Networks that read the camera pose beside the image need it per picture: camera minus stance toe,
+# forward and up [m], and (networks with three pose inputs) the camera's optical axis below the
+# horizontal [rad]; a network reads the first of these it needs.
+POSE_COLUMNS = ("camera_forward_m", "camera_up_m", "camera_pitch_rad")
+POSE_MEANINGS = ("camera minus stance toe, forward [m]", "camera minus stance toe, up [m]",
+                 "the camera's optical axis below the horizontal [rad]")
 MAX_REPORTED = 20
 
 
@@ -89,18 +93,21 @@ def _number(row: dict, column: str, line: int, path: Path) -> float:
     return value
 
 
-def load(directory: Path, need_poses: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[dict]]:
-    """(images N x 223 x 149 x 3 uint8 RGB, labels [m], poses N x 2 [m] or None, rows)."""
+def load(directory: Path, pose_inputs: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[dict]]:
+    """(images N x 223 x 149 x 3 uint8 RGB, labels [m], poses N x pose_inputs or None, rows)."""
     directory = Path(directory)
+    if not 0 <= pose_inputs <= len(POSE_COLUMNS):
+        raise ValueError(f"pose_inputs must be 0..{len(POSE_COLUMNS)}, got {pose_inputs}")
     rows = read_rows(directory)
     labels_path = directory / LABELS_FILE
-    if need_poses:
-        missing = [c for c in POSE_COLUMNS if c not in rows[0]]
-        if missing:
-            raise ImageFolderError(f"this network reads the camera pose beside the picture: {labels_path} needs the "
-                                   f"column(s) {', '.join(missing)} (camera minus stance toe, forward and up [m]); "
-                                   "or score with a network that reads the image alone (--weights "
-                                   "coord_cnn_112x75.pt)")
+    pose_columns = POSE_COLUMNS[:pose_inputs]
+    need_poses = bool(pose_columns)
+    missing = [c for c in pose_columns if c not in rows[0]]
+    if missing:
+        meanings = "; ".join(f"{c}: {m}" for c, m in zip(POSE_COLUMNS, POSE_MEANINGS) if c in missing)
+        raise ImageFolderError(f"this network reads the camera pose beside the picture: {labels_path} needs the "
+                               f"column(s) {', '.join(missing)} ({meanings}); or score with a network that reads "
+                               "the image alone (--weights coord_cnn_112x75.pt)")
     problems, images, labels, poses = [], [], [], []
     root = directory.resolve()
     for row in rows:
@@ -114,7 +121,7 @@ def load(directory: Path, need_poses: bool = False) -> tuple[np.ndarray, np.ndar
                 raise ImageFolderError(f"{labels_path} line {line}: {name} lies outside {directory}")
             labels.append(_number(row, "camera_to_stone_m", line, labels_path))
             if need_poses:
-                poses.append([_number(row, c, line, labels_path) for c in POSE_COLUMNS])
+                poses.append([_number(row, c, line, labels_path) for c in pose_columns])
             images.append(_read_png(directory / name))
         except ImageFolderError as error:
             problems.append(str(error))

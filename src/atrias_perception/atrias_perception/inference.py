@@ -128,12 +128,17 @@ def pose_inputs(model: torch.nn.Module) -> int:
 
 
 def forward(model: torch.nn.Module, images: torch.Tensor, poses: np.ndarray | None) -> torch.Tensor:
-    """model(images), with the camera poses (N, 2: forward, up [m]) for a network that reads them."""
+    """model(images), with the camera poses (N, >= pose_inputs: forward, up [m], pitch [rad]) for a
+    network that reads them."""
     n = pose_inputs(model)
     if not n:
         return model(images)
     if poses is None:
-        raise WeightsError("this network reads the camera pose beside the image: pass poses (forward, up [m])")
+        raise WeightsError("this network reads the camera pose beside the image: pass poses (forward, up [m], "
+                           "pitch [rad])")
+    if poses.shape[1] < n or not np.all(np.isfinite(poses[:, :n])):
+        raise WeightsError(f"this network reads {n} pose numbers (forward, up [m], pitch [rad]) beside each image, "
+                           f"got {poses.shape[1]} columns" + ("" if poses.shape[1] < n else " with non-finite values"))
     return model(images, torch.from_numpy(np.ascontiguousarray(poses[:, :n], dtype=np.float32)))
 
 
@@ -141,7 +146,8 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, b
             mirror_average: bool = False, poses: np.ndarray | None = None):
     """Predictions in metres (and sigma in metres when the model predicts uncertainty).
 
-    poses: (N, 2) camera minus stance toe, forward and up [m], for networks with pose inputs.
+    poses: (N, 3) camera minus stance toe, forward and up [m], and the camera's pitch below the
+    horizontal [rad], for networks with pose inputs (a network reads the first pose_inputs).
     mirror_average: also predict on the left-right mirrored image and average the two. The
     scenes are symmetric about the walking line and the label does not change under the mirror
     (nor does the pose: forward and up), so this is a second, nearly independent look at the

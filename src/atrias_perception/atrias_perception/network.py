@@ -98,13 +98,16 @@ class CoordNetConfig:
     # The camera pose relative to the stance toe (forward, up [m], from the encoders) joins the
     # conv features before the dense layers: which visible stone is the next one depends on where
     # the toe is (a stone cut by the lower edge is the next one after a short step, the stance
-    # stone after a long one). 0: images alone (the paper's input).
+    # stone after a long one). 3: the camera's pitch below the horizontal [rad] as well (the
+    # encoders and the IMU know it; the image alone reads a +-2 deg torso pitch as +-2 cm,
+    # docs/perception.md). 0: images alone (the paper's input).
     pose_inputs: int = 0
 
 
-# Centre and scale of the pose inputs (camera minus stance toe, forward and up [m]): sod-5's ranges.
-POSE_CENTRE_M = (0.075, 1.0)
-POSE_SCALE_M = (0.15, 0.2)
+# Centre and scale of the pose inputs: camera minus stance toe, forward and up [m] (sod-5's
+# ranges), and the camera's pitch below the horizontal [rad] (the 50 deg mount, +-2 deg).
+POSE_CENTRE = (0.075, 1.0, _CAMERA.pitch_down)
+POSE_SCALE = (0.15, 0.2, 0.035)
 
 
 def _conv_bn(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
@@ -140,26 +143,30 @@ class CoordStepLengthCNN(nn.Module):
 
     def forward(self, images: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
         """images: float (N, 3, H, W) in [0, 1]; pose: (N, pose_inputs) camera minus stance toe
-        [m] (forward, up), for a network with pose inputs. Returns (N, 2): distance [cm],
+        [m] (forward, up) and the camera's pitch [rad], for a network with pose inputs. Returns (N, 2): distance [cm],
         log-variance [cm^2]."""
         coords = self.coords.expand(images.shape[0], -1, -1, -1).to(images.dtype)
         flat = self.head[0](self.features(torch.cat([images, coords], 1)))
         if self.config.pose_inputs:
             if pose is None or pose.shape != (images.shape[0], self.config.pose_inputs):
                 raise ValueError(f"this network needs the camera pose, (N, {self.config.pose_inputs}) [m]")
-            centre = torch.tensor(POSE_CENTRE_M[:self.config.pose_inputs], dtype=flat.dtype)
-            scale = torch.tensor(POSE_SCALE_M[:self.config.pose_inputs], dtype=flat.dtype)
+            centre = torch.tensor(POSE_CENTRE[:self.config.pose_inputs], dtype=flat.dtype)
+            scale = torch.tensor(POSE_SCALE[:self.config.pose_inputs], dtype=flat.dtype)
             flat = torch.cat([flat, (pose.to(flat.dtype) - centre) / scale], 1)
         return self.output(self.head[1:](flat))
 
     def widen_for_pose(self, state: dict) -> dict:
-        """A state dict of the same network without pose inputs, made loadable into this one: the
-        pose columns of the first dense layer start at zero, so it computes what the old one did."""
+        """A state dict of the same network with fewer pose inputs (none, or forward and up without
+        the pitch), made loadable into this one: the new pose columns of the first dense layer
+        start at zero, so it computes what the old one did."""
         key = "head.1.weight"
-        old = state[key]
-        if old.shape[1] + self.config.pose_inputs != self.head[1].weight.shape[1]:
+        old, wide = state[key], self.head[1].weight
+        if old.shape[1] == wide.shape[1]:
             return state
-        widened = torch.zeros_like(self.head[1].weight)
+        flat = wide.shape[1] - self.config.pose_inputs
+        if not flat <= old.shape[1] < wide.shape[1] or old.shape[0] != wide.shape[0]:
+            raise ValueError(f"{key}: {tuple(old.shape)} cannot grow into {tuple(wide.shape)}")
+        widened = torch.zeros_like(wide)
         widened[:, :old.shape[1]] = old
         return {**state, key: widened}
 

@@ -268,7 +268,11 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
             del slice_, images  # its full-size pictures: only the downsampled ones stay
             gc.collect()
             continue
-        images, labels, poses, _ = image_folder.load(Path(folder), need_poses=True)
+        images, labels, poses, _ = image_folder.load(Path(folder), pose_inputs=config.pose_inputs)
+        # the pose numbers this network does not read need not be in the folder (NaN, never read)
+        width = len(image_folder.POSE_COLUMNS)
+        poses = np.hstack([np.zeros((len(labels), 0), np.float32) if poses is None else poses,
+                           np.full((len(labels), width - config.pose_inputs), np.nan, np.float32)])
         images = downsample_images(images, config.downsample)
         if len(labels) <= config.extra_val:
             raise ValueError(f"{folder}: {len(labels)} pictures, fewer than extra_val {config.extra_val} + 1")
@@ -589,6 +593,11 @@ PRESETS = {
                    "after": "coord_mix4", "visibility": "whole",
                    "extra_folders": ("data/sod_blender_train", "data/sod_blender_train2"), "extra_repeat": 2,
                    "extra_val": 400},
+    # coord_mix5 with the camera's pitch as a third pose input (its weights for the pitch start at
+    # zero): on sod-6's test split coord_mix5's signed error follows the +-2 deg torso pitch jitter
+    # at 1.26 cm per degree (docs/perception.md), which the encoders and the IMU measure
+    "coord_pitch": {**_COORD, "pose_inputs": 3, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
+                    "init_from": str(_WEIGHTS / "coord_mix5_cnn_112x75.pt"), "visibility": "whole"},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
