@@ -546,7 +546,8 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
 # wrong file fails, and a constant guess (~20 cm) is far outside.
 SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0.013, "coord_walk_hard_cnn_112x75": 0.013,
            "coord_walk_cnn_112x75": 0.013,
-           "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055}  # 0.84 / 3.6 cm
+           "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055,  # 0.84 / 3.6 cm
+           "coord_pitch2_cnn_112x75": 0.017}  # the renderer-robust one, on sod-6's random looks: 1.1 cm
 
 
 def renderer_for(metadata: dict):
@@ -560,6 +561,7 @@ def renderer_for(metadata: dict):
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     """The committed models on 32 scenes rendered now (seed not used for training)."""
+    from atrias_perception.dataset import camera_pitch
     from atrias_perception.estimator import WEIGHTS_DIR, StepLengthEstimator
 
     estimator = StepLengthEstimator(WEIGHTS_DIR / f"{name}.pt")
@@ -568,7 +570,9 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     truth, predicted, sigma = [], [], []
     for index in range(32):
         image, scene = renderer.sample(seed=4242, index=index)
-        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2])
+        if scene["visibility"] != "whole":  # sod-6 keeps cut next stones; the networks learn whole ones
+            continue
+        estimate = estimator.estimate(image, scene["camera_offset"][0], scene["camera_offset"][2], camera_pitch(scene))
         assert estimate.valid
         assert estimate.step_length_m == pytest.approx(estimate.camera_to_stone_m + scene["camera_offset"][0])
         truth.append(scene["label"])

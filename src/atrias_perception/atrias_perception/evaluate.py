@@ -26,6 +26,7 @@ from atrias_perception.image_folder import ImageFolderError
 from atrias_perception.inference import (
     MIX_WEIGHTS,
     POSE_WEIGHTS,
+    PREVIOUS_MIX_WEIGHTS,
     PREVIOUS_SECOND_LOOK_WEIGHTS,
     PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
@@ -322,7 +323,7 @@ def main(argv=None) -> int:
                              "data/sod_blender_test, `make dataset-blender`, and its MuJoCo twin data/sod_blender_test/mujoco)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
     parser.add_argument("--baseline", type=Path, nargs="*",
-                        default=[MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
+                        default=[MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     parser.add_argument("--second-look-only", action="store_true",
@@ -367,8 +368,9 @@ def main(argv=None) -> int:
     # The estimator as the graph runs it (mirror averaging on), then each model's single pass.
     others = [b for b in args.baseline if Path(b) != Path(args.weights) and Path(b).exists()]
     runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
-    if Path(MIX_WEIGHTS) in map(Path, others):  # the renderer-robust estimator as it would run: mirror averaged
-        runs.insert(1, (MIX_WEIGHTS, True))
+    for robust in (PREVIOUS_MIX_WEIGHTS, MIX_WEIGHTS):  # the renderer-robust estimators as they would run: mirror averaged
+        if Path(robust) in map(Path, others):
+            runs.insert(1, (robust, True))
     also = args.also if args.also is not None else [
         d for d in (Path("data/sod_held_out"), Path("data/sod_looks"), Path("data/sod4_test")) if (d / "index.json").exists()]
     image_sets = args.image_sets if args.image_sets is not None else [
@@ -432,6 +434,9 @@ def main(argv=None) -> int:
     table = {**{k: top[k] for k in ("mean_cm", "std_cm", "pct_above_5cm", "max_cm", "n")}, "weights": str(args.weights),
              "mirror_average": True, "dataset_version": main_set["dataset_version"], "subset": "next stone wholly in view",
              "tables": tables, "tables_by_model": tables_by_model, "test_sets": test_sets, "image_sets": folders,
+             # the renderer issue's three tables of the estimator for other renderers and looks
+             "tables_renderer_robust": tables_by_model.get(Path(MIX_WEIGHTS).stem + " + mirror average"),
+             "renderer_robust_weights": str(MIX_WEIGHTS),
              "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing,
              "second_look": second_look}
     print(json.dumps(table))

@@ -49,7 +49,9 @@ POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 # share `make share-study` chose): the estimator for other renderers and looks. Measured and
 # shipped beside the walking one, not walked on: on the tuning seeds its predecessors walked no
 # better (docs/perception.md).
-MIX_WEIGHTS = WEIGHTS_DIR / "coord_mix5_cnn_112x75.pt"
+MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch2_cnn_112x75.pt"
+# the renderer-robust estimator before the camera's pitch joined its pose inputs (sessions 8-9)
+PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_mix5_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 

@@ -598,6 +598,9 @@ PRESETS = {
     # at 1.26 cm per degree (docs/perception.md), which the encoders and the IMU measure
     "coord_pitch": {**_COORD, "pose_inputs": 3, "lr": 3e-4, "epochs": 6, "photometric": 0.2, "bn_recalibrate": True,
                     "init_from": str(_WEIGHTS / "coord_mix5_cnn_112x75.pt"), "visibility": "whole"},
+    # a warm restart, longer: coord_pitch's validation mean fell 1.93 -> 1.52 cm in its 6 epochs
+    "coord_pitch2": {**_COORD, "pose_inputs": 3, "lr": 3e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True,
+                     "after": "coord_pitch", "visibility": "whole"},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
