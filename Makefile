@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn eval-near-test eval-tail eval-second-look bench-cnn hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -211,6 +211,10 @@ share-study: setup
 # The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset-walk`)
 train-seeing: setup
 	@$(ENV) python -m atrias_perception.seeing --data $(DATA_coord_walk)
+
+# Where the renderer-robust networks' error comes from, by the scene's pitch, offsets and distance
+pose-study: setup
+	@$(ENV) python -m atrias_perception.pose_study --data data/sod
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod
