@@ -731,6 +731,22 @@ def test_a_network_that_reads_the_pitch_trains_on_a_folder_with_it_and_names_the
     image_folder.load(folder, pose_inputs=2)  # a network of two pose inputs needs no pitch
 
 
+def test_the_pose_study_bins_a_networks_error_by_what_the_scene_knows(small_dataset, tmp_path, capsys):
+    from atrias_perception import pose_study
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.inference import MIX_WEIGHTS
+
+    data = SODataset(small_dataset)
+    result = pose_study.study(data, MIX_WEIGHTS)
+    whole = sum(sc["visibility"] == "whole" for sc in data.scenes[data.split_slices["test"]])
+    assert result["n"] == whole and set(result["by"]) >= {"pitch_jitter_deg", "camera_to_stone_m"}
+    pitch = result["by"]["pitch_jitter_deg"]
+    assert len(pitch["bins"]) == 5 and -1 <= pitch["correlation"] <= 1
+    assert pitch["mean_cm_without_the_line"] <= result["mean_cm"] + 1e-9  # a fitted line never adds error
+    assert pose_study.main(["--data", str(tmp_path / "none")]) == 2
+    assert "make dataset" in capsys.readouterr().err
+
+
 def test_a_second_dataset_joins_training_downsampled_with_its_own_validation(small_dataset):
     """coord_walk_more's way to more pictures: a dataset folder (index.json) as an extra folder adds
     its train split at the run's resolution and validates on its val split."""
