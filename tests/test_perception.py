@@ -716,6 +716,7 @@ def test_a_network_that_reads_the_pitch_trains_on_a_folder_with_it_and_names_the
              "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(6)]
     folder = tmp_path / "extra"
     image_folder.write(folder, rows, list(images[:6]))
+    (folder / "index.json").write_text("{}")  # blender_dataset writes one beside labels.csv: still a picture folder
     config = TrainConfig(architecture="coord", pose_inputs=3, epochs=1, batch_size=8, lr=1e-3, loss="mse+nll",
                          downsample=2, schedule="cosine", select_on="mean_cm", threads=1, visibility="whole",
                          extra_folders=(str(folder),), extra_repeat=1, extra_val=2)

@@ -258,7 +258,7 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
 
     extra_train, extra_val = [], []
     for folder in config.extra_folders:
-        if (Path(folder) / "index.json").exists():
+        if not (Path(folder) / image_folder.LABELS_FILE).exists():
             # a dataset of shards (a slice such as sod-4-walk-snow): its train split trains, its val
             # split validates, and its test split stays unseen
             slice_ = SODataset(Path(folder))
@@ -601,6 +601,13 @@ PRESETS = {
     # a warm restart, longer: coord_pitch's validation mean fell 1.93 -> 1.52 cm in its 6 epochs
     "coord_pitch2": {**_COORD, "pose_inputs": 3, "lr": 3e-4, "epochs": 10, "photometric": 0.2, "bn_recalibrate": True,
                      "after": "coord_pitch", "visibility": "whole"},
+    # and the Blender slice mixed in again at the share the study chose (`make dataset-blender-train`:
+    # 1,600 pictures x 8, 34 % of an epoch; its last 400 validate): coord_pitch and coord_pitch2
+    # trained on sod-6 alone, and the Blender test split read 1.86 cm against 1.12 on MuJoCo's
+    # render of the same scenes. The peak lr at two thirds of coord_pitch2's: a shorter cycle.
+    "coord_pitch_mix": {**_COORD, "pose_inputs": 3, "lr": 2e-4, "epochs": 10, "photometric": 0.2,
+                        "bn_recalibrate": True, "after": "coord_pitch2", "visibility": "whole",
+                        "extra_folders": ("data/sod_blender_train",), "extra_repeat": 8, "extra_val": 400},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
