@@ -38,6 +38,8 @@ def study(data: SODataset, weights: Path, split: str = "test") -> dict:
     pred, _ = predict(model, downsample_images(images[whole], int(meta.get("downsample", 1))), mirror_average=True,
                       poses=data.poses(split)[whole])
     error = (pred - labels[whole]) * CM
+    if len(error) < 3:
+        raise DatasetError(f"{data.directory}: {len(error)} {split} pictures with the next stone whole, too few to fit a line")
     out = {"weights": Path(weights).name, "n": int(whole.sum()), "mean_cm": float(np.abs(error).mean()),
            "signed_mean_cm": float(error.mean()), "by": {}}
     for name, x in quantities(data, split, whole).items():
@@ -46,8 +48,10 @@ def study(data: SODataset, weights: Path, split: str = "test") -> dict:
         bins = []
         for low, high in zip(edges[:-1], edges[1:]):
             inside = (x >= low) & (x <= high)
-            bins.append({"from": float(low), "to": float(high), "mean_cm": float(np.abs(error[inside]).mean()),
-                         "signed_mean_cm": float(error[inside].mean())})
+            empty = not inside.any()  # a tiny split's quantiles can repeat
+            bins.append({"from": float(low), "to": float(high), "n": int(inside.sum()),
+                         "mean_cm": None if empty else float(np.abs(error[inside]).mean()),
+                         "signed_mean_cm": None if empty else float(error[inside].mean())})
         out["by"][name] = {"correlation": float(np.corrcoef(x, error)[0, 1]), "slope_cm_per_unit": float(slope),
                            "mean_cm_without_the_line": float(np.abs(error - (slope * x + intercept)).mean()), "bins": bins}
     return out
@@ -68,7 +72,7 @@ def main(argv=None) -> int:
         print(f"{result['weights']} on {result['n']} test pictures of {args.data} (next stone whole): mean |error| "
               f"{result['mean_cm']:.3f} cm, signed {result['signed_mean_cm']:+.3f}")
         for name, by in result["by"].items():
-            bins = ", ".join(f"{b['signed_mean_cm']:+.2f}" for b in by["bins"])
+            bins = ", ".join("-" if b["n"] == 0 else f"{b['signed_mean_cm']:+.2f}" for b in by["bins"])
             print(f"  {name:18s} correlation {by['correlation']:+.3f}, slope {by['slope_cm_per_unit']:+.3f} cm per unit, "
                   f"{by['mean_cm_without_the_line']:.3f} cm without the line; signed mean by quintile {bins}")
     print(json.dumps({"pose_study": results}))
