@@ -44,13 +44,12 @@ PREVIOUS_SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on PREVIOUS_
 # The coordinate network fine-tuned on sod-5 with the camera pose beside the image (`make train
 # PRESET=coord_pose`): measured beside the shipped one, not shipped (docs/perception.md).
 POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
-# The coordinate network with the camera pose, trained on sod-6 (a random look on every picture,
-# the widened texture pool) and Blender slices (`make train PRESET=coord_mix5`, near the Blender
-# share `make share-study` chose): the estimator for other renderers and looks. Measured and
-# shipped beside the walking one, not walked on: on the tuning seeds its predecessors walked no
-# better (docs/perception.md).
-MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch2_cnn_112x75.pt"
-# the renderer-robust estimator before the camera's pitch joined its pose inputs (sessions 8-9)
+# The renderer-robust estimator: the coordinate network with the camera pose (forward, up and,
+# since session 24, the pitch) beside the image, trained on sod-6 (a random look on every picture,
+# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_mix`): the estimator
+# for other renderers and looks. Measured and shipped beside the walking one (docs/perception.md).
+MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_mix_cnn_112x75.pt"
+# the renderer-robust estimator before the pitch joined its pose inputs (`PRESET=coord_mix5`, session 9)
 PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_mix5_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
