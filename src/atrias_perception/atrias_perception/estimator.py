@@ -38,7 +38,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     save_weights,
     to_tensor,
 )
-from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, architecture_of
+from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, POSE_CENTRE, architecture_of
 from atrias_perception.seeing import IN_VIEW_THRESHOLD, load_heads, trunk_and_output
 
 
@@ -215,7 +215,7 @@ class StepLengthEstimator:
     def warm_up(self, n: int = 5):
         blank = np.zeros((1, *self.model.input_shape[1:], 3), np.uint8)
         for _ in range(n):
-            self._forward(blank, np.array([[0.0, 1.0, 0.87]]))
+            self._forward(blank, np.array([POSE_CENTRE]))  # a pose a network reads: the centre of its inputs
             if self.second_look is not None:
                 self._second_look_thread.submit(self._second_look, blank).result()
 
