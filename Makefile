@@ -168,6 +168,7 @@ WEIGHTS_coord_mix5 := coord_mix5_cnn_112x75
 WEIGHTS_coord_pitch := coord_pitch_cnn_112x75
 WEIGHTS_coord_pitch2 := coord_pitch2_cnn_112x75
 WEIGHTS_coord_pitch_mix := coord_pitch_mix_cnn_112x75
+WEIGHTS_coord_pitch_hard := coord_pitch_hard_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75

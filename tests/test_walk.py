@@ -282,6 +282,22 @@ def test_a_bag_folder_that_exists_is_refused_before_the_walk(tmp_path, capsys):
     assert exit_info.value.code == 2 and "exists already" in capsys.readouterr().err
 
 
+def test_a_second_walk_on_a_domain_another_walk_holds_is_refused(tmp_path, capsys, monkeypatch):
+    """Two walks on one domain read each other's topics (a recorded walk beside `make walk
+    STEPS=1000` once ran 182 of its 120 steps and fell): the second is told what to do instead."""
+    from atrias_bringup.launcher import domain_lock
+    from atrias_bringup.walk import main
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN_BASE + 3))
+    with domain_lock():
+        assert main(["--steps", "1", "--mode", "truth", "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"another walk is running on ROS_DOMAIN_ID {DOMAIN_BASE + 3}" in err and f"ROS_DOMAIN_ID={DOMAIN_BASE + 4}" in err
+    assert not (tmp_path / "summary.json").exists()
+    with domain_lock():  # let go when the holder leaves
+        pass
+
+
 @pytest.mark.parametrize("argv, message", [(["--steps", "0"], "--steps"), (["--low", "0.8", "--high", "0.5"], "--low"),
                                            (["--low", "0.1"], "--low 0.1 m lies outside the gait library"),
                                            (["--high", "0.95"], "--high 0.95 m lies outside the gait library"),

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import fcntl
 import os
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -61,6 +63,30 @@ class WalkConfig:
 ESTIMATOR_NICENESS = 10  # free-running only
 
 
+class DomainBusy(RuntimeError):
+    """Another walk holds this machine's ROS domain."""
+
+
+@contextlib.contextmanager
+def domain_lock():
+    """Holds this machine's lock on the walk's ROS domain for the walk's length. Two walks on one
+    domain read each other's pictures, estimates and torques (the topic names are the same), so the
+    second is refused with what to do instead. An flock: the kernel lets go when the holder dies."""
+    domain = os.environ.get("ROS_DOMAIN_ID", "") or "0"
+    path = Path(tempfile.gettempdir()) / f"atrias_walk_domain_{domain}.lock"
+    with open(path, "a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DomainBusy(f"another walk is running on ROS_DOMAIN_ID {domain} on this machine ({path}): two walks "
+                             f"on one domain read each other's topics. Wait for it, or start this one with another "
+                             f"domain, e.g. ROS_DOMAIN_ID={int(domain) + 1 if domain.isdigit() else 1}") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def _drain(executor, monitor, bag, estimator_alive, settle_s: float = 0.5, timeout_s: float = 20.0):
     """Spin until the walk's last messages are in, that is until nothing new came for `settle_s`:
     the last impact may come after the final status, a loaded recorder works through a backlog, and
@@ -83,6 +109,11 @@ def _drain(executor, monitor, bag, estimator_alive, settle_s: float = 0.5, timeo
 
 
 def run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
+    with domain_lock():
+        return _run_graph(args, mode, out_dir)
+
+
+def _run_graph(args: WalkConfig, mode: str, out_dir: Path) -> dict:
     # The walk starts when these nodes say they are ready: nobody misses step 0.
     wait_for = [graph.CONTROLLER, graph.MONITOR] + ([graph.ESTIMATOR] if mode == "perception" else [])
     sim_params = {"seed": args.seed, "steps": args.steps, "step_length_min": args.low, "step_length_max": args.high,

@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from atrias_bringup.launcher import WalkConfig, run_graph
+from atrias_bringup.launcher import DomainBusy, WalkConfig, run_graph
 from atrias_bringup.report import stats, write_outputs
 from atrias_sim.textures import POOLS as TEXTURE_POOLS
 from atrias_sim.textures import POOLS_HELP
@@ -101,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
                             texture_pool=args.texture_pool,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, near_camera=args.near_camera or "")
         out_dir = run_folder(seed)
-        runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
+        try:
+            runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
+        except DomainBusy as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
         summaries[seed] = summary = write_outputs(out_dir, runs, config)
         for mode in modes:
             all_rows[mode] += runs[mode]["rows"]

@@ -608,6 +608,16 @@ PRESETS = {
     "coord_pitch_mix": {**_COORD, "pose_inputs": 3, "lr": 2e-4, "epochs": 10, "photometric": 0.2,
                         "bn_recalibrate": True, "after": "coord_pitch2", "visibility": "whole",
                         "extra_folders": ("data/sod_blender_train",), "extra_repeat": 8, "extra_val": 400},
+    # coord_pitch_mix's error tail is the field of view's edges (docs/perception.md, "The tail"):
+    # 52 of sod-6's 5,099 whole test pictures above 5 cm hold 13 % of its mean, near stones read
+    # long and far ones short. A warm restart from the shipped file with the pictures it misreads
+    # by more than 2 cm twice more, and both Blender slices (5,200 distinct pictures x 3, ~a third
+    # of an epoch, the share the study chose)
+    "coord_pitch_hard": {**_COORD, "pose_inputs": 3, "lr": 1.5e-4, "epochs": 10, "photometric": 0.2,
+                         "bn_recalibrate": True, "visibility": "whole",
+                         "init_from": str(_WEIGHTS / "coord_pitch_mix_cnn_112x75.pt"),
+                         "extra_folders": ("data/sod_blender_train", "data/sod_blender_train2"), "extra_repeat": 3,
+                         "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
