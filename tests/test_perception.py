@@ -547,7 +547,8 @@ def test_dataset_loader_detects_a_truncated_shard(small_dataset, tmp_path):
 SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0.013, "coord_walk_hard_cnn_112x75": 0.013,
            "coord_walk_cnn_112x75": 0.013,
            "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055,  # 0.84 / 3.6 cm
-           "coord_pitch_mix_cnn_112x75": 0.017}  # the renderer-robust one, on sod-6's random looks: 1.1 cm
+           "coord_pitch_mix_cnn_112x75": 0.017,  # renderer-robust, on sod-6's random looks: 1.04 cm
+           "coord_pitch_hard_cnn_112x75": 0.014}  # the shipped renderer-robust one: 0.89 cm here
 
 
 def renderer_for(metadata: dict):

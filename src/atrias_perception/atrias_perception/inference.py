@@ -46,11 +46,13 @@ PREVIOUS_SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on PREVIOUS_
 POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 # The renderer-robust estimator: the coordinate network with the camera pose (forward, up and,
 # since session 24, the pitch) beside the image, trained on sod-6 (a random look on every picture,
-# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_mix`): the estimator
+# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_hard`, session 25:
+# coord_pitch_mix once more with the pictures it misread and both Blender slices): the estimator
 # for other renderers and looks. Measured and shipped beside the walking one (docs/perception.md).
-MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_mix_cnn_112x75.pt"
-# the renderer-robust estimator before the pitch joined its pose inputs (`PRESET=coord_mix5`, session 9)
-PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_mix5_cnn_112x75.pt"
+MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_hard_cnn_112x75.pt"
+# the one before (`PRESET=coord_pitch_mix`, session 24); coord_mix5 (session 9, without the pitch)
+# stays in the folder as the chain's start
+PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_mix_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
