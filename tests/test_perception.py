@@ -745,6 +745,10 @@ def test_the_pose_study_bins_a_networks_error_by_what_the_scene_knows(small_data
     pitch = result["by"]["pitch_jitter_deg"]
     assert len(pitch["bins"]) == 5 and -1 <= pitch["correlation"] <= 1
     assert pitch["mean_cm_without_the_line"] <= result["mean_cm"] + 1e-9  # a fitted line never adds error
+    tail = result["tail"]
+    assert 0 <= tail["share_of_mean"] <= 1 and 0 <= tail["n"] <= result["n"]
+    if tail["mean_cm_of_the_rest"] is not None:
+        assert tail["mean_cm_of_the_rest"] <= result["mean_cm"] + 1e-9 and tail["mean_cm_of_the_rest"] <= 5.0
     assert pose_study.main(["--data", str(tmp_path / "none")]) == 2
     assert "make dataset" in capsys.readouterr().err
 

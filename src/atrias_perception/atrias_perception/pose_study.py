@@ -4,8 +4,9 @@ up offsets, the distance itself).
 
 For each quantity: the correlation with the signed error, the slope of a straight-line fit, the
 mean |error| left once that line is taken away, and the mean |error| and signed mean in five
-quantile bins. What found the pitch: `coord_mix5` (forward and up beside the image, no pitch)
-read +-2 cm at the +-2 deg ends of the torso pitch jitter. The last line is JSON.
+quantile bins; and the tail's share of the mean (the pictures above 5 cm). What found the
+pitch: `coord_mix5` (forward and up beside the image, no pitch) read +-2 cm at the +-2 deg ends
+of the torso pitch jitter. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from atrias_perception.dataset import DatasetError, SODataset
 from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, WeightsError, downsample_images, load_weights, predict
 
 CM = 100.0
+TAIL_CM = 5.0  # Table II's "above 5 cm"
 
 
 def quantities(data: SODataset, split: str, keep: np.ndarray) -> dict[str, np.ndarray]:
@@ -40,8 +42,14 @@ def study(data: SODataset, weights: Path, split: str = "test") -> dict:
     error = (pred - labels[whole]) * CM
     if len(error) < 3:
         raise DatasetError(f"{data.directory}: {len(error)} {split} pictures with the next stone whole, too few to fit a line")
-    out = {"weights": Path(weights).name, "n": int(whole.sum()), "mean_cm": float(np.abs(error).mean()),
-           "signed_mean_cm": float(error.mean()), "by": {}}
+    magnitude = np.abs(error)
+    tail = magnitude > TAIL_CM
+    out = {"weights": Path(weights).name, "n": int(whole.sum()), "mean_cm": float(magnitude.mean()),
+           "signed_mean_cm": float(error.mean()),
+           # the few misreads against the many small errors: how much of the mean the tail holds
+           "tail": {"above_cm": TAIL_CM, "n": int(tail.sum()), "share_of_mean": float(magnitude[tail].sum() / magnitude.sum()),
+                    "mean_cm_of_the_rest": float(magnitude[~tail].mean()) if (~tail).any() else None},
+           "by": {}}
     for name, x in quantities(data, split, whole).items():
         slope, intercept = np.polyfit(x, error, 1)
         edges = np.quantile(x, np.linspace(0, 1, 6))
@@ -71,6 +79,10 @@ def main(argv=None) -> int:
     for result in results:
         print(f"{result['weights']} on {result['n']} test pictures of {args.data} (next stone whole): mean |error| "
               f"{result['mean_cm']:.3f} cm, signed {result['signed_mean_cm']:+.3f}")
+        tail = result["tail"]
+        rest = "-" if tail["mean_cm_of_the_rest"] is None else f"{tail['mean_cm_of_the_rest']:.3f} cm"
+        print(f"  {tail['n']} pictures above {tail['above_cm']:g} cm hold {100 * tail['share_of_mean']:.1f} % of the mean; "
+              f"the rest read {rest}")
         for name, by in result["by"].items():
             bins = ", ".join("-" if b["n"] == 0 else f"{b['signed_mean_cm']:+.2f}" for b in by["bins"])
             print(f"  {name:18s} correlation {by['correlation']:+.3f}, slope {by['slope_cm_per_unit']:+.3f} cm per unit, "
