@@ -288,13 +288,20 @@ def test_a_second_walk_on_a_domain_another_walk_holds_is_refused(tmp_path, capsy
     from atrias_bringup.launcher import domain_lock
     from atrias_bringup.walk import main
 
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN_BASE + 3))
-    with domain_lock():
+    domain = DOMAIN_BASE + 3
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    holder = subprocess.Popen([sys.executable, "-c", "import sys\nfrom atrias_bringup.launcher import domain_lock\n"
+                               "with domain_lock():\n    print('held', flush=True)\n    sys.stdin.read()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
         assert main(["--steps", "1", "--mode", "truth", "--out", str(tmp_path), "--no-progress"]) == 2
+    finally:
+        holder.communicate(timeout=30)  # its stdin closed: it lets go and exits
     err = capsys.readouterr().err
-    assert f"another walk is running on ROS_DOMAIN_ID {DOMAIN_BASE + 3}" in err and f"ROS_DOMAIN_ID={DOMAIN_BASE + 4}" in err
+    assert f"another walk is running on ROS_DOMAIN_ID {domain}" in err and f"ROS_DOMAIN_ID={domain + 1}" in err
     assert not (tmp_path / "summary.json").exists()
-    with domain_lock():  # let go when the holder leaves
+    with domain_lock(), domain_lock():  # gone with its holder; a walk command's own walks nest
         pass
 
 

@@ -63,6 +63,9 @@ class WalkConfig:
 ESTIMATOR_NICENESS = 10  # free-running only
 
 
+_DOMAINS_HELD: dict[str, int] = {}  # domain -> how deep this process holds its lock
+
+
 class DomainBusy(RuntimeError):
     """Another walk holds this machine's ROS domain."""
 
@@ -73,6 +76,13 @@ def domain_lock():
     domain read each other's pictures, estimates and torques (the topic names are the same), so the
     second is refused with what to do instead. An flock: the kernel lets go when the holder dies."""
     domain = os.environ.get("ROS_DOMAIN_ID", "") or "0"
+    if _DOMAINS_HELD.get(domain):  # this process holds it already (a walk command's several walks)
+        _DOMAINS_HELD[domain] += 1
+        try:
+            yield
+        finally:
+            _DOMAINS_HELD[domain] -= 1
+        return
     path = Path(tempfile.gettempdir()) / f"atrias_walk_domain_{domain}.lock"
     with open(path, "a") as handle:
         try:
@@ -81,9 +91,11 @@ def domain_lock():
             raise DomainBusy(f"another walk is running on ROS_DOMAIN_ID {domain} on this machine ({path}): two walks "
                              f"on one domain read each other's topics. Wait for it, or start this one with another "
                              f"domain, e.g. ROS_DOMAIN_ID={int(domain) + 1 if domain.isdigit() else 1}") from None
+        _DOMAINS_HELD[domain] = 1
         try:
             yield
         finally:
+            _DOMAINS_HELD[domain] = 0
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 

@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from atrias_bringup.launcher import DomainBusy, WalkConfig, run_graph
+from atrias_bringup.launcher import DomainBusy, WalkConfig, domain_lock, run_graph
 from atrias_bringup.report import stats, write_outputs
 from atrias_sim.textures import POOLS as TEXTURE_POOLS
 from atrias_sim.textures import POOLS_HELP
@@ -84,7 +84,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(error))
     modes = ["perception", "truth"] if args.mode == "both" else [args.mode]
     seeds = args.seeds or [args.seed]
-    summaries, all_rows = {}, {mode: [] for mode in modes}
     def run_folder(seed):
         return (args.out or Path("runs")) / f"walk_seed{seed}" if (args.seeds or not args.out) else args.out
 
@@ -93,6 +92,16 @@ def main(argv: list[str] | None = None) -> int:
                     if (run_folder(seed) / f"bag_{mode}").exists()]
         if existing:
             parser.error(f"--record: {', '.join(existing)} exists already; remove it or choose another --out")
+    try:
+        with domain_lock():  # the whole command's walks: no other walk slips in between two of them
+            return _walk(args, modes, seeds, run_folder)
+    except DomainBusy as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+def _walk(args, modes, seeds, run_folder) -> int:
+    summaries, all_rows = {}, {mode: [] for mode in modes}
     for seed in seeds:
         config = WalkConfig(seed=seed, steps=args.steps, low=args.low, high=args.high, estimate_timeout=args.estimate_timeout,
                             record=args.record, bag_sim_time=args.bag_sim_time, in_process=args.in_process,
@@ -101,11 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                             texture_pool=args.texture_pool,
                             policy_ticks=args.policy_ticks, fusion=args.fusion, near_camera=args.near_camera or "")
         out_dir = run_folder(seed)
-        try:
-            runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
-        except DomainBusy as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
+        runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)
         for mode in modes:
             all_rows[mode] += runs[mode]["rows"]
