@@ -585,6 +585,22 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     assert np.all(np.isfinite(sigma)) and np.all(np.array(sigma) > 0)
 
 
+def test_a_network_reads_in_float32_unless_bfloat16_is_asked_for():
+    """bfloat16 autocast changes the reading (hosts with native bf16 would walk other walks): the
+    estimator, evaluation and the Monte Carlo loop read in float32 on every host."""
+    from atrias_perception.estimator import WEIGHTS_DIR, StepLengthEstimator
+    from atrias_perception.inference import predict
+
+    estimator = StepLengthEstimator(WEIGHTS_DIR / "coord_walk_more_cnn_112x75.pt")
+    assert estimator.bf16 is False
+    images = np.random.default_rng(3).integers(0, 256, (4, *estimator.model.input_shape[1:], 3), dtype=np.uint8)
+    with torch.no_grad():
+        exact = estimator.model(torch.from_numpy(images).permute(0, 3, 1, 2).float().div(255.0))[:, 0].numpy() / 100.0
+    np.testing.assert_allclose(predict(estimator.model, images)[0], exact, rtol=0, atol=1e-6)
+    lowered = predict(estimator.model, images, bf16=True)[0]  # what autocast gives: another reading
+    assert np.all(np.isfinite(lowered)) and not np.array_equal(lowered, exact)
+
+
 def test_photometric_jitter_changes_lighting_not_geometry():
     import torch
 

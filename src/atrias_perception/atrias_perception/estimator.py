@@ -30,7 +30,6 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     WEIGHTS_DIR,
     WEIGHTS_FORMAT,
     WeightsError,
-    bf16_is_fast,
     downsample_images,
     load_weights,
     pose_inputs,
@@ -159,7 +158,7 @@ class Estimate:
 
 
 class StepLengthEstimator:
-    def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool | None = None,
+    def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool = False,
                  mirror_average: bool = True, seeing: Path | None = None, second_look: Path | None = None,
                  third_look: Path | None = None):
         """seeing: the heads that say whether the next stone is in view and where the one after
@@ -171,7 +170,7 @@ class StepLengthEstimator:
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
-        self.bf16 = bf16_is_fast() if bf16 is None else bf16
+        self.bf16 = bf16  # float32 unless asked (inference.predict)
         # The baseline predicts no uncertainty: report its validation residual spread instead.
         self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
         self.downsample = int(self.metadata.get("downsample", 1))

@@ -145,9 +145,12 @@ def forward(model: torch.nn.Module, images: torch.Tensor, poses: np.ndarray | No
     return model(images, torch.from_numpy(np.ascontiguousarray(poses[:, :n], dtype=np.float32)))
 
 
-def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool | None = None,
+def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
             mirror_average: bool = False, poses: np.ndarray | None = None):
     """Predictions in metres (and sigma in metres when the model predicts uncertainty).
+
+    bf16: bfloat16 autocast, asked for only (training on a CPU with native bf16): float32 by default
+    so that a network reads a picture the same on every host and every figure is the float32 one.
 
     poses: (N, 3) camera minus stance toe, forward and up [m], and the camera's pitch below the
     horizontal [rad], for networks with pose inputs (a network reads the first pose_inputs).
@@ -164,7 +167,6 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, b
         combined = None if sigma is None else np.sqrt((sigma[:n] ** 2 + sigma[n:] ** 2) / 2)
         return (both[:n] + both[n:]) / 2, combined
     model.eval()
-    bf16 = bf16_is_fast() if bf16 is None else bf16
     means, sigmas = [], []
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         for start in range(0, len(images), batch_size):

@@ -30,7 +30,6 @@ from atrias_perception.inference import (
     DEFAULT_WEIGHTS,
     SEEING_WEIGHTS,
     WeightsError,
-    bf16_is_fast,
     downsample_images,
     load_weights,
     to_tensor,
@@ -124,7 +123,7 @@ def features_of(model: nn.Module, images: np.ndarray, mirror: bool, batch_size: 
     from tqdm import tqdm
 
     out = []
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_is_fast()):
+    with torch.no_grad():  # float32, as inference.predict
         for start in tqdm(range(0, len(images), batch_size), desc="trunk features" + (" (mirror)" if mirror else ""),
                           unit="batch", file=sys.stderr):
             batch = images[start:start + batch_size]

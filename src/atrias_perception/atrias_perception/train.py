@@ -372,7 +372,7 @@ def train_epoch(model, optimizer, scheduler, training: TrainingData, config: Tra
 
 def validate(model, training: TrainingData, config: TrainConfig) -> tuple[dict, dict]:
     """(Table II of the validation images, the log record's validation fields)."""
-    pred, sigma = predict(model, training.val_x, bf16=config.bf16, poses=training.val_pose)
+    pred, sigma = predict(model, training.val_x, poses=training.val_pose)  # float32: the figure evaluation reports
     val = error_table(pred, training.val_y)
     record = {"val_mean_cm": val["mean_cm"], "val_max_cm": val["max_cm"], "val_pct_above_5cm": val["pct_above_5cm"]}
     cut = training.extra_val_from
