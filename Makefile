@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -119,6 +119,11 @@ bench-blender: setup
 dataset-sod4-test: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod4_test --preset sod-4 --test-only --total 6000 --seed 2018 --workers 2
 
+# 40,000 scenes of sod-4's distribution (the paper-like one: camera offsets to 0.20 m, no cut stones,
+# MuJoCo's neutral look): what the paper's network at full size trains on (`make train PRESET=paper_sod4`)
+dataset-sod4: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod4 --preset sod-4 --total 40000 --seed 2017 --workers 2
+
 # Fresh scenes of the walks' distribution for the walking estimator (`make train PRESET=coord_walk`)
 dataset-walk: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk --preset sod-4-walk --total 60000 --seed 2023 --workers 2
@@ -154,6 +159,7 @@ PRESET ?= coord
 WEIGHTS_coord := coord_cnn_112x75
 WEIGHTS_paper_112x75 := paper_cnn_112x75
 WEIGHTS_paper := paper_cnn_223x149
+WEIGHTS_paper_sod4 := paper_sod4_cnn_223x149
 WEIGHTS_coord_seeing := coord_seeing_cnn_112x75
 WEIGHTS_second_look := second_look_cnn_112x75
 WEIGHTS_coord_wide := coord_wide_cnn_112x75
@@ -187,6 +193,7 @@ WEIGHTS_second_look_walk_cut := second_look_walk_cut_cnn_112x75
 WEIGHTS_coord_walk_more3 := coord_walk_more3_cnn_112x75
 WEIGHTS_DIR := src/atrias_perception/atrias_perception/weights
 # the dataset a preset trains on (default data/sod)
+DATA_paper_sod4 := data/sod4
 DATA_coord_walk := data/sod_walk
 DATA_second_look_walk := data/sod_walk
 DATA_coord_walk_wide := data/sod_walk_wide

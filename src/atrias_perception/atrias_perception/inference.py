@@ -30,9 +30,10 @@ SEEING_TRUNK_WEIGHTS = WEIGHTS_DIR / "coord_walk_cnn_112x75.pt"
 # trained on sod-4-walk): shipped and off by default (docs/choices.md, Seeing heads on the walking trunk).
 SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_walk_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
-# The paper's network at full size (223 x 149) with the paper's settings (`make train PRESET=paper`,
-# session 26: bfloat16 autocast on a CPU with native bf16, read in float32): Table II's reproduction.
-PAPER_FULL_WEIGHTS = WEIGHTS_DIR / "paper_cnn_223x149.pt"
+# The paper's network at full size (223 x 149) with the paper's settings, trained on sod-4, the
+# distribution nearest the paper's SOD (`make dataset-sod4`, `make train PRESET=paper_sod4`, session 26:
+# bfloat16 autocast on a CPU with native bf16, read in float32; 12 of the 20 epochs): Table II's reproduction.
+PAPER_FULL_WEIGHTS = WEIGHTS_DIR / "paper_sod4_cnn_223x149.pt"
 # The second look: camera -> the stone after the next, the first second look (`make train
 # PRESET=second_look`, sod-4) fine-tuned on the walks' distribution (`PRESET=second_look_walk`, sod-4-walk).
 SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_walk_cnn_112x75.pt"

@@ -527,6 +527,9 @@ BLENDER_SHARE_REPEATS = (1, 3, 8)  # `make share-study`: the Blender slice's rep
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
+    # the same on sod-4 (data/sod4, `make dataset-sod4`), the distribution nearest the paper's SOD
+    "paper_sod4": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01,
+                   "loss": "mse", "downsample": 1, "epochs": 20},
     "paper_112x75": {"architecture": "paper", "lr": 1e-3, "lr_decay": 0.75, "batch_size": 50, "l2_dense": 0.01,
                      "loss": "mse", "downsample": 2, "epochs": 8},
     "coord_stage1": {**_COORD, "lr": 2e-3, "epochs": 12},
