@@ -32,7 +32,8 @@ SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_walk_112x75.pt"
 BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # The paper's network at full size (223 x 149) with the paper's settings, trained on sod-4, the
 # distribution nearest the paper's SOD (`make dataset-sod4`, `make train PRESET=paper_sod4`, session 26:
-# bfloat16 autocast on a CPU with native bf16, read in float32; 12 of the 20 epochs): Table II's reproduction.
+# bfloat16 autocast on a CPU with native bf16, read in float32; epoch 4 of 20 kept by the validation max):
+# Table II's reproduction.
 PAPER_FULL_WEIGHTS = WEIGHTS_DIR / "paper_sod4_cnn_223x149.pt"
 # The second look: camera -> the stone after the next, the first second look (`make train
 # PRESET=second_look`, sod-4) fine-tuned on the walks' distribution (`PRESET=second_look_walk`, sod-4-walk).
