@@ -720,6 +720,37 @@ def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(
         load_training_data(data, TrainConfig(**{**config.__dict__, "extra_val": 6}), None)
 
 
+def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_and_keeps_only_whole_stones(
+        small_dataset, tmp_path):
+    """coord_pitch_more's mix: a MuJoCo slice (a dataset of shards) once per epoch, of its
+    positives the run's visibility keeps, beside a picture folder shown twice."""
+    from atrias_perception import image_folder
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.train import TrainConfig, load_training_data
+
+    data = SODataset(small_dataset)
+    images, labels = data.split("train")
+    poses = data.poses("train")
+    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
+             "camera_up_m": float(poses[i, 1])} for i in range(6)]
+    folder = tmp_path / "extra"
+    image_folder.write(folder, rows, list(images[:6]))
+    config = TrainConfig(architecture="coord", downsample=2, visibility="whole", extra_val=2,
+                         extra_folders=(str(small_dataset), str(folder)), extra_repeat=(1, 2))
+
+    def whole(split):
+        return sum(sc["visibility"] == "whole" for sc in data.scenes[data.split_slices[split]])
+
+    cut = sum(sc["visibility"] == "cut" for sc in data.scenes[data.split_slices["train"]])
+    assert cut > 0  # else the visibility filter would go untested
+    training = load_training_data(data, config, None)
+    assert len(training.train_x) == 2 * whole("train") + 2 * 4
+    assert len(training.val_x) == 2 * whole("val") + 2
+    for bad in ((1,), (1, 0), (1, 2.5)):
+        with pytest.raises(ValueError, match="extra_repeat"):
+            load_training_data(data, TrainConfig(**{**config.__dict__, "extra_repeat": bad}), None)
+
+
 def test_a_network_that_reads_the_pitch_trains_on_a_folder_with_it_and_names_the_column_it_lacks(
         small_dataset, tmp_path):
     from atrias_perception import image_folder

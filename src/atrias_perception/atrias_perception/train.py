@@ -74,9 +74,11 @@ class TrainConfig:
     visibility: str = "all"
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
-    # dataset folder (index.json) adds its train split and validates on its val split instead.
+    # dataset folder (index.json) adds its train split and validates on its val split instead,
+    # of the positives `visibility` keeps. extra_repeat is one count for every folder or one per
+    # folder (a large MuJoCo slice once beside a small Blender one several times).
     extra_folders: tuple[str, ...] = ()
-    extra_repeat: int = 1
+    extra_repeat: int | tuple[int, ...] = 1
     extra_val: int = 0
     # hard examples: the training pictures init_from's network (mirror averaged) misreads by more
     # than hard_threshold_cm are added hard_repeat more times per epoch (the walks fall on the
@@ -179,8 +181,9 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
     if config.extra_folders and (config.target != "next" or seeing):
         raise ValueError("extra_folders hold next-stone labels: they need target 'next' and a network without the "
                          "seeing heads")
-    if config.extra_repeat < 1 or config.extra_val < 0:
-        raise ValueError(f"extra_repeat must be >= 1 and extra_val >= 0, got {config.extra_repeat}, {config.extra_val}")
+    extra_repeats(config)  # checks the counts before the data loads
+    if config.extra_val < 0:
+        raise ValueError(f"extra_val must be >= 0, got {config.extra_val}")
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     train_pose, val_pose = data.poses("train"), data.poses("val")
@@ -251,6 +254,25 @@ def with_hard_examples(out: TrainingData, config: TrainConfig) -> TrainingData:
     return out
 
 
+def extra_repeats(config: TrainConfig) -> tuple[int, ...]:
+    """How many times per epoch each of extra_folders' training pictures is shown."""
+    repeats = config.extra_repeat
+    repeats = tuple(repeats) if isinstance(repeats, (tuple, list)) else (repeats,) * len(config.extra_folders)
+    if len(repeats) != len(config.extra_folders):
+        raise ValueError(f"extra_repeat gives {len(repeats)} counts for {len(config.extra_folders)} extra_folders")
+    if any(not isinstance(r, int) or isinstance(r, bool) or r < 1 for r in repeats):
+        raise ValueError(f"extra_repeat must be whole numbers >= 1, got {config.extra_repeat!r}")
+    return repeats
+
+
+def _keep_visible(slice_: SODataset, split: str, visibility: str) -> np.ndarray:
+    """The positives of a dataset slice's split that `visibility` trains on (all where "all")."""
+    scenes = slice_.scenes[slice_.split_slices[split]]
+    if visibility not in NEXT_STONE_VISIBILITY:
+        return np.ones(len(scenes), dtype=bool)
+    return np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[visibility] for sc in scenes], dtype=bool)
+
+
 def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
     """Adds each folder's pictures (repeated) to the training set; its last extra_val validate.
     The validation records keep the two sources apart (validate's val_extra figures)."""
@@ -264,7 +286,9 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
             slice_ = SODataset(Path(folder))
             for split, into in (("train", extra_train), ("val", extra_val)):
                 images, labels = slice_.split(split)
-                into.append((downsample_images(images, config.downsample), labels.astype(np.float32), slice_.poses(split)))
+                keep = _keep_visible(slice_, split, config.visibility)
+                into.append((downsample_images(images[keep], config.downsample), labels[keep].astype(np.float32),
+                             slice_.poses(split)[keep]))
             del slice_, images  # its full-size pictures: only the downsampled ones stay
             gc.collect()
             continue
@@ -279,15 +303,16 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
         cut = len(labels) - config.extra_val
         extra_train.append((images[:cut], labels[:cut].astype(np.float32), poses[:cut]))
         extra_val.append((images[cut:], labels[cut:].astype(np.float32), poses[cut:]))
-    repeat = config.extra_repeat
-    out.train_x = np.concatenate([out.train_x] + [x for x, _, _ in extra_train] * repeat)
-    out.train_y = np.concatenate([out.train_y] + [y for _, y, _ in extra_train] * repeat)
-    out.train_pose = np.concatenate([out.train_pose] + [p for _, _, p in extra_train] * repeat)
+    repeats = extra_repeats(config)
+    shown = [part for part, repeat in zip(extra_train, repeats) for _ in range(repeat)]
+    out.train_x = np.concatenate([out.train_x] + [x for x, _, _ in shown])
+    out.train_y = np.concatenate([out.train_y] + [y for _, y, _ in shown])
+    out.train_pose = np.concatenate([out.train_pose] + [p for _, _, p in shown])
     out.extra_val_from = len(out.val_x)
     out.val_x = np.concatenate([out.val_x] + [x for x, _, _ in extra_val])
     out.val_y = np.concatenate([out.val_y] + [y for _, y, _ in extra_val])
     out.val_pose = np.concatenate([out.val_pose] + [p for _, _, p in extra_val])
-    print(f"added {sum(len(y) for _, y, _ in extra_train)} pictures x {repeat} from {', '.join(config.extra_folders)}; "
+    print(f"added {', '.join(f'{len(y)} x {r} from {f}' for (_, y, _), r, f in zip(extra_train, repeats, config.extra_folders))}; "
           f"{sum(len(y) for _, y, _ in extra_val)} of theirs validate")
     return out
 
@@ -621,6 +646,16 @@ PRESETS = {
                          "init_from": str(_WEIGHTS / "coord_pitch_mix_cnn_112x75.pt"),
                          "extra_folders": ("data/sod_blender_train", "data/sod_blender_train2"), "extra_repeat": 3,
                          "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
+    # coord_pitch_hard reads its own training pictures at 0.43 cm and sod-6's test split at 1.07
+    # (no training picture above 2.5 cm, 57 test ones above 5): it has learnt its 28,900 scenes
+    # rather than the task. A warm restart with 61,000 more whole scenes of sod-6's distribution
+    # (`make dataset-more`: another seed, once per epoch), both Blender slices 5 times (a fifth
+    # of an epoch) and the pictures coord_pitch_hard misreads by more than 2 cm twice more
+    "coord_pitch_more": {**_COORD, "pose_inputs": 3, "lr": 1.5e-4, "epochs": 10, "photometric": 0.2,
+                         "bn_recalibrate": True, "visibility": "whole",
+                         "init_from": str(_WEIGHTS / "coord_pitch_hard_cnn_112x75.pt"),
+                         "extra_folders": ("data/sod_more", "data/sod_blender_train", "data/sod_blender_train2"),
+                         "extra_repeat": (1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
