@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-more bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -116,6 +116,10 @@ dataset-blender-train2: setup
 dataset-more: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_more --preset sod-6 --total 100000 --seed 2030 --workers 2
 
+# and 100,000 more of a third seed (coord_pitch_more2's): ~9 min on 2 cores, 10 GB
+dataset-more2: setup
+	@$(ENV) python -m atrias_perception.dataset --out data/sod_more2 --preset sod-6 --total 100000 --seed 2031 --workers 2
+
 bench-blender: setup
 	@$(ENV) python bench/bench_blender.py
 
@@ -181,6 +185,7 @@ WEIGHTS_coord_pitch2 := coord_pitch2_cnn_112x75
 WEIGHTS_coord_pitch_mix := coord_pitch_mix_cnn_112x75
 WEIGHTS_coord_pitch_hard := coord_pitch_hard_cnn_112x75
 WEIGHTS_coord_pitch_more := coord_pitch_more_cnn_112x75
+WEIGHTS_coord_pitch_more2 := coord_pitch_more2_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75

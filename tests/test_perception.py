@@ -548,7 +548,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_walk_cnn_112x75": 0.013,
            "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055,  # 0.84 / 3.6 cm
            "coord_pitch_mix_cnn_112x75": 0.017,  # renderer-robust, on sod-6's random looks: 1.04 cm
-           "coord_pitch_hard_cnn_112x75": 0.014,  # the shipped renderer-robust one: 0.89 cm here
+           "coord_pitch_hard_cnn_112x75": 0.014,  # the renderer-robust one before: 0.89 cm here
+           "coord_pitch_more_cnn_112x75": 0.008,  # the shipped renderer-robust one: 0.50 cm here
            "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
 
 
@@ -746,6 +747,9 @@ def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_and_keeps_
     training = load_training_data(data, config, None)
     assert len(training.train_x) == 2 * whole("train") + 2 * 4
     assert len(training.val_x) == 2 * whole("val") + 2
+    # the slice loads downsampled shard by shard: the same pictures as the full-size ones resized
+    from atrias_perception.inference import downsample_images
+    assert np.array_equal(SODataset(small_dataset, downsample=2).images, downsample_images(data.images, 2))
     for bad in ((1,), (1, 0), (1, 2.5)):
         with pytest.raises(ValueError, match="extra_repeat"):
             load_training_data(data, TrainConfig(**{**config.__dict__, "extra_repeat": bad}), None)

@@ -399,8 +399,15 @@ def camera_pitches(scenes: list[dict]) -> np.ndarray:
 class SODataset:
     """Loads a generated dataset into RAM (uint8) and checks every shard against the index."""
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, downsample: int = 1):
+        """downsample: each shard's pictures resized as it loads (inference.downsample_images), for
+        a slice that only trains at 112 x 75: a quarter of the memory of the full-size pictures."""
         self.directory = Path(directory)
+        if downsample != 1:
+            from atrias_perception.inference import downsample_images
+        else:
+            def downsample_images(images, _factor):
+                return images
         index_path = self.directory / "index.json"
         if not index_path.exists():
             raise DatasetError(f"{index_path} not found: generate the dataset with `make dataset`")
@@ -413,7 +420,8 @@ class SODataset:
         negative_images = _Filler(sum(int(shard["negatives"]["count"]) for shard in self.index["shards"]
                                       if "negatives" in shard))
         for shard in self.index["shards"]:
-            images.add(self._load_array(self.directory / shard["file"], shard["bytes"], shard["count"]))
+            images.add(downsample_images(self._load_array(self.directory / shard["file"], shard["bytes"], shard["count"]),
+                                         downsample))
             meta = json.loads((self.directory / shard["file"]).with_suffix(".json").read_text())
             labels += meta["labels"]
             step_lengths += meta["step_lengths"]
@@ -421,7 +429,8 @@ class SODataset:
             scenes += meta["scenes"]
             if "negatives" in shard:  # sod-4 on
                 entry = shard["negatives"]
-                negative_images.add(self._load_array(self.directory / entry["file"], entry["bytes"], entry["count"]))
+                negative_images.add(downsample_images(
+                    self._load_array(self.directory / entry["file"], entry["bytes"], entry["count"]), downsample))
                 negative_scenes += json.loads((self.directory / entry["file"]).with_suffix(".json").read_text())["scenes"]
         self.images = images.array()
         self.labels = np.asarray(labels, dtype=np.float32)

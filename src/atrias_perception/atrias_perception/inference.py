@@ -51,13 +51,13 @@ PREVIOUS_SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on PREVIOUS_
 POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 # The renderer-robust estimator: the coordinate network with the camera pose (forward, up and,
 # since session 24, the pitch) beside the image, trained on sod-6 (a random look on every picture,
-# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_hard`, session 25:
-# coord_pitch_mix once more with the pictures it misread and both Blender slices): the estimator
+# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_more`, session 27:
+# coord_pitch_hard once more beside 61,000 more sod-6 scenes, `make dataset-more`): the estimator
 # for other renderers and looks. Measured and shipped beside the walking one (docs/perception.md).
-MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_hard_cnn_112x75.pt"
-# the one before (`PRESET=coord_pitch_mix`, session 24); coord_mix5 (session 9, without the pitch)
-# stays in the folder as the chain's start
-PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_mix_cnn_112x75.pt"
+MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more_cnn_112x75.pt"
+# the one before (`PRESET=coord_pitch_hard`, session 25); coord_pitch_mix and coord_mix5 (session
+# 9, without the pitch) stay in the folder as the chain's steps
+PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_hard_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
@@ -121,7 +121,11 @@ def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
 
     h, w = images.shape[1:3]
     size = ((w + factor - 1) // factor, (h + factor - 1) // factor)
-    return np.stack([cv2.resize(image, size, interpolation=cv2.INTER_AREA) for image in images])
+    # filled in place: a list of the resized pictures stacked at the end would hold them twice
+    out = np.empty((len(images), size[1], size[0], images.shape[3]), dtype=images.dtype)
+    for i, image in enumerate(images):
+        out[i] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    return out
 
 
 def to_tensor(images_uint8: np.ndarray) -> torch.Tensor:

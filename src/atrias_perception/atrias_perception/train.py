@@ -283,13 +283,13 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
         if not (Path(folder) / image_folder.LABELS_FILE).exists():
             # a dataset of shards (a slice such as sod-4-walk-snow): its train split trains, its val
             # split validates, and its test split stays unseen
-            slice_ = SODataset(Path(folder))
+            # downsampled shard by shard as it loads: 100,000 full-size pictures are 10 GB
+            slice_ = SODataset(Path(folder), downsample=config.downsample)
             for split, into in (("train", extra_train), ("val", extra_val)):
                 images, labels = slice_.split(split)
                 keep = _keep_visible(slice_, split, config.visibility)
-                into.append((downsample_images(images[keep], config.downsample), labels[keep].astype(np.float32),
-                             slice_.poses(split)[keep]))
-            del slice_, images  # its full-size pictures: only the downsampled ones stay
+                into.append((images[keep], labels[keep].astype(np.float32), slice_.poses(split)[keep]))
+            del slice_, images  # the parts kept are copies
             gc.collect()
             continue
         images, labels, poses, _ = image_folder.load(Path(folder), pose_inputs=config.pose_inputs)
@@ -656,6 +656,14 @@ PRESETS = {
                          "init_from": str(_WEIGHTS / "coord_pitch_hard_cnn_112x75.pt"),
                          "extra_folders": ("data/sod_more", "data/sod_blender_train", "data/sod_blender_train2"),
                          "extra_repeat": (1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
+    # coord_pitch_more's validation and test means fell by a third with the 61,000 scenes: once
+    # more from it with 61,000 more (`make dataset-more2`, a third seed), 8 epochs
+    "coord_pitch_more2": {**_COORD, "pose_inputs": 3, "lr": 1.5e-4, "epochs": 8, "photometric": 0.2,
+                          "bn_recalibrate": True, "visibility": "whole",
+                          "init_from": str(_WEIGHTS / "coord_pitch_more_cnn_112x75.pt"),
+                          "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
+                                            "data/sod_blender_train2"),
+                          "extra_repeat": (1, 1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
