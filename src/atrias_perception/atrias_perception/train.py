@@ -242,7 +242,11 @@ def with_hard_examples(out: TrainingData, config: TrainConfig) -> TrainingData:
     if int(meta.get("downsample", 1)) != config.downsample:
         raise ValueError(f"{config.init_from} reads images downsampled {meta.get('downsample', 1)}x, this run "
                          f"{config.downsample}x")
-    pred, _ = predict(model, out.train_x, mirror_average=True, poses=out.train_pose)
+    # in chunks: the mirror average holds each chunk twice, and 170,000 pictures twice are 8.7 GB
+    chunk = 8192
+    pred = np.concatenate([predict(model, out.train_x[k:k + chunk], mirror_average=True,
+                                   poses=None if out.train_pose is None else out.train_pose[k:k + chunk])[0]
+                           for k in range(0, len(out.train_x), chunk)])
     hard = np.flatnonzero(np.abs(pred - out.train_y) * CM > config.hard_threshold_cm)
     repeated = np.tile(hard, config.hard_repeat)
     out.train_x = np.concatenate([out.train_x, out.train_x[repeated]])
