@@ -691,22 +691,30 @@ def test_training_checkpoints_resumes_and_starts_from_an_earlier_run(small_datas
     assert bias[kept] == bias[shifted]
 
 
-def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(small_dataset, tmp_path):
-    """The Blender slice's way into training (coord_mix): a picture folder added to the training
-    set `extra_repeat` times, its last `extra_val` pictures validating beside the dataset's."""
-    import json
-
+def _six_training_pictures_as_a_folder(dataset_dir, tmp_path):
+    """The dataset, its training labels and a picture folder (image_folder's format, forward and
+    up beside each) of its first six training pictures."""
     from atrias_perception import image_folder
     from atrias_perception.dataset import SODataset
-    from atrias_perception.train import TrainConfig, load_training_data, train
 
-    data = SODataset(small_dataset)
+    data = SODataset(dataset_dir)
     images, labels = data.split("train")
     poses = data.poses("train")
     rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
              "camera_up_m": float(poses[i, 1])} for i in range(6)]
     folder = tmp_path / "extra"
     image_folder.write(folder, rows, list(images[:6]))
+    return data, labels, folder
+
+
+def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(small_dataset, tmp_path):
+    """The Blender slice's way into training (coord_mix): a picture folder added to the training
+    set `extra_repeat` times, its last `extra_val` pictures validating beside the dataset's."""
+    import json
+
+    from atrias_perception.train import TrainConfig, load_training_data, train
+
+    data, labels, folder = _six_training_pictures_as_a_folder(small_dataset, tmp_path)
     config = TrainConfig(architecture="coord", epochs=1, batch_size=8, lr=1e-3, loss="mse+nll", downsample=2,
                          schedule="cosine", select_on="mean_cm", threads=1, visibility="whole",
                          extra_folders=(str(folder),), extra_repeat=2, extra_val=2)
@@ -725,17 +733,10 @@ def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_and_keeps_
         small_dataset, tmp_path):
     """coord_pitch_more's mix: a MuJoCo slice (a dataset of shards) once per epoch, of its
     positives the run's visibility keeps, beside a picture folder shown twice."""
-    from atrias_perception import image_folder
     from atrias_perception.dataset import SODataset
     from atrias_perception.train import TrainConfig, load_training_data
 
-    data = SODataset(small_dataset)
-    images, labels = data.split("train")
-    poses = data.poses("train")
-    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
-             "camera_up_m": float(poses[i, 1])} for i in range(6)]
-    folder = tmp_path / "extra"
-    image_folder.write(folder, rows, list(images[:6]))
+    data, labels, folder = _six_training_pictures_as_a_folder(small_dataset, tmp_path)
     config = TrainConfig(architecture="coord", downsample=2, visibility="whole", extra_val=2,
                          extra_folders=(str(small_dataset), str(folder)), extra_repeat=(1, 2))
 

@@ -316,8 +316,8 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
     out.val_x = np.concatenate([out.val_x] + [x for x, _, _ in extra_val])
     out.val_y = np.concatenate([out.val_y] + [y for _, y, _ in extra_val])
     out.val_pose = np.concatenate([out.val_pose] + [p for _, _, p in extra_val])
-    print(f"added {', '.join(f'{len(y)} x {r} from {f}' for (_, y, _), r, f in zip(extra_train, repeats, config.extra_folders))}; "
-          f"{sum(len(y) for _, y, _ in extra_val)} of theirs validate")
+    added = ", ".join(f"{len(y)} x {r} from {f}" for (_, y, _), r, f in zip(extra_train, repeats, config.extra_folders))
+    print(f"added {added}; {sum(len(y) for _, y, _ in extra_val)} of theirs validate")
     return out
 
 
