@@ -549,7 +549,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_cnn_112x75": 0.013, "paper_cnn_112x75": 0.055,  # 0.84 / 3.6 cm
            "coord_pitch_mix_cnn_112x75": 0.017,  # renderer-robust, on sod-6's random looks: 1.04 cm
            "coord_pitch_hard_cnn_112x75": 0.014,  # the renderer-robust one before: 0.89 cm here
-           "coord_pitch_more_cnn_112x75": 0.008,  # the shipped renderer-robust one: 0.50 cm here
+           "coord_pitch_more_cnn_112x75": 0.008,  # the renderer-robust one before: 0.50 cm here
+           "coord_pitch_more2_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.46 cm here
            "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
 
 

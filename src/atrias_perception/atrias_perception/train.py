@@ -661,7 +661,9 @@ PRESETS = {
                          "extra_folders": ("data/sod_more", "data/sod_blender_train", "data/sod_blender_train2"),
                          "extra_repeat": (1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # coord_pitch_more's validation and test means fell by a third with the 61,000 scenes: once
-    # more from it with 61,000 more (`make dataset-more2`, a third seed), 8 epochs
+    # more from it with 61,000 more (`make dataset-more2`, a third seed), 8 epochs (session 27
+    # stopped it after 6 at the session's end: the weights shipped are its epoch 5, the best then;
+    # `--resume` goes on from its checkpoint)
     "coord_pitch_more2": {**_COORD, "pose_inputs": 3, "lr": 1.5e-4, "epochs": 8, "photometric": 0.2,
                           "bn_recalibrate": True, "visibility": "whole",
                           "init_from": str(_WEIGHTS / "coord_pitch_more_cnn_112x75.pt"),
