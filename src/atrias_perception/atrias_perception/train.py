@@ -195,8 +195,7 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
     if config.visibility in NEXT_STONE_VISIBILITY:
         keep = {}
         for name in ("train", "val"):
-            seen = np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[config.visibility]
-                             for sc in data.scenes[data.split_slices[name]]], dtype=bool)
+            seen = _keep_visible(data, name, config.visibility)
             if config.target in LATER_STONES:  # later_stone_split kept the pictures with that stone wholly in view
                 seen = seen[np.isfinite(data.later_stone_labels(name, config.target))]
             keep[name] = seen
