@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -234,6 +234,11 @@ train-seeing: setup
 # Where the renderer-robust networks' error comes from, by the scene's pitch, offsets and distance
 pose-study: setup
 	@$(ENV) python -m atrias_perception.pose_study --data data/sod
+
+# The renderer-robust estimator's decline limit: the 99th percentile of its image/mirror spread on sod-6's
+# validation split, written beside the weights (declining.py); make eval-cnn then reports the pictures it reads
+calibrate-decline: setup
+	@$(ENV) python -m atrias_perception.declining --data data/sod $(if $(WEIGHTS),--weights $(WEIGHTS))
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

@@ -1,7 +1,9 @@
 """Network, dataset loader and estimator input checks (shipped weights are tested separately)."""
 
+import dataclasses
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -288,6 +290,16 @@ def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     assert first_picture.source == "picture" and first_picture.picture_saw_next_stone
     assert agreeing.picture_saw_next_stone and nearer.picture_saw_next_stone
     assert not any(e.picture_saw_next_stone for e in (farther, unseen, below))
+    # a picture its network declined (its looks spread too far): the previous look stands in, as
+    # for a stone out of view; with no earlier look the estimate stays invalid
+    declined = dataclasses.replace(_estimate(0.95), valid=False, declined=True, picture_saw_next_stone=False,
+                                   status="declined: image and mirror read 9.0 cm apart in sigma")
+    fusion = LookFusion(first_look_past_hidden=True)
+    fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02), camera_x_m=1.0)
+    instead = fusion.fuse(5, declined, camera_x_m=1.6)
+    assert instead.valid and instead.step_length_m == pytest.approx(0.70) and instead.source == "previous picture"
+    assert "declined" in instead.status and 5 not in fusion.further  # nor is its look kept for the stone after
+    assert not LookFusion().fuse(5, declined, camera_x_m=1.6).valid
 
 
 def test_the_picture_two_steps_back_gives_its_third_look_when_the_previous_one_cannot_see():
@@ -1084,3 +1096,75 @@ def test_the_walking_estimators_table_renders_each_test_scene_again_and_refuses_
     assert "differs from the stored one" in capsys.readouterr().err
     assert near_test.main(["--data", str(tmp_path / "none")]) == 2
     assert "make dataset-sod4-test" in capsys.readouterr().err
+
+
+def test_the_mirror_mixture_sigma_adds_the_looks_disagreement_to_their_sigmas():
+    from atrias_perception.inference import mirror_mixture_sigma
+
+    same = mirror_mixture_sigma(np.array([0.5]), np.array([0.5]), np.array([0.03]), np.array([0.04]))
+    assert same[0] == pytest.approx(math.sqrt((0.03 ** 2 + 0.04 ** 2) / 2))
+    # two sure looks 20 cm apart: the reading is +-10 cm, not the 1 mm either claims
+    apart = mirror_mixture_sigma(np.array([0.4]), np.array([0.6]), np.array([0.001]), np.array([0.001]))
+    assert apart[0] == pytest.approx(math.sqrt(0.001 ** 2 + 0.1 ** 2))
+
+
+def _copied_weights(source, tmp_path):
+    target = tmp_path / source.name
+    shutil.copy(source, target)
+    shutil.copy(source.with_suffix(".json"), target.with_suffix(".json"))
+    return target
+
+
+def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validation_limit(small_dataset, tmp_path, capsys):
+    from atrias_perception import image_folder
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.declining import calibrate, limit_path, load_limit, readings
+    from atrias_perception.evaluate import main
+    from atrias_perception.inference import MIX_WEIGHTS, WeightsError, load_weights
+
+    weights = _copied_weights(MIX_WEIGHTS, tmp_path)
+    assert load_limit(weights) is None  # no limit measured for this copy yet: nothing declined
+    record = calibrate(weights, small_dataset, percentile=50)
+    assert limit_path(weights).exists() and load_limit(weights) == pytest.approx(record["limit_sigma_m"])
+    assert 0 < record["validation_read"]["pct_declined"] <= 50
+    assert record["validation_read"]["max_cm"] <= record["validation_all"]["max_cm"]
+    # a folder of the test split's pictures: exactly those whose spread is above the limit are declined
+    data = SODataset(small_dataset)
+    images, labels = data.split("test")
+    poses = data.poses("test")
+    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
+             "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(len(labels))]
+    folder = tmp_path / "pictures"
+    image_folder.write(folder, rows, list(images))
+    model, meta = load_weights(weights)
+    _, _, spread = readings(model, meta, images, poses)
+    assert main(["--images", str(folder), "--weights", str(weights)]) == 0
+    out = capsys.readouterr().out
+    read = json.loads(out.strip().splitlines()[-1])["read"]
+    assert read["pictures"] == len(labels) and read["n"] == int((spread <= record["limit_sigma_m"]).sum())
+    assert "declined" in out
+    # the estimator the nodes run says so too: an invalid estimate, "declined", unless told not to decline
+    from atrias_perception.estimator import StepLengthEstimator
+
+    wide = int(np.argmax(spread))
+    assert spread[wide] > record["limit_sigma_m"]
+    pose = (float(poses[wide, 0]), float(poses[wide, 1]), float(poses[wide, 2]))
+    declined = StepLengthEstimator(weights).estimate(images[wide], *pose)
+    assert not declined.valid and declined.status.startswith("declined") and not declined.picture_saw_next_stone
+    assert StepLengthEstimator(weights, decline=False).estimate(images[wide], *pose).valid
+    # the weights retrained since the limit was measured: refused, naming the command
+    sidecar = json.loads(weights.with_suffix(".json").read_text())
+    weights.with_suffix(".json").write_text(json.dumps({**sidecar, "state_dict_sha256": "0" * 64}))
+    with pytest.raises(WeightsError, match="calibrate-decline"):
+        load_limit(weights)
+    assert main(["--images", str(folder), "--weights", str(weights)]) == 2
+    assert "calibrate-decline" in capsys.readouterr().err
+
+
+def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
+    from atrias_perception.declining import limit_path, load_limit
+    from atrias_perception.inference import MIX_WEIGHTS
+
+    record = json.loads(limit_path(MIX_WEIGHTS).read_text())
+    assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
+    assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum

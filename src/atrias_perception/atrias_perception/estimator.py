@@ -32,11 +32,14 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     WeightsError,
     downsample_images,
     load_weights,
+    mirror_mixture_sigma,
+    mirror_readings,
     pose_inputs,
     predict,
     save_weights,
     to_tensor,
 )
+from atrias_perception.declining import load_limit
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, POSE_CENTRE, architecture_of
 from atrias_perception.seeing import IN_VIEW_THRESHOLD, load_heads, trunk_and_output
 
@@ -151,6 +154,9 @@ class Estimate:
     near_look_step_length_m: float = math.nan
     near_look_uncertainty_m: float = math.nan
     near_look_status: str = ""
+    # the network declined this picture (its looks spread beyond its limit): like a stone out of
+    # view, the previous picture's look stands in where there is one
+    declined: bool = False
 
     @property
     def next_in_view(self) -> bool:
@@ -160,13 +166,15 @@ class Estimate:
 class StepLengthEstimator:
     def __init__(self, weights: Path = DEFAULT_WEIGHTS, threads: int = 1, bf16: bool = False,
                  mirror_average: bool = True, seeing: Path | None = None, second_look: Path | None = None,
-                 third_look: Path | None = None):
+                 third_look: Path | None = None, decline: bool = True):
         """seeing: the heads that say whether the next stone is in view and where the one after
         it is (seeing.py, e.g. SEEING_WEIGHTS); refused unless trained on these weights' trunk.
         second_look: a network that reads camera -> the stone after the next (SECOND_LOOK_WEIGHTS,
         `make train PRESET=second_look`); it gives the next-but-one figures, the heads' aside.
         third_look: a network that reads camera -> the stone after that one (`make train
-        PRESET=third_look_walk`); it runs after the second look, on its thread."""
+        PRESET=third_look_walk`); it runs after the second look, on its thread.
+        decline: where the weights carry a decline limit (declining.py, `make calibrate-decline`),
+        a picture whose image and mirror spread beyond it gives an invalid estimate, "declined"."""
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)
@@ -175,6 +183,8 @@ class StepLengthEstimator:
         self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
         self.downsample = int(self.metadata.get("downsample", 1))
         self.mirror_average = mirror_average  # see inference.predict
+        # the limit is on the two looks' spread: none without the mirror (or seeing heads, which read their own)
+        self.decline_limit_m = load_limit(weights) if decline and mirror_average else None
         self.heads = None
         self.pose_inputs = pose_inputs(self.model)
         if seeing is not None:
@@ -232,11 +242,16 @@ class StepLengthEstimator:
         return self.heads is not None or architecture_of(self.model) == "coord_seeing"
 
     def _forward(self, batch: np.ndarray, poses: np.ndarray | None = None):
-        """(mean, sigma, seen) in metres; seen: (in-view probability, next-but-one, its sigma) or None.
+        """(mean, sigma, seen, spread) in metres; seen: (in-view probability, next-but-one, its sigma) or None;
+        spread: the mirror mixture sigma where a decline limit is set, else None.
         poses: (N, 3) camera minus stance toe and pitch, for a network with pose inputs (seeing heads need none)."""
+        if not self.sees and self.decline_limit_m is not None:
+            first, mirrored, first_sigma, mirrored_sigma = mirror_readings(self.model, batch, bf16=self.bf16, poses=poses)
+            return ((first + mirrored) / 2, np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2), None,
+                    mirror_mixture_sigma(first, mirrored, first_sigma, mirrored_sigma))
         if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
-            return mean, sigma, None
+            return mean, sigma, None, None
         n = len(batch)
         both = np.concatenate([batch, batch[:, :, ::-1]]) if self.mirror_average else batch
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
@@ -259,7 +274,7 @@ class StepLengthEstimator:
 
             mean, sigma, probability = average(mean), rms(sigma), average(probability)
             further, further_sigma = average(further), rms(further_sigma)
-        return mean, sigma, (probability, further, further_sigma)
+        return mean, sigma, (probability, further, further_sigma), None
 
     def estimate(self, image: np.ndarray, camera_offset_m: float, camera_height_m: float = math.nan,
                  camera_pitch_rad: float = math.nan) -> Estimate:
@@ -281,7 +296,7 @@ class StepLengthEstimator:
                             picture_saw_next_stone=False)
         small = downsample_images(image[None], self.downsample)
         second_look = self._second_look_thread.submit(self._second_look, small) if self.second_look is not None else None
-        mean, sigma, seen = self._forward(small, np.array([[camera_offset_m, camera_height_m, camera_pitch_rad]]))
+        mean, sigma, seen, spread = self._forward(small, np.array([[camera_offset_m, camera_height_m, camera_pitch_rad]]))
         third = None
         if second_look is not None:
             further, further_sigma, *third = second_look.result()
@@ -292,6 +307,11 @@ class StepLengthEstimator:
         if not math.isfinite(distance):
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite",
                             picture_saw_next_stone=False)
+        if spread is not None and not spread[0] <= self.decline_limit_m:
+            return Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, False,
+                            f"declined: image and mirror read {100 * float(spread[0]):.1f} cm apart in sigma, above "
+                            f"this network's limit of {100 * self.decline_limit_m:.1f} cm", picture_saw_next_stone=False,
+                            declined=True)
         estimate = Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, True, "ok")
         if seen is not None:
             estimate.in_view_probability = float(seen[0][0])
@@ -394,9 +414,9 @@ class LookFusion:
         if (below and self.agreeing_look_in_view and estimate.valid and agrees
                 and estimate.camera_to_stone_m - self.NEAR_EDGE_M >= lowest_visible_m):
             below = False
-        if below or not estimate.next_in_view:
+        if below or not estimate.next_in_view or estimate.declined:
             why = "the next stone is below the picture" if below else estimate.status
-            if self.first_look_past_hidden:
+            if self.first_look_past_hidden and not estimate.declined:  # a declined look is of no stone
                 self._keep_first_look(step_index, estimate, camera_x_m, prior[0])
             return dataclasses.replace(estimate, step_length_m=prior_step,
                                        camera_to_stone_m=prior_step - estimate.camera_offset_m,

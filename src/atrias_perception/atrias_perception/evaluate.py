@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
+from atrias_perception.declining import load_limit, read_table, readings
 from atrias_perception.estimator import (
     BASELINE_WEIGHTS,
     DEFAULT_WEIGHTS,
@@ -125,6 +126,26 @@ def _visibility(data: SODataset, scenes: list[dict]) -> np.ndarray:
     return np.array([scene.get("visibility", "whole") for scene in scenes])
 
 
+def print_read(read: dict):
+    if not read["n"]:
+        print(f"  {'':40s} declined all {read['pictures']} (spread above {read['limit_sigma_cm']:.2f} cm)", flush=True)
+        return
+    print(f"  {'':40s} declined {read['pct_declined']:.2f} % (spread above {read['limit_sigma_cm']:.2f} cm); read: mean "
+          f"{read['mean_cm']:.3f} cm, std {read['std_cm']:.3f} cm, {read['pct_above_5cm']:.3f} % above 5 cm, "
+          f"max {read['max_cm']:.2f} cm ({read['n']})", flush=True)
+
+
+def _read(model, meta: dict, weights: Path, images: np.ndarray, mirror: bool, poses):
+    """(prediction, sigma, mirror mixture sigma, decline limit) [m]: the last two None unless the
+    weights carry a decline limit and both looks are taken (the limit is on their spread)."""
+    limit = load_limit(weights) if mirror else None
+    if limit is None:
+        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror,
+                              poses=poses)
+        return pred, sigma, None, None
+    return (*readings(model, meta, images, poses), limit)
+
+
 def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dict:
     """Table II per model on one dataset's test split: on the images whose next stone is wholly in
     view (the paper's table), and apart on those whose stone is cut by the picture's edge."""
@@ -136,8 +157,7 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
            "images": int(len(labels)), "models": {}}
     for weights, mirror in runs:
         model, meta = load_weights(weights)
-        pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror,
-                              poses=data.poses("test"))
+        pred, sigma, spread, limit = _read(model, meta, weights, images, mirror, data.poses("test"))
         name = Path(weights).stem + (" + mirror average" if mirror else "")
         row = {"weights": str(weights), "mirror_average": mirror, "trained_on": meta.get("dataset_version")}
         for subset in ("whole", "cut"):
@@ -147,9 +167,13 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
             row[subset] = error_table(pred[keep], labels[keep])
             if sigma is not None:
                 row[subset]["uncertainty"] = calibration(pred[keep], sigma[keep], labels[keep])
+            if limit is not None:
+                row[subset]["read"] = read_table(pred[keep], spread[keep], labels[keep], limit)
             print(f"  {name:40s} {subset:5s} mean |error| {row[subset]['mean_cm']:.3f} cm, std {row[subset]['std_cm']:.3f} cm, "
                   f"{row[subset]['pct_above_5cm']:.3f} % above 5 cm, max {row[subset]['max_cm']:.2f} cm "
                   f"({row[subset]['n']} images)", flush=True)
+            if limit is not None:
+                print_read(row[subset]["read"])
         if figures_dir is not None:
             keep = np.flatnonzero(visibility == "whole")
             figures(figures_dir / name.replace(" + ", "_").replace(" ", "_"), pred[keep], labels[keep], images[keep],
@@ -168,11 +192,12 @@ def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_
 
     model, meta = load_weights(weights)
     images, labels, poses, _ = image_folder.load(directory, pose_inputs=pose_inputs(model))
-    pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))),
-                          mirror_average=mirror_average, poses=poses)
+    pred, sigma, spread, limit = _read(model, meta, weights, images, mirror_average, poses)
     table = {k: error_table(pred, labels)[k] for k in TABLE_KEYS}
     if sigma is not None:
         table["uncertainty"] = calibration(pred, sigma, labels)
+    if limit is not None:
+        table["read"] = read_table(pred, spread, labels, limit)
     return {**table, "images": str(directory), "weights": str(weights), "mirror_average": mirror_average,
             "trained_on": meta.get("dataset_version")}
 
@@ -189,6 +214,8 @@ def main_images(args) -> int:
           f"on {table['n']} pictures of {args.images}:")
     print(f"  mean |error| {table['mean_cm']:.3f} cm, std {table['std_cm']:.3f} cm, {table['pct_above_5cm']:.3f} % above "
           f"5 cm, max {table['max_cm']:.2f} cm, signed mean {table['signed_mean_cm']:+.3f} cm")
+    if "read" in table:  # the weights carry a decline limit (declining.py)
+        print_read(table["read"])
     print("  paper (its own test set): mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
     print(json.dumps(table))
     return 0
@@ -208,17 +235,23 @@ def _renderer_of(directory: Path) -> str:
 def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> dict:
     """Table II of the shipped estimator (mirror average) on the MuJoCo test split, the Blender
     test split and the held-out textures, each with its targets and whether they are met."""
-    tables = {"mujoco_test": {k: top[k] for k in TABLE_KEYS}}
+    def row(scored: dict) -> dict:
+        return {k: scored[k] for k in (*TABLE_KEYS, "read") if k in scored}
+
+    tables = {"mujoco_test": row(top)}
     for scored in test_sets.values():
         if scored.get("preset") == "sod-6-held-out":
-            tables["held_out_textures"] = {k: scored["models"][top_name]["whole"][k] for k in TABLE_KEYS}
+            tables["held_out_textures"] = row(scored["models"][top_name]["whole"])
     for directory, rows in folders.items():
         # the first folder of Blender renders (blender_dataset's labels say which renderer drew them)
         if "blender_test" not in tables and top_name in rows and _renderer_of(Path(directory)) == "blender":
-            tables["blender_test"] = {k: rows[top_name][k] for k in TABLE_KEYS}
+            tables["blender_test"] = row(rows[top_name])
     for name, table in tables.items():
         table["targets"] = TARGETS[name]
         table["targets_met"] = all(table[k] <= v for k, v in TARGETS[name].items())
+        if "read" in table:  # the same targets on the pictures it reads (it declined the rest)
+            table["targets_met_on_read"] = bool(table["read"]["n"]) and all(
+                table["read"][k] <= v for k, v in TARGETS[name].items())
     return tables
 
 
@@ -397,6 +430,8 @@ def main(argv=None) -> int:
             print(f"  {name:40s} mean |error| {rows[name]['mean_cm']:.3f} cm, std {rows[name]['std_cm']:.3f} cm, "
                   f"{rows[name]['pct_above_5cm']:.3f} % above 5 cm, max {rows[name]['max_cm']:.2f} cm, signed mean "
                   f"{rows[name]['signed_mean_cm']:+.3f} cm ({rows[name]['n']} pictures)", flush=True)
+            if "read" in rows[name]:
+                print_read(rows[name]["read"])
     print("paper (its own test set):  mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
     data = SODataset(args.data)
     seeing = None

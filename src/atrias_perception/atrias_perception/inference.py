@@ -155,6 +155,24 @@ def forward(model: torch.nn.Module, images: torch.Tensor, poses: np.ndarray | No
     return model(images, torch.from_numpy(np.ascontiguousarray(poses[:, :n], dtype=np.float32)))
 
 
+def mirror_readings(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
+                    poses: np.ndarray | None = None):
+    """(mean of the image, mean of its mirror, their sigmas or None) in metres: predict's two looks."""
+    # One forward pass over image and mirror together (batch-1 calls in the graph pay once).
+    n = len(images)
+    both, sigma = predict(model, np.concatenate([images, images[:, :, ::-1]]), batch_size, bf16,
+                          poses=None if poses is None else np.concatenate([poses, poses]))
+    return both[:n], both[n:], (None if sigma is None else sigma[:n]), (None if sigma is None else sigma[n:])
+
+
+def mirror_mixture_sigma(first: np.ndarray, mirrored: np.ndarray, first_sigma: np.ndarray,
+                         mirrored_sigma: np.ndarray) -> np.ndarray:
+    """The spread of the two looks taken as a mixture (law of total variance): their mean variance plus
+    the variance of their means. Where image and mirror disagree the network has not seen the stone
+    the same way twice, which its own sigma alone does not say (docs/perception.md, declining)."""
+    return np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2 + ((first - mirrored) / 2) ** 2)
+
+
 def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
             mirror_average: bool = False, poses: np.ndarray | None = None):
     """Predictions in metres (and sigma in metres when the model predicts uncertainty).
@@ -170,12 +188,9 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, b
     same distance (sigma: the RMS of the two, since their errors are correlated).
     """
     if mirror_average:
-        # One forward pass over image and mirror together (batch-1 calls in the graph pay once).
-        n = len(images)
-        both, sigma = predict(model, np.concatenate([images, images[:, :, ::-1]]), batch_size, bf16,
-                              poses=None if poses is None else np.concatenate([poses, poses]))
-        combined = None if sigma is None else np.sqrt((sigma[:n] ** 2 + sigma[n:] ** 2) / 2)
-        return (both[:n] + both[n:]) / 2, combined
+        first, mirrored, first_sigma, mirrored_sigma = mirror_readings(model, images, batch_size, bf16, poses)
+        combined = None if first_sigma is None else np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2)
+        return (first + mirrored) / 2, combined
     model.eval()
     means, sigmas = [], []
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):

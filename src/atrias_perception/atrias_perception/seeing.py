@@ -83,7 +83,7 @@ def evaluate_heads(estimator, images: np.ndarray, in_view: np.ndarray, next_but_
 
     probability, further, further_sigma = [], [], []
     for start in range(0, len(images), batch_size):
-        _, _, seen = estimator._forward(downsample_images(images[start:start + batch_size], estimator.downsample))
+        _, _, seen, _ = estimator._forward(downsample_images(images[start:start + batch_size], estimator.downsample))
         probability.append(seen[0])
         further.append(seen[1])
         further_sigma.append(seen[2])

@@ -1,0 +1,132 @@
+"""When a network says it cannot see: a limit on the spread of its two looks (image and mirror),
+fixed on a validation split, above which a reading is declined rather than used.
+
+The limit belongs to one weights file: `make calibrate-decline` measures it and writes it beside
+the weights as `<stem>.decline.json`, with the weights' checksum so that a retrained file never
+inherits a stale limit. Table II then comes twice: on every picture (the paper's figure) and on
+the pictures read, with the share declined (evaluate.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from atrias_perception.inference import (
+    MIX_WEIGHTS,
+    WeightsError,
+    downsample_images,
+    load_weights,
+    mirror_mixture_sigma,
+    mirror_readings,
+)
+
+# Decline the widest 1 % of validation readings: fixed before any test figure of it (docs/choices.md).
+DECLINE_PERCENTILE = 99.0
+DECLINE_FORMAT = "atrias-decline-limit-1"
+
+
+def limit_path(weights: Path) -> Path:
+    return Path(weights).with_name(Path(weights).stem + ".decline.json")
+
+
+def _weights_checksum(weights: Path) -> str:
+    sidecar = Path(weights).with_suffix(".json")
+    if not sidecar.exists():
+        raise WeightsError(f"{sidecar} not found: the weights' metadata is needed to tie a limit to them")
+    return json.loads(sidecar.read_text())["state_dict_sha256"]
+
+
+def load_limit(weights: Path) -> float | None:
+    """The weights' decline limit on the mirror mixture sigma [m], or None where none was measured.
+    A limit measured on other weights (the file was retrained since) is an error, not a silent figure."""
+    path = limit_path(weights)
+    if not path.exists():
+        return None
+    record = json.loads(path.read_text())
+    if record.get("format") != DECLINE_FORMAT:
+        raise WeightsError(f"{path} is not an {DECLINE_FORMAT} file")
+    if record["state_dict_sha256"] != _weights_checksum(weights):
+        raise WeightsError(f"{path} was measured on other weights than {weights}: rerun `make calibrate-decline`")
+    return float(record["limit_sigma_m"])
+
+
+def readings(model, meta: dict, images: np.ndarray, poses: np.ndarray | None = None):
+    """(mirror-averaged prediction, RMS sigma as inference.predict gives it, mirror mixture sigma) [m]."""
+    first, mirrored, first_sigma, mirrored_sigma = mirror_readings(
+        model, downsample_images(images, int(meta.get("downsample", 1))), poses=poses)
+    if first_sigma is None:
+        raise WeightsError("this network predicts no sigma: it cannot say when it cannot see")
+    return ((first + mirrored) / 2, np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2),
+            mirror_mixture_sigma(first, mirrored, first_sigma, mirrored_sigma))
+
+
+def read_table(pred: np.ndarray, spread: np.ndarray, true: np.ndarray, limit_m: float) -> dict:
+    """Table II on the pictures whose spread is within the limit, and the share declined."""
+    from atrias_perception.train import error_table  # not at the top: the estimator node loads no training code
+
+    read = spread <= limit_m
+    table = {"limit_sigma_cm": 100 * limit_m, "pictures": int(len(read)),
+             "pct_declined": float(100 * (1 - read.mean())) if len(read) else 0.0}
+    if read.any():
+        table.update(error_table(pred[read], true[read]))
+    else:  # nothing read: no figure to give
+        table.update({"n": 0, "mean_cm": None, "std_cm": None, "pct_above_5cm": None, "max_cm": None,
+                      "signed_mean_cm": None})
+    return table
+
+
+def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENTILE) -> dict:
+    """The limit: `percentile` of the mirror mixture sigma on the validation split's pictures whose
+    next stone is wholly in view (the pictures Table II is of)."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.train import error_table
+
+    model, meta = load_weights(weights)
+    data = SODataset(data_dir, downsample=int(meta.get("downsample", 1)))
+    images, labels = data.split("val")
+    scenes = data.scenes[data.split_slices["val"]]
+    whole = np.array([scene.get("visibility", "whole") == "whole" for scene in scenes])
+    if not whole.any():
+        raise ValueError(f"{data_dir}'s validation split has no picture with its next stone wholly in view")
+    # the dataset is already downsampled as it loaded
+    pred, _, spread = readings(model, {"downsample": 1}, images[whole], data.poses("val")[whole])
+    limit = float(np.percentile(spread, percentile))
+    record = {"format": DECLINE_FORMAT, "weights": Path(weights).name, "state_dict_sha256": _weights_checksum(weights),
+              "limit_sigma_m": limit, "percentile": percentile, "measure": "mirror mixture sigma",
+              "dataset": str(data_dir), "dataset_version": data.index.get("version"), "split": "val",
+              "subset": "next stone wholly in view", "n": int(whole.sum()),
+              "validation_all": error_table(pred, labels[whole]),
+              "validation_read": read_table(pred, spread, labels[whole], limit)}
+    limit_path(weights).write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--weights", type=Path, default=MIX_WEIGHTS)
+    parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--percentile", type=float, default=DECLINE_PERCENTILE)
+    args = parser.parse_args(argv)
+    if not 0 < args.percentile <= 100:
+        print(f"error: --percentile must be in (0, 100], got {args.percentile}", file=sys.stderr)
+        return 2
+    try:
+        record = calibrate(args.weights, args.data, args.percentile)
+    except (WeightsError, ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    read = record["validation_read"]
+    print(f"{record['weights']}: decline above {100 * record['limit_sigma_m']:.2f} cm (the {args.percentile:g}th "
+          f"percentile of {record['n']} validation pictures); validation max {record['validation_all']['max_cm']:.2f} cm, "
+          f"on the pictures read {read['max_cm']:.2f} cm; written to {limit_path(args.weights)}")
+    print(json.dumps({k: record[k] for k in ("weights", "limit_sigma_m", "percentile", "n", "validation_all",
+                                             "validation_read")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
