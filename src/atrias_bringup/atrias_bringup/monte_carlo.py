@@ -62,6 +62,7 @@ class WalkSettings:
     fusion: str = DEFAULT_FUSION  # estimator.make_fusion: estimator.FUSION_KINDS
     max_sigma_m: float = MAX_USABLE_SIGMA_M  # estimator.estimate_step: a less certain estimate is invalid
     mirror_average: bool = True
+    decline: bool = True  # the torso network declines what it cannot see, where its weights carry a limit
     max_retakes: int = 2
     footstep_correction: bool = True
     background: str = ""  # texture pair by name; "" = drawn from the seed, as the simulator node does
@@ -135,7 +136,7 @@ def walk_vision(seed: int, settings: WalkSettings, on_step=None) -> dict:
     near_camera = NearDepthCamera(sim.model, mount) if settings.near_camera != "off" else None
     estimator = StepLengthEstimator(settings.weights, threads=1, mirror_average=settings.mirror_average,
                                     seeing=settings.seeing or None, second_look=settings.second_look or None,
-                                    third_look=settings.third_look or None)
+                                    third_look=settings.third_look or None, decline=settings.decline)
     fusion = make_fusion(settings.fusion)
     model = PlanarAtriasModel(params)
     starter = StepStarter(library, footstep_correction=settings.footstep_correction, max_retakes=settings.max_retakes,
@@ -228,6 +229,8 @@ def step_row(step_index: int, view, estimate, foot_placement_error_m: float, on_
             "prediction_error_m": estimate.step_length_m - view.step_length_m,
             "predicted_sigma_m": estimate.uncertainty_m, "source": estimate.source,
             "in_view_probability": estimate.in_view_probability, "estimate_valid": estimate.valid,
+            # the torso network declined the picture (declining.py); what was walked on stood in for it
+            "declined": estimate.declined,
             "camera_offset_m": view.camera_offset_m,
             "foot_placement_error_m": foot_placement_error_m, "on_stone": on_stone,
             # the near camera's own look, before any fusion (NaN where it saw no whole stone)
@@ -336,6 +339,7 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
         **({"near_look": near_look_figures(rows)} if settings.near_camera != "off" else {}),
         "retakes": sum(r["controller"]["retakes"] for r in results),
         "clamped": sum(r["controller"]["clamped"] for r in results),
+        "declined_pictures": sum(bool(r.get("declined")) for r in rows),
     }
 
 
@@ -440,6 +444,8 @@ def parse_args(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="local Ray CPUs (one walk each)")
     parser.add_argument("--address", default=None, help="an existing Ray cluster (e.g. ray://host:10001); default: local")
     parser.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
+    parser.add_argument("--no-decline", action="store_true",
+                        help="read every picture, even where the weights carry a decline limit (declining.py)")
     parser.add_argument("--second-look", default=str(SECOND_LOOK_WEIGHTS),
                         help='the next-but-one network LookFusion folds in; "" = none (one look per stone)')
     parser.add_argument("--third-look", default="",
@@ -531,7 +537,8 @@ def main(argv=None) -> int:
                             policy_ticks=args.policy_ticks, fusion=args.fusion, max_sigma_m=args.max_sigma,
                             camera_shift_m=tuple(args.camera_shift), near_camera=args.near_camera,
                             texture_pool=args.texture_pool,
-                            near_noise_scale=args.near_noise_scale, near_dropout=args.near_dropout)
+                            near_noise_scale=args.near_noise_scale, near_dropout=args.near_dropout,
+                            decline=not args.no_decline)
     started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
