@@ -54,10 +54,12 @@ class WalkConfig:
     policy_ticks: int = DEFAULT_HOLD_TICKS  # lockstep: the law every N ticks, a held policy between (policy.py)
     fusion: str = ""  # the estimator's `fusion` (estimator.make_fusion: looks, map, none); "": its default
     near_camera: str = ""  # the estimator's `near_camera` (estimator.NEAR_CAMERA_MODES); "": its default
+    weights: str = ""  # the estimator's torso network (`weights`: a path or a file of weights/); "": its default
 
     def estimator_params(self) -> dict:
         return {**({"fusion": self.fusion} if self.fusion else {}),
-                **({"near_camera": self.near_camera} if self.near_camera else {})}
+                **({"near_camera": self.near_camera} if self.near_camera else {}),
+                **({"weights": self.weights} if self.weights else {})}
 
 
 ESTIMATOR_NICENESS = 10  # free-running only

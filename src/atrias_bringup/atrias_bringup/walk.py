@@ -69,7 +69,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="the estimator's near depth camera: off, fill (only where the torso camera cannot "
                              "answer), fuse (wherever it sees the next stone whole); default: the estimator's own "
                              "(estimator.DEFAULT_NEAR_CAMERA)")
+    parser.add_argument("--weights", default="",
+                        help="the estimator's torso network, a path or a file of the package's weights/ (e.g. "
+                             "coord_pitch_more2_cnn_112x75.pt, the renderer-robust one, which declines what it cannot "
+                             "read); default: the estimator's own")
     args = parser.parse_args(argv)
+    if args.weights:
+        from atrias_perception.inference import WEIGHTS_DIR
+
+        if not (Path(args.weights).is_file() or (len(Path(args.weights).parts) == 1 and (WEIGHTS_DIR / args.weights).is_file())):
+            parser.error(f"--weights {args.weights}: no such file, nor a file of {WEIGHTS_DIR}")
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:
@@ -108,7 +117,8 @@ def _walk(args, modes, seeds, run_folder) -> int:
                             timeout=args.timeout, progress=args.progress, video=args.video,
                             lockstep=not args.free_run, real_time_factor=args.real_time_factor, looks=args.looks,
                             texture_pool=args.texture_pool,
-                            policy_ticks=args.policy_ticks, fusion=args.fusion, near_camera=args.near_camera or "")
+                            policy_ticks=args.policy_ticks, fusion=args.fusion, near_camera=args.near_camera or "",
+                            weights=args.weights)
         out_dir = run_folder(seed)
         runs = {mode: run_graph(config, mode, out_dir) for mode in modes}
         summaries[seed] = summary = write_outputs(out_dir, runs, config)

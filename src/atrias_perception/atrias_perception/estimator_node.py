@@ -66,6 +66,9 @@ PARAMETERS = {
     "max_uncertainty_m": MAX_USABLE_SIGMA_M,
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
+    # where the weights carry a decline limit (`make calibrate-decline`: the renderer-robust network),
+    # a picture whose image and mirror read too far apart is published invalid, "declined"
+    "decline": True,
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
     # "transient_local": also get the picture published just before this reader was matched (the
     # simulator keeps it); "volatile" for a camera driver that keeps no history (a transient-local
@@ -125,7 +128,8 @@ class EstimatorNode(Node):
                                                  mirror_average=bool(p["mirror_average"]),
                                                  seeing=weights_path(p["seeing_weights"]),
                                                  second_look=weights_path(p["second_look_weights"]),
-                                                 third_look=weights_path(p["third_look_weights"]))
+                                                 third_look=weights_path(p["third_look_weights"]),
+                                                 decline=bool(p["decline"]))
         except WeightsError as error:
             raise ParameterError(f"weights / seeing_weights / second_look_weights / third_look_weights: {error}") from error
         try:

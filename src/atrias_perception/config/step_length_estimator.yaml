@@ -12,6 +12,7 @@ atrias_step_length_estimator:
     max_uncertainty_m: 0.04      # a sigma above this is published invalid (the controller retakes)
     threads: 1                   # torch threads per network
     mirror_average: true         # average the picture's and its mirror's prediction
+    decline: true                # weights with a decline limit publish what they cannot read invalid
     snapshot_timeout_s: 1.0      # wall time a picture waits for its joint state (and near depth)
     image_durability: transient_local  # volatile for a camera driver that keeps no history
     near_camera: fuse            # off, fill (only where the torso camera cannot answer), fuse
