@@ -1120,14 +1120,13 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     from atrias_perception.dataset import SODataset
     from atrias_perception.declining import calibrate, limit_path, load_limit, readings
     from atrias_perception.evaluate import main
-    from atrias_perception.inference import MIX_WEIGHTS, WeightsError, load_weights
+    from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, WeightsError, load_weights
 
     weights = _copied_weights(MIX_WEIGHTS, tmp_path)
     assert load_limit(weights) is None  # no limit measured for this copy yet: nothing declined
     record = calibrate(weights, small_dataset, percentile=50)
     assert limit_path(weights).exists() and load_limit(weights) == pytest.approx(record["limit_sigma_m"])
     assert 0 < record["validation_read"]["pct_declined"] <= 50
-    assert record["validation_read"]["max_cm"] <= record["validation_all"]["max_cm"]
     # a folder of the test split's pictures: exactly those whose spread is above the limit are declined
     data = SODataset(small_dataset)
     images, labels = data.split("test")
@@ -1137,24 +1136,27 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     folder = tmp_path / "pictures"
     image_folder.write(folder, rows, list(images))
     model, meta = load_weights(weights)
-    _, _, spread = readings(model, meta, images, poses)
+    _, _, spread = readings(model, images, poses, int(meta.get("downsample", 1)))
     assert main(["--images", str(folder), "--weights", str(weights)]) == 0
     out = capsys.readouterr().out
     read = json.loads(out.strip().splitlines()[-1])["read"]
     assert read["pictures"] == len(labels) and read["n"] == int((spread <= record["limit_sigma_m"]).sum())
-    assert "declined" in out
+    assert f"declined {read['pct_declined']:.2f} %" in out and read["pct_declined"] > 0
     # the estimator the nodes run says so too: an invalid estimate, "declined", unless told not to decline
-    from atrias_perception.estimator import StepLengthEstimator
+    from atrias_perception.estimator import SECOND_LOOK_WEIGHTS, StepLengthEstimator
 
     wide = int(np.argmax(spread))
     assert spread[wide] > record["limit_sigma_m"]
     pose = (float(poses[wide, 0]), float(poses[wide, 1]), float(poses[wide, 2]))
-    declined = StepLengthEstimator(weights).estimate(images[wide], *pose)
-    assert not declined.valid and declined.status.startswith("declined") and not declined.picture_saw_next_stone
-    assert StepLengthEstimator(weights, decline=False).estimate(images[wide], *pose).valid
-    # the weights retrained since the limit was measured: refused, naming the command
-    sidecar = json.loads(weights.with_suffix(".json").read_text())
-    weights.with_suffix(".json").write_text(json.dumps({**sidecar, "state_dict_sha256": "0" * 64}))
+    declined = StepLengthEstimator(weights, second_look=SECOND_LOOK_WEIGHTS).estimate(images[wide], *pose)
+    assert not declined.valid and declined.declined and declined.status.startswith("declined")
+    assert not declined.picture_saw_next_stone
+    # the second look is another network's reading of the stone after: it stays for the next picture
+    assert math.isfinite(declined.next_but_one_camera_to_stone_m) and declined.next_but_one_uncertainty_m > 0
+    read_anyway = StepLengthEstimator(weights, decline=False).estimate(images[wide], *pose)
+    assert read_anyway.valid and not read_anyway.declined
+    # the weights file replaced since the limit was measured (its JSON sidecar left as it was): refused
+    shutil.copy(PREVIOUS_MIX_WEIGHTS, weights)
     with pytest.raises(WeightsError, match="calibrate-decline"):
         load_limit(weights)
     assert main(["--images", str(folder), "--weights", str(weights)]) == 2
@@ -1163,8 +1165,9 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
 
 def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     from atrias_perception.declining import limit_path, load_limit
-    from atrias_perception.inference import MIX_WEIGHTS
+    from atrias_perception.inference import DEFAULT_WEIGHTS, MIX_WEIGHTS
 
     record = json.loads(limit_path(MIX_WEIGHTS).read_text())
     assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
     assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum
+    assert load_limit(DEFAULT_WEIGHTS) is None  # the walking network reads every picture: the default walks

@@ -250,6 +250,7 @@ def look_record(sim, view, estimate, model) -> dict:
             "lowest_visible_m": lowest_visible_ahead(model, JOINT_NAMES, view.joint_positions),
             "camera_offset_m": estimate.camera_offset_m, "camera_to_stone_m": estimate.camera_to_stone_m,
             "sigma_m": estimate.uncertainty_m, "valid": estimate.valid, "status": estimate.status,
+            "declined": estimate.declined,
             "in_view_probability": estimate.in_view_probability,
             "next_but_one_camera_to_stone_m": estimate.next_but_one_camera_to_stone_m,
             "next_but_one_sigma_m": estimate.next_but_one_uncertainty_m,
@@ -339,7 +340,9 @@ def pooled_figures(results: list[dict], settings: WalkSettings) -> dict:
         **({"near_look": near_look_figures(rows)} if settings.near_camera != "off" else {}),
         "retakes": sum(r["controller"]["retakes"] for r in results),
         "clamped": sum(r["controller"]["clamped"] for r in results),
-        "declined_pictures": sum(bool(r.get("declined")) for r in rows),
+        # steps walked on something other than their own picture because the torso network declined it
+        "declined_steps": sum(bool(r.get("declined")) for r in rows),
+        "weights": settings.weights, "decline": settings.decline,
     }
 
 

@@ -75,10 +75,10 @@ def main(argv: list[str] | None = None) -> int:
                              "read); default: the estimator's own")
     args = parser.parse_args(argv)
     if args.weights:
-        from atrias_perception.inference import WEIGHTS_DIR
+        from atrias_perception.estimator_node import weights_path  # the node's own reading of its parameter
 
-        if not (Path(args.weights).is_file() or (len(Path(args.weights).parts) == 1 and (WEIGHTS_DIR / args.weights).is_file())):
-            parser.error(f"--weights {args.weights}: no such file, nor a file of {WEIGHTS_DIR}")
+        if not weights_path(args.weights).is_file():
+            parser.error(f"--weights {args.weights}: no such file, nor a file of the estimator's weights/ folder")
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:

@@ -20,8 +20,7 @@ from atrias_perception.inference import (
     WeightsError,
     downsample_images,
     load_weights,
-    mirror_mixture_sigma,
-    mirror_readings,
+    mirror_mean_sigma_spread,
 )
 
 # Decline the widest 1 % of validation readings: fixed before any test figure of it (docs/choices.md).
@@ -34,10 +33,14 @@ def limit_path(weights: Path) -> Path:
 
 
 def _weights_checksum(weights: Path) -> str:
-    sidecar = Path(weights).with_suffix(".json")
-    if not sidecar.exists():
-        raise WeightsError(f"{sidecar} not found: the weights' metadata is needed to tie a limit to them")
-    return json.loads(sidecar.read_text())["state_dict_sha256"]
+    """The checksum the weights file itself carries (the .pt, not its JSON sidecar, which may lag it)."""
+    import torch
+
+    try:
+        payload = torch.load(Path(weights), map_location="cpu", weights_only=True)
+        return str(payload["state_dict_sha256"])
+    except Exception as error:  # torch raises several types for a missing, corrupt or foreign file
+        raise WeightsError(f"{weights}: no weights file with a checksum to tie a limit to ({error})") from error
 
 
 def load_limit(weights: Path) -> float | None:
@@ -46,22 +49,22 @@ def load_limit(weights: Path) -> float | None:
     path = limit_path(weights)
     if not path.exists():
         return None
-    record = json.loads(path.read_text())
+    try:
+        record = json.loads(path.read_text())
+        measured_on, limit = record["state_dict_sha256"], float(record["limit_sigma_m"])
+    except (ValueError, KeyError, TypeError) as error:
+        raise WeightsError(f"{path} is not a decline limit ({error}): rerun `make calibrate-decline`") from error
     if record.get("format") != DECLINE_FORMAT:
         raise WeightsError(f"{path} is not an {DECLINE_FORMAT} file")
-    if record["state_dict_sha256"] != _weights_checksum(weights):
+    if measured_on != _weights_checksum(weights):
         raise WeightsError(f"{path} was measured on other weights than {weights}: rerun `make calibrate-decline`")
-    return float(record["limit_sigma_m"])
+    return limit
 
 
-def readings(model, meta: dict, images: np.ndarray, poses: np.ndarray | None = None):
-    """(mirror-averaged prediction, RMS sigma as inference.predict gives it, mirror mixture sigma) [m]."""
-    first, mirrored, first_sigma, mirrored_sigma = mirror_readings(
-        model, downsample_images(images, int(meta.get("downsample", 1))), poses=poses)
-    if first_sigma is None:
-        raise WeightsError("this network predicts no sigma: it cannot say when it cannot see")
-    return ((first + mirrored) / 2, np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2),
-            mirror_mixture_sigma(first, mirrored, first_sigma, mirrored_sigma))
+def readings(model, images: np.ndarray, poses: np.ndarray | None = None, downsample: int = 1):
+    """(mirror-averaged prediction, its sigma as inference.predict gives it, mirror mixture sigma) [m]
+    of full-size pictures (downsample: the network's, from its metadata)."""
+    return mirror_mean_sigma_spread(model, downsample_images(images, downsample), poses=poses)
 
 
 def read_table(pred: np.ndarray, spread: np.ndarray, true: np.ndarray, limit_m: float) -> dict:
@@ -93,7 +96,7 @@ def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENT
     if not whole.any():
         raise ValueError(f"{data_dir}'s validation split has no picture with its next stone wholly in view")
     # the dataset is already downsampled as it loaded
-    pred, _, spread = readings(model, {"downsample": 1}, images[whole], data.poses("val")[whole])
+    pred, _, spread = readings(model, images[whole], data.poses("val")[whole])
     limit = float(np.percentile(spread, percentile))
     record = {"format": DECLINE_FORMAT, "weights": Path(weights).name, "state_dict_sha256": _weights_checksum(weights),
               "limit_sigma_m": limit, "percentile": percentile, "measure": "mirror mixture sigma",

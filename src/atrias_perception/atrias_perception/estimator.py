@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from atrias_interfaces.joints import by_name, floating_order
+from atrias_perception.declining import load_limit
 from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported: the estimator's API)
     BASELINE_WEIGHTS,
     CM,
@@ -32,14 +33,12 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     WeightsError,
     downsample_images,
     load_weights,
-    mirror_mixture_sigma,
-    mirror_readings,
+    mirror_mean_sigma_spread,
     pose_inputs,
     predict,
     save_weights,
     to_tensor,
 )
-from atrias_perception.declining import load_limit
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, POSE_CENTRE, architecture_of
 from atrias_perception.seeing import IN_VIEW_THRESHOLD, load_heads, trunk_and_output
 
@@ -195,6 +194,7 @@ class StepLengthEstimator:
             if not Path(seeing).exists():
                 raise WeightsError(f"seeing heads {seeing} not found")
             self.heads = load_heads(Path(seeing), self.model)
+            self.decline_limit_m = None  # the heads say what is in view; the limit is for the network alone
         self.second_look, self.second_look_metadata = None, {}
         if second_look is not None:
             self.second_look, meta = load_weights(second_look)
@@ -246,9 +246,8 @@ class StepLengthEstimator:
         spread: the mirror mixture sigma where a decline limit is set, else None.
         poses: (N, 3) camera minus stance toe and pitch, for a network with pose inputs (seeing heads need none)."""
         if not self.sees and self.decline_limit_m is not None:
-            first, mirrored, first_sigma, mirrored_sigma = mirror_readings(self.model, batch, bf16=self.bf16, poses=poses)
-            return ((first + mirrored) / 2, np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2), None,
-                    mirror_mixture_sigma(first, mirrored, first_sigma, mirrored_sigma))
+            mean, sigma, spread = mirror_mean_sigma_spread(self.model, batch, bf16=self.bf16, poses=poses)
+            return mean, sigma, None, spread
         if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
             return mean, sigma, None, None
@@ -307,12 +306,12 @@ class StepLengthEstimator:
         if not math.isfinite(distance):
             return Estimate(math.nan, camera_offset_m, math.nan, math.nan, latency, False, "network output is not finite",
                             picture_saw_next_stone=False)
-        if spread is not None and not spread[0] <= self.decline_limit_m:
-            return Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, False,
-                            f"declined: image and mirror read {100 * float(spread[0]):.1f} cm apart in sigma, above "
-                            f"this network's limit of {100 * self.decline_limit_m:.1f} cm", picture_saw_next_stone=False,
-                            declined=True)
         estimate = Estimate(distance, camera_offset_m, distance + camera_offset_m, sigma, latency, True, "ok")
+        if spread is not None and not spread[0] <= self.decline_limit_m:
+            # the later looks are other networks' readings of other stones: they stay for the next pictures
+            estimate.valid, estimate.declined, estimate.picture_saw_next_stone = False, True, False
+            estimate.status = (f"declined: the image's and mirror's readings spread to a sigma of {100 * float(spread[0]):.1f} "
+                               f"cm, above this network's limit of {100 * self.decline_limit_m:.1f} cm")
         if seen is not None:
             estimate.in_view_probability = float(seen[0][0])
             estimate.next_but_one_camera_to_stone_m = float(seen[1][0])

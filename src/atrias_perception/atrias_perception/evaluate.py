@@ -33,6 +33,7 @@ from atrias_perception.inference import (
     PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
     SEEING_TRUNK_WEIGHTS,
+    WeightsError,
     downsample_images,
     predict,
 )
@@ -135,7 +136,7 @@ def print_read(read: dict):
           f"max {read['max_cm']:.2f} cm ({read['n']})", flush=True)
 
 
-def _read(model, meta: dict, weights: Path, images: np.ndarray, mirror: bool, poses):
+def _predictions_and_spread(model, meta: dict, weights: Path, images: np.ndarray, mirror: bool, poses):
     """(prediction, sigma, mirror mixture sigma, decline limit) [m]: the last two None unless the
     weights carry a decline limit and both looks are taken (the limit is on their spread)."""
     limit = load_limit(weights) if mirror else None
@@ -143,7 +144,7 @@ def _read(model, meta: dict, weights: Path, images: np.ndarray, mirror: bool, po
         pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror,
                               poses=poses)
         return pred, sigma, None, None
-    return (*readings(model, meta, images, poses), limit)
+    return (*readings(model, images, poses, int(meta.get("downsample", 1))), limit)
 
 
 def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dict:
@@ -157,7 +158,7 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
            "images": int(len(labels)), "models": {}}
     for weights, mirror in runs:
         model, meta = load_weights(weights)
-        pred, sigma, spread, limit = _read(model, meta, weights, images, mirror, data.poses("test"))
+        pred, sigma, spread, limit = _predictions_and_spread(model, meta, weights, images, mirror, data.poses("test"))
         name = Path(weights).stem + (" + mirror average" if mirror else "")
         row = {"weights": str(weights), "mirror_average": mirror, "trained_on": meta.get("dataset_version")}
         for subset in ("whole", "cut"):
@@ -192,7 +193,7 @@ def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_
 
     model, meta = load_weights(weights)
     images, labels, poses, _ = image_folder.load(directory, pose_inputs=pose_inputs(model))
-    pred, sigma, spread, limit = _read(model, meta, weights, images, mirror_average, poses)
+    pred, sigma, spread, limit = _predictions_and_spread(model, meta, weights, images, mirror_average, poses)
     table = {k: error_table(pred, labels)[k] for k in TABLE_KEYS}
     if sigma is not None:
         table["uncertainty"] = calibration(pred, sigma, labels)
@@ -203,8 +204,6 @@ def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_
 
 
 def main_images(args) -> int:
-    from atrias_perception.inference import WeightsError
-
     try:
         table = score_image_folder(args.images, args.weights, mirror_average=not args.single_pass)
     except (ImageFolderError, WeightsError) as error:
@@ -406,6 +405,13 @@ def main(argv=None) -> int:
     for robust in (PREVIOUS_MIX_WEIGHTS, MIX_WEIGHTS):  # the renderer-robust estimators as they would run: mirror averaged
         if Path(robust) in map(Path, others):
             runs.insert(1, (robust, True))
+    for weights, mirror in runs:  # a stale decline limit stops the run here, not after minutes of scoring
+        try:
+            if mirror:
+                load_limit(weights)
+        except WeightsError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     also = args.also if args.also is not None else [
         d for d in (Path("data/sod_held_out"), Path("data/sod_looks"), Path("data/sod4_test")) if (d / "index.json").exists()]
     image_sets = args.image_sets if args.image_sets is not None else [
@@ -437,7 +443,6 @@ def main(argv=None) -> int:
     seeing = None
     if len(data.negative_images):
         from atrias_perception.estimator import StepLengthEstimator
-        from atrias_perception.inference import WeightsError
         from atrias_perception.seeing import evaluate_heads
 
         estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True)

@@ -166,12 +166,28 @@ def mirror_readings(model: torch.nn.Module, images: np.ndarray, batch_size: int 
     return both[:n], both[n:], (None if sigma is None else sigma[:n]), (None if sigma is None else sigma[n:])
 
 
+def rms_sigma(first_sigma: np.ndarray, mirrored_sigma: np.ndarray) -> np.ndarray:
+    """The mirror average's sigma as predict gives it: the RMS of the two (their errors correlate)."""
+    return np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2)
+
+
+def mirror_mean_sigma_spread(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
+                             poses: np.ndarray | None = None):
+    """(mirror-averaged mean, its sigma as predict gives it, the mirror mixture sigma) [m], for a
+    network that predicts its sigma (a WeightsError for one that does not: it cannot say it cannot see)."""
+    first, mirrored, first_sigma, mirrored_sigma = mirror_readings(model, images, batch_size, bf16, poses)
+    if first_sigma is None:
+        raise WeightsError("this network predicts no sigma: it cannot say when it cannot see")
+    return ((first + mirrored) / 2, rms_sigma(first_sigma, mirrored_sigma),
+            mirror_mixture_sigma(first, mirrored, first_sigma, mirrored_sigma))
+
+
 def mirror_mixture_sigma(first: np.ndarray, mirrored: np.ndarray, first_sigma: np.ndarray,
                          mirrored_sigma: np.ndarray) -> np.ndarray:
     """The spread of the two looks taken as a mixture (law of total variance): their mean variance plus
     the variance of their means. Where image and mirror disagree the network has not seen the stone
     the same way twice, which its own sigma alone does not say (docs/perception.md, declining)."""
-    return np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2 + ((first - mirrored) / 2) ** 2)
+    return np.sqrt(rms_sigma(first_sigma, mirrored_sigma) ** 2 + ((first - mirrored) / 2) ** 2)
 
 
 def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
@@ -190,8 +206,7 @@ def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, b
     """
     if mirror_average:
         first, mirrored, first_sigma, mirrored_sigma = mirror_readings(model, images, batch_size, bf16, poses)
-        combined = None if first_sigma is None else np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2)
-        return (first + mirrored) / 2, combined
+        return (first + mirrored) / 2, None if first_sigma is None else rms_sigma(first_sigma, mirrored_sigma)
     model.eval()
     means, sigmas = [], []
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
