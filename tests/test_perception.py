@@ -252,6 +252,29 @@ def test_a_look_that_puts_the_next_stone_behind_the_toe_is_no_step():
     assert ahead.valid and ahead.step_length_m == 0.55
 
 
+def test_a_previous_look_behind_the_toe_is_left_out_by_the_ahead_fusion():
+    """The previous picture's second look put stone 5 at odom 1.4 m, but the toe now stands at
+    1.5 m: that look read the stone under the foot. The default fusion walks on it (it would put
+    the stone below the picture) and so refuses the step; `..._ahead` leaves it out and walks on
+    this picture's own look."""
+    from atrias_perception.estimator import fused_step, make_fusion
+
+    steps = {}
+    for kind in ("looks_hidden_farther_agree", "looks_hidden_farther_agree_ahead"):
+        fusion = make_fusion(kind)
+        fusion.fuse(4, _estimate(0.6, further=0.4, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+        steps[kind] = fused_step(fusion, 5, _estimate(0.55, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7,
+                                 near_camera="off")
+    stopped, ahead = steps.values()
+    assert not stopped.valid and "not ahead of it" in stopped.status and "previous picture" in stopped.status
+    assert ahead.valid and ahead.step_length_m == 0.55 and ahead.source == "picture"
+    # a look ahead of the toe is used as before
+    fusion = make_fusion("looks_hidden_farther_agree_ahead")
+    fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+    below = fusion.fuse(5, _estimate(1.3, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7)
+    assert below.source == "previous picture" and below.step_length_m == pytest.approx(0.70)
+
+
 def test_two_looks_at_a_stone_are_fused_by_their_sigmas():
     """Step k's picture sees stone k+2 from camera x = 1.0 at 1.2 m (odom 2.2 m). At step k+1 the
     toe is at 1.5 m (camera 1.6 m, offset 0.1 m): the previous look says 0.7 m."""

@@ -49,7 +49,8 @@ def replay(looks: list[dict], kind: str, max_sigma_m: float = MAX_USABLE_SIGMA_M
                             next_but_one_camera_to_stone_m=look["next_but_one_camera_to_stone_m"],
                             next_but_one_uncertainty_m=look["next_but_one_sigma_m"],
                             next_but_two_camera_to_stone_m=look.get("next_but_two_camera_to_stone_m", math.nan),
-                            next_but_two_uncertainty_m=look.get("next_but_two_sigma_m", math.nan))
+                            next_but_two_uncertainty_m=look.get("next_but_two_sigma_m", math.nan),
+                            declined=bool(look.get("declined", False)))
         out.append(fused_step(fusion, look["step"], estimate, look["camera_x_m"], look["lowest_visible_m"], max_sigma_m))
     return out
 

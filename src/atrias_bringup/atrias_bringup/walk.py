@@ -25,7 +25,7 @@ from atrias_sim.textures import POOLS_HELP
 
 # estimator.FUSION_KINDS, written out: importing the estimator would load torch in the launcher
 FUSION_KINDS = ("looks", "looks_hidden", "looks_hidden_farther", "looks_hidden_agree", "looks_hidden_farther_agree",
-                "map", "none")
+                "looks_hidden_farther_agree_ahead", "map", "none")
 NEAR_CAMERA_MODES = ("off", "fill", "fuse")  # estimator.NEAR_CAMERA_MODES, for the same reason
 
 

@@ -350,7 +350,7 @@ class LookFusion:
     HIDDEN_FIRST_LOOK_SIGMA_M = 0.03
 
     def __init__(self, first_look_past_hidden: bool = False, first_look_past_farther: bool = False,
-                 agreeing_look_in_view: bool = False):
+                 agreeing_look_in_view: bool = False, prior_ahead_only: bool = False):
         """first_look_past_hidden: when the next stone is below the picture, the picture's first
         look is at the stone after it, so that look (not the second look's, which reads the stone
         after that one) is what the next picture fuses with. first_look_past_farther: the same
@@ -358,12 +358,15 @@ class LookFusion:
         cut by the picture's lower edge, which the estimator skips). agreeing_look_in_view: a
         first look that agrees with the previous look (within the gate) and lies in view shows
         the stone is in view, though the previous look alone would put it below the picture:
-        the two are fused."""
+        the two are fused. prior_ahead_only: a previous look that puts the next stone at or behind
+        the stance toe read the stone the robot now stands on, not this one: it is left out, and
+        the picture stands alone (before, the walk stopped on it)."""
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
         self.third: dict[int, tuple[float, float]] = {}  # the same, of the stone after (a third look)
         self.first_look_past_hidden = first_look_past_hidden
         self.first_look_past_farther = first_look_past_farther
         self.agreeing_look_in_view = agreeing_look_in_view
+        self.prior_ahead_only = prior_ahead_only
 
     def _keep_first_look(self, step_index: int, estimate: Estimate, camera_x_m: float, prior_x_m: float):
         """The picture's first look as the look at the stone after the next, if it can be one."""
@@ -407,6 +410,8 @@ class LookFusion:
         if prior is None or not math.isfinite(toe_x):
             return estimate
         prior_step, prior_sigma = prior[0] - toe_x, prior[1]
+        if self.prior_ahead_only and not prior_step > 0:
+            return estimate
         sigma = estimate.uncertainty_m
         agrees = abs(estimate.step_length_m - prior_step) <= self.GATE_SIGMAS * math.hypot(sigma, prior_sigma)
         below = prior[0] - camera_x_m - self.NEAR_EDGE_M < lowest_visible_m
@@ -508,8 +513,10 @@ class StoneMap:
 # LookFusion keeping the first look of a picture whose next stone is hidden or read past, and
 # fusing a first look that agrees with the previous one: on the tuning seeds looks_hidden fell less
 # often than LookFusion alone (StoneMap did not), and this one as often as looks_hidden with a lower
-# pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees)
-DEFAULT_FUSION = "looks_hidden_farther_agree"
+# pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees);
+# and leaving out a previous look behind the stance toe (session 28: the same tuning walks, fewer
+# stops on never-walked held-out seeds; docs/choices.md)
+DEFAULT_FUSION = "looks_hidden_farther_agree_ahead"
 
 
 _FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True),
@@ -517,6 +524,9 @@ _FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_p
             "looks_hidden_agree": lambda: LookFusion(first_look_past_hidden=True, agreeing_look_in_view=True),
             "looks_hidden_farther_agree": lambda: LookFusion(first_look_past_hidden=True, first_look_past_farther=True,
                                                              agreeing_look_in_view=True),
+            "looks_hidden_farther_agree_ahead": lambda: LookFusion(first_look_past_hidden=True,
+                                                                   first_look_past_farther=True,
+                                                                   agreeing_look_in_view=True, prior_ahead_only=True),
             "map": StoneMap, "none": lambda: None}
 FUSION_KINDS = tuple(_FUSIONS)
 
@@ -524,6 +534,7 @@ FUSION_KINDS = tuple(_FUSIONS)
 def make_fusion(kind: str) -> LookFusion | StoneMap | None:
     """'looks': LookFusion; 'looks_hidden': LookFusion(first_look_past_hidden=True);
     'looks_hidden_farther': also first_look_past_farther; '..._agree': also agreeing_look_in_view;
+    '..._ahead': also prior_ahead_only;
     'map': StoneMap; 'none': each picture alone."""
     if kind not in _FUSIONS:
         raise ValueError(f"fusion must be one of {sorted(_FUSIONS)}, got {kind!r}")
