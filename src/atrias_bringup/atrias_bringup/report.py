@@ -26,7 +26,9 @@ def stats(values):
 def write_outputs(out_dir: Path, runs: dict, args: WalkConfig) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {"seed": args.seed, "steps_requested": args.steps, "range_m": [args.low, args.high],
-               "texture_pool": args.texture_pool, "looks": args.looks}
+               "texture_pool": args.texture_pool, "looks": args.looks,
+               # the estimator's parameters the walk set ("" / absent: the node's defaults)
+               "estimator_parameters": args.estimator_params()}
     for mode, run in runs.items():
         rows = run["rows"]
         with open(out_dir / f"steps_{mode}.csv", "w", newline="", encoding="utf-8") as stream:
