@@ -127,11 +127,12 @@ def _visibility(data: SODataset, scenes: list[dict]) -> np.ndarray:
     return np.array([scene.get("visibility", "whole") for scene in scenes])
 
 
-def print_read(read: dict):
+def print_read(read: dict, indent: str = " " * 42):
+    """One line: the share declined and Table II on the pictures read (under a model's row by default)."""
     if not read["n"]:
-        print(f"  {'':40s} declined all {read['pictures']} (spread above {read['limit_sigma_cm']:.2f} cm)", flush=True)
+        print(f"{indent}declined all {read['pictures']} (spread above {read['limit_sigma_cm']:.2f} cm)", flush=True)
         return
-    print(f"  {'':40s} declined {read['pct_declined']:.2f} % (spread above {read['limit_sigma_cm']:.2f} cm); read: mean "
+    print(f"{indent}declined {read['pct_declined']:.2f} % (spread above {read['limit_sigma_cm']:.2f} cm); read: mean "
           f"{read['mean_cm']:.3f} cm, std {read['std_cm']:.3f} cm, {read['pct_above_5cm']:.3f} % above 5 cm, "
           f"max {read['max_cm']:.2f} cm ({read['n']})", flush=True)
 
@@ -214,7 +215,7 @@ def main_images(args) -> int:
     print(f"  mean |error| {table['mean_cm']:.3f} cm, std {table['std_cm']:.3f} cm, {table['pct_above_5cm']:.3f} % above "
           f"5 cm, max {table['max_cm']:.2f} cm, signed mean {table['signed_mean_cm']:+.3f} cm")
     if "read" in table:  # the weights carry a decline limit (declining.py)
-        print_read(table["read"])
+        print_read(table["read"], indent="  ")
     print("  paper (its own test set): mean 1.618 cm, std 1.32 cm, 2.116 % above 5 cm, max 10.38 cm")
     print(json.dumps(table))
     return 0
