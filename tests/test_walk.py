@@ -249,7 +249,7 @@ def test_a_fusion_replayed_on_recorded_looks_gives_the_walks_own_estimates():
     recorded = walk_vision(401, dataclasses.replace(settings, fusion="none", record_looks=True))
     looks = [{"seed": 401, **look} for look in recorded["looks"]]
     assert len(looks) == 6 and {look["next_stone_view"] for look in looks} <= {"whole", "cut", "hidden"}
-    for kind in ("looks_hidden_farther_agree_ahead", "map"):
+    for kind in ("looks_hidden_farther_agree", "map"):
         walked = walk_vision(401, dataclasses.replace(settings, fusion=kind))
         replayed = replay(looks, kind)
         assert [e.step_length_m for e in replayed] == [row["predicted_step_length_m"] for row in walked["rows"]], kind

@@ -513,10 +513,10 @@ class StoneMap:
 # LookFusion keeping the first look of a picture whose next stone is hidden or read past, and
 # fusing a first look that agrees with the previous one: on the tuning seeds looks_hidden fell less
 # often than LookFusion alone (StoneMap did not), and this one as often as looks_hidden with a lower
-# pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees);
-# and leaving out a previous look behind the stance toe (session 28: the same tuning walks, fewer
-# stops on never-walked held-out seeds; docs/choices.md)
-DEFAULT_FUSION = "looks_hidden_farther_agree_ahead"
+# pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees).
+# `..._ahead` (a previous look behind the stance toe left out) is for a network that declines what
+# it cannot read: with the walking network it turned a safe stop into a fall (session 28)
+DEFAULT_FUSION = "looks_hidden_farther_agree"
 
 
 _FUSIONS = {"looks": LookFusion, "looks_hidden": lambda: LookFusion(first_look_past_hidden=True),

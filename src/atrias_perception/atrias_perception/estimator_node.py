@@ -57,10 +57,11 @@ PARAMETERS = {
     "third_look_weights": "",
     # estimator.FUSION_KINDS. looks: fold in the previous picture's look at the next stone
     # (LookFusion); looks_hidden: and a picture whose next stone is hidden keeps its first look for
-    # the stone after it; looks_hidden_farther_agree: and one reading past the
+    # the stone after it; looks_hidden_farther_agree (the default): and one reading past the
     # previous look's stone too, and a first look agreeing with the previous look is fused though
-    # that look alone puts the stone below the picture; ..._ahead (the default): and a previous look at
-    # or behind the stance toe is left out (it read the stone underfoot); map: every look at every stone, by place
+    # that look alone puts the stone below the picture; ..._ahead: and a previous look at or behind
+    # the stance toe is left out (it read the stone underfoot; for a network that declines, such as
+    # coord_pitch_more2); map: every look at every stone, by place
     # in odom (StoneMap); none: each picture alone
     "fusion": DEFAULT_FUSION,
     # an estimate whose sigma exceeds this is published invalid: the controller retakes, then halts

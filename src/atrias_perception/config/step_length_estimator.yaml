@@ -8,7 +8,7 @@ atrias_step_length_estimator:
     seeing_weights: ""                               # in-view and next-but-one heads on its trunk
     second_look_weights: second_look_walk_cnn_112x75.pt  # camera -> the stone after the next
     third_look_weights: ""                           # camera -> the one after that
-    fusion: looks_hidden_farther_agree_ahead  # looks, looks_hidden, ..._farther, ..._agree, ..._farther_agree, map, none
+    fusion: looks_hidden_farther_agree  # looks, looks_hidden, ..._farther, ..._agree, ..._farther_agree_ahead, map, none
     max_uncertainty_m: 0.04      # a sigma above this is published invalid (the controller retakes)
     threads: 1                   # torch threads per network
     mirror_average: true         # average the picture's and its mirror's prediction
