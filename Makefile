@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -110,6 +110,11 @@ dataset-blender-train: setup
 # 4,000 more Blender training pictures (another seed): coord_mix5's slice, with the first
 dataset-blender-train2: setup
 	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train2 --total 4000 --seed 2022 --samples 8 --workers 2
+
+# 4,000 more again (a third seed), for the renderer-robust network's next fine-tune: session 28
+# rendered it; no preset trains on it yet
+dataset-blender-train3: setup
+	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train3 --total 4000 --seed 2023 --samples 8 --workers 2
 
 # 100,000 more scenes of sod-6's distribution (another seed; its train and val splits join
 # coord_pitch_more's training, its test split stays unseen): ~9 min on 2 cores, 10 GB
