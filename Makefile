@@ -112,7 +112,7 @@ dataset-blender-train2: setup
 	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train2 --total 4000 --seed 2022 --samples 8 --workers 2
 
 # 4,000 more again (a third seed), for the renderer-robust network's next fine-tune: session 28
-# rendered it; no preset trains on it yet
+# rendered it; `make train PRESET=coord_pitch_more3` trains beside it
 dataset-blender-train3: setup
 	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train3 --total 4000 --seed 2023 --samples 8 --workers 2
 
@@ -191,6 +191,7 @@ WEIGHTS_coord_pitch_mix := coord_pitch_mix_cnn_112x75
 WEIGHTS_coord_pitch_hard := coord_pitch_hard_cnn_112x75
 WEIGHTS_coord_pitch_more := coord_pitch_more_cnn_112x75
 WEIGHTS_coord_pitch_more2 := coord_pitch_more2_cnn_112x75
+WEIGHTS_coord_pitch_more3 := coord_pitch_more3_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75

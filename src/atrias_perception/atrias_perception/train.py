@@ -661,14 +661,22 @@ PRESETS = {
                          "extra_repeat": (1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # coord_pitch_more's validation and test means fell by a third with the 61,000 scenes: once
     # more from it with 61,000 more (`make dataset-more2`, a third seed), 8 epochs (session 27
-    # stopped it after 6 at the session's end: the weights shipped are its epoch 5, the best then;
-    # `--resume` goes on from its checkpoint)
+    # stopped it after 6; session 28 resumed it to 8, and it kept epoch 5, BatchNorm re-estimated)
     "coord_pitch_more2": {**_COORD, "pose_inputs": 3, "lr": 1.5e-4, "epochs": 8, "photometric": 0.2,
                           "bn_recalibrate": True, "visibility": "whole",
                           "init_from": str(_WEIGHTS / "coord_pitch_more_cnn_112x75.pt"),
                           "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
                                             "data/sod_blender_train2"),
                           "extra_repeat": (1, 1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
+    # Blender's pictures are the ones still read confidently wrong: coord_pitch_more2 once more
+    # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4
+    "coord_pitch_more3": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
+                          "bn_recalibrate": True, "visibility": "whole",
+                          "init_from": str(_WEIGHTS / "coord_pitch_more2_cnn_112x75.pt"),
+                          "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
+                                            "data/sod_blender_train2", "data/sod_blender_train3"),
+                          "extra_repeat": (1, 1, 5, 5, 5), "extra_val": 400, "hard_repeat": 2,
+                          "hard_threshold_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
