@@ -669,7 +669,8 @@ PRESETS = {
                                             "data/sod_blender_train2"),
                           "extra_repeat": (1, 1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # Blender's pictures are the ones still read confidently wrong: coord_pitch_more2 once more
-    # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4
+    # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4 (session 28:
+    # validation below coord_pitch_more2's on both sources; not yet shipped, its test figures to come)
     "coord_pitch_more3": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
                           "bn_recalibrate": True, "visibility": "whole",
                           "init_from": str(_WEIGHTS / "coord_pitch_more2_cnn_112x75.pt"),
