@@ -117,9 +117,11 @@ def main(argv=None) -> int:
     if not 0 < args.percentile <= 100:
         print(f"error: --percentile must be in (0, 100], got {args.percentile}", file=sys.stderr)
         return 2
+    from atrias_perception.dataset import DatasetError
+
     try:
         record = calibrate(args.weights, args.data, args.percentile)
-    except (WeightsError, ValueError, FileNotFoundError) as error:
+    except (WeightsError, DatasetError, ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     read = record["validation_read"]
