@@ -585,7 +585,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_pitch_mix_cnn_112x75": 0.017,  # renderer-robust, on sod-6's random looks: 1.04 cm
            "coord_pitch_hard_cnn_112x75": 0.014,  # the renderer-robust one before: 0.89 cm here
            "coord_pitch_more_cnn_112x75": 0.008,  # the renderer-robust one before: 0.50 cm here
-           "coord_pitch_more2_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.46 cm here
+           "coord_pitch_more2_cnn_112x75": 0.007,  # the renderer-robust one before: 0.46 cm here
+           "coord_pitch_more3_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.48 cm here
            "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
 
 
@@ -1194,3 +1195,36 @@ def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
     assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum
     assert load_limit(DEFAULT_WEIGHTS) is None  # the walking network reads every picture: the default walks
+
+
+def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_dataset, tmp_path, monkeypatch, capsys):
+    from atrias_perception import image_folder, validation
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.declining import calibrate, readings
+    from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, load_weights
+
+    data = SODataset(small_dataset)
+    images, labels = data.split("test")
+    poses = data.poses("test")
+    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
+             "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(len(labels))]
+    folder = tmp_path / "slice"
+    image_folder.write(folder, rows, list(images))
+    monkeypatch.setattr(validation, "HELD_OUT", 3)  # a slice holds out its last pictures, as the presets do
+    result = validation.compare([MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS], small_dataset, [folder])
+    row = result["weights"][MIX_WEIGHTS.stem]
+    assert set(result["weights"]) == {MIX_WEIGHTS.stem, PREVIOUS_MIX_WEIGHTS.stem}
+    # the sod-6 figure is the one the decline calibration reports for the same split
+    copy = _copied_weights(MIX_WEIGHTS, tmp_path)
+    assert row["sod6_val_whole_cm"] == pytest.approx(calibrate(copy, small_dataset)["validation_all"]["mean_cm"])
+    model, meta = load_weights(MIX_WEIGHTS)
+    pred, _, _ = readings(model, images[-3:], poses[-3:], int(meta.get("downsample", 1)))
+    assert row["slice_cm"] == pytest.approx(100 * np.mean(np.abs(pred - labels[-3:])), rel=1e-5)
+    assert row["blender_all_cm"] == row["slice_cm"]
+    # a slice no larger than what it holds out, or a missing one, is an error, not a figure
+    monkeypatch.setattr(validation, "HELD_OUT", len(labels))
+    with pytest.raises(ValueError, match="held out"):
+        validation.compare([MIX_WEIGHTS], small_dataset, [folder])
+    assert validation.main(["--weights", str(MIX_WEIGHTS), "--data", str(small_dataset),
+                            "--blender", str(tmp_path / "nowhere")]) == 2
+    assert "make dataset" in capsys.readouterr().err

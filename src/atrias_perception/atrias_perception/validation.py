@@ -1,0 +1,104 @@
+"""The renderer-robust networks' ship rule, measured: mirror-averaged validation means on sod-6's
+validation split (next stone wholly in view) and on each Blender training slice's last 400 pictures
+(the ones the presets hold out, `extra_val`), for every weights file given, on the same pictures.
+
+    python -m atrias_perception.validation --weights A.pt B.pt [--data data/sod] [--blender DIR ...]
+
+The last line is one JSON object: per weights file, the sod-6 mean, each slice's mean, the mean of
+the first two slices (the "old 800" the earlier rules used) and of every slice present [cm]."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from atrias_perception.inference import (
+    WeightsError,
+    downsample_images,
+    load_weights,
+    mirror_mean_sigma_spread,
+    pose_inputs,
+)
+
+BLENDER_SLICES = ("data/sod_blender_train", "data/sod_blender_train2", "data/sod_blender_train3",
+                  "data/sod_blender_train4")
+HELD_OUT = 400  # the presets' extra_val
+
+
+def _sod_validation(data_dir: Path, downsample: int):
+    from atrias_perception.dataset import SODataset
+
+    data = SODataset(data_dir, downsample=downsample)
+    images, labels = data.split("val")
+    scenes = data.scenes[data.split_slices["val"]]
+    whole = np.array([scene.get("visibility", "whole") == "whole" for scene in scenes])
+    return images[whole], labels[whole], data.poses("val")[whole]
+
+
+def _slice_validation(folder: Path, pose_count: int, downsample: int):
+    from atrias_perception import image_folder
+
+    images, labels, poses, _ = image_folder.load(folder, pose_inputs=pose_count)
+    if len(labels) <= HELD_OUT:
+        raise ValueError(f"{folder}: {len(labels)} pictures, no more than the {HELD_OUT} held out")
+    cut = len(labels) - HELD_OUT
+    return downsample_images(images[cut:], downsample), labels[cut:], None if poses is None else poses[cut:]
+
+
+def _mean_cm(model, images, labels, poses) -> float:
+    pred, _, _ = mirror_mean_sigma_spread(model, images, poses=poses)
+    return float(100 * np.mean(np.abs(pred - labels)))
+
+
+def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
+    results, cache = {}, {}
+    for path in weights:
+        model, meta = load_weights(path)
+        downsample = int(meta.get("downsample", 1))
+        pose_count = pose_inputs(model)
+        key = ("sod", downsample)
+        if key not in cache:
+            cache[key] = _sod_validation(data_dir, downsample)
+        row = {"sod6_val_whole_cm": _mean_cm(model, *cache[key]), "n_sod6": int(len(cache[key][1]))}
+        per_slice = []
+        for folder in slices:
+            key = (str(folder), pose_count, downsample)
+            if key not in cache:
+                cache[key] = _slice_validation(folder, pose_count, downsample)
+            mean = _mean_cm(model, *cache[key])
+            row[f"{folder.name}_cm"] = mean
+            per_slice.append(mean)
+        if per_slice:  # each slice holds out the same count, so a plain average is the pooled mean
+            row["blender_first_two_cm"] = float(np.mean(per_slice[:2]))
+            row["blender_all_cm"] = float(np.mean(per_slice))
+        results[Path(path).stem] = row
+        print(Path(path).stem, " ".join(f"{k} {v:.4f}" for k, v in row.items() if k.endswith("_cm")), flush=True)
+    return {"slices": [str(s) for s in slices], "held_out_per_slice": HELD_OUT, "weights": results}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--weights", type=Path, nargs="+", required=True)
+    parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--blender", type=Path, nargs="*", default=None,
+                        help="Blender slices (default: those of BLENDER_SLICES present)")
+    args = parser.parse_args(argv)
+    slices = args.blender if args.blender is not None else [Path(s) for s in BLENDER_SLICES if Path(s).exists()]
+    missing = [s for s in [args.data, *slices] if not Path(s).exists()]
+    if missing:
+        print(f"missing: {', '.join(map(str, missing))} (make dataset, make dataset-blender-train...)", file=sys.stderr)
+        return 2
+    try:
+        print(json.dumps(compare(args.weights, args.data, slices)))
+    except (WeightsError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
