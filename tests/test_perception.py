@@ -1160,12 +1160,18 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     folder = tmp_path / "pictures"
     image_folder.write(folder, rows, list(images))
     model, meta = load_weights(weights)
-    _, _, spread = readings(model, images, poses, int(meta.get("downsample", 1)))
+    _, _, spread = readings(model, images, poses, int(meta.get("downsample", 1)), record["measure"])
     assert main(["--images", str(folder), "--weights", str(weights)]) == 0
     out = capsys.readouterr().out
     read = json.loads(out.strip().splitlines()[-1])["read"]
     assert read["pictures"] == len(labels) and read["n"] == int((spread <= record["limit_sigma_m"]).sum())
     assert f"declined {read['pct_declined']:.2f} %" in out and read["pct_declined"] > 0
+    # the default measure bends the exposure too: never less spread than image and mirror alone
+    from atrias_perception.declining import MIRROR, MIRROR_AND_EXPOSURE
+
+    assert record["measure"] == MIRROR_AND_EXPOSURE and record["exposure_gammas"] == [0.7, 1.4]
+    _, _, mirror_only = readings(model, images, poses, int(meta.get("downsample", 1)), MIRROR)
+    assert np.all(spread >= mirror_only - 1e-9) and np.any(spread > mirror_only + 1e-4)
     # the estimator the nodes run says so too: an invalid estimate, "declined", unless told not to decline
     from atrias_perception.estimator import SECOND_LOOK_WEIGHTS, StepLengthEstimator
 
@@ -1174,6 +1180,7 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     pose = (float(poses[wide, 0]), float(poses[wide, 1]), float(poses[wide, 2]))
     declined = StepLengthEstimator(weights, second_look=SECOND_LOOK_WEIGHTS).estimate(images[wide], *pose)
     assert not declined.valid and declined.declined and declined.status.startswith("declined")
+    assert "bent exposures" in declined.status
     assert not declined.picture_saw_next_stone
     # the second look is another network's reading of the stone after: it stays for the next picture
     assert math.isfinite(declined.next_but_one_camera_to_stone_m) and declined.next_but_one_uncertainty_m > 0
@@ -1195,6 +1202,19 @@ def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
     assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum
     assert load_limit(DEFAULT_WEIGHTS) is None  # the walking network reads every picture: the default walks
+
+
+def test_a_limit_file_names_its_measure_and_an_unknown_one_is_refused(tmp_path):
+    from atrias_perception.declining import MEASURE_GAMMAS, MIRROR, limit_path, load_decline
+    from atrias_perception.inference import PREVIOUS_MIX_WEIGHTS, WeightsError
+
+    limit, measure = load_decline(PREVIOUS_MIX_WEIGHTS)  # session 28's file: the mirror measure it was fixed on
+    assert measure == MIRROR and MEASURE_GAMMAS[measure] == () and 0.005 < limit < 0.10
+    weights = _copied_weights(PREVIOUS_MIX_WEIGHTS, tmp_path)
+    record = json.loads(limit_path(PREVIOUS_MIX_WEIGHTS).read_text())
+    limit_path(weights).write_text(json.dumps({**record, "measure": "image and its neighbour"}))
+    with pytest.raises(WeightsError, match="unknown measure"):
+        load_decline(weights)
 
 
 def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_dataset, tmp_path, monkeypatch, capsys):
@@ -1221,6 +1241,11 @@ def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_
     pred, _, _ = readings(model, images[-3:], poses[-3:], int(meta.get("downsample", 1)))
     assert row["slice_cm"] == pytest.approx(100 * np.mean(np.abs(pred - labels[-3:])), rel=1e-5)
     assert row["blender_all_cm"] == row["slice_cm"]
+    # the exposure shift adds in quadrature: its limit is never below the mirror measure's alone
+    from atrias_perception.declining import MIRROR, MIRROR_AND_EXPOSURE
+
+    assert row["decline"][MIRROR_AND_EXPOSURE]["limit_cm"] >= row["decline"][MIRROR]["limit_cm"] > 0
+    assert 0 < row["decline"][MIRROR]["sod6_pct_declined"] <= 50
     # a slice no larger than what it holds out, or a missing one, is an error, not a figure
     monkeypatch.setattr(validation, "HELD_OUT", len(labels))
     with pytest.raises(ValueError, match="held out"):

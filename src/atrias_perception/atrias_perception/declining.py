@@ -1,5 +1,6 @@
-"""When a network says it cannot see: a limit on the spread of its two looks (image and mirror),
-fixed on a validation split, above which a reading is declined rather than used.
+"""When a network says it cannot see: a limit on the spread of its looks (image and mirror, and
+since session 29 the same picture under two bent exposures), fixed on a validation split, above
+which a reading is declined rather than used.
 
 The limit belongs to one weights file: `make calibrate-decline` measures it and writes it beside
 the weights as `<stem>.decline.json`, with the weights' checksum so that a retrained file never
@@ -19,6 +20,7 @@ from atrias_perception.inference import (
     MIX_WEIGHTS,
     WeightsError,
     downsample_images,
+    exposure_shift,
     load_weights,
     mirror_mean_sigma_spread,
 )
@@ -26,6 +28,13 @@ from atrias_perception.inference import (
 # Decline the widest 1 % of validation readings: fixed before any test figure of it (docs/choices.md).
 DECLINE_PERCENTILE = 99.0
 DECLINE_FORMAT = "atrias-decline-limit-1"
+# What the limit is on, by the name a limit file records: the mirror mixture sigma (session 28), or
+# that and the exposure shift (inference.exposure_shift) added in quadrature (session 29: on
+# validation it flagged the Blender pictures read confidently wrong that image and mirror agree on)
+MIRROR = "mirror mixture sigma"
+MIRROR_AND_EXPOSURE = "mirror mixture and exposure shift"
+MEASURE_GAMMAS = {MIRROR: (), MIRROR_AND_EXPOSURE: (0.7, 1.4)}
+DEFAULT_MEASURE = MIRROR_AND_EXPOSURE
 
 
 def limit_path(weights: Path) -> Path:
@@ -43,8 +52,8 @@ def _weights_checksum(weights: Path) -> str:
         raise WeightsError(f"{weights}: no weights file with a checksum to tie a limit to ({error})") from error
 
 
-def load_limit(weights: Path) -> float | None:
-    """The weights' decline limit on the mirror mixture sigma [m], or None where none was measured.
+def load_decline(weights: Path) -> tuple[float, str] | None:
+    """(the weights' decline limit [m], the measure it is on), or None where none was measured.
     A limit measured on other weights (the file was retrained since) is an error, not a silent figure."""
     path = limit_path(weights)
     if not path.exists():
@@ -52,19 +61,39 @@ def load_limit(weights: Path) -> float | None:
     try:
         record = json.loads(path.read_text())
         measured_on, limit = record["state_dict_sha256"], float(record["limit_sigma_m"])
+        measure = record.get("measure", MIRROR)
     except (ValueError, KeyError, TypeError) as error:
         raise WeightsError(f"{path} is not a decline limit ({error}): rerun `make calibrate-decline`") from error
     if record.get("format") != DECLINE_FORMAT:
         raise WeightsError(f"{path} is not an {DECLINE_FORMAT} file")
+    if measure not in MEASURE_GAMMAS:
+        raise WeightsError(f"{path}: unknown measure {measure!r} (known: {', '.join(MEASURE_GAMMAS)})")
     if measured_on != _weights_checksum(weights):
         raise WeightsError(f"{path} was measured on other weights than {weights}: rerun `make calibrate-decline`")
-    return limit
+    return limit, measure
 
 
-def readings(model, images: np.ndarray, poses: np.ndarray | None = None, downsample: int = 1):
-    """(mirror-averaged prediction, its sigma as inference.predict gives it, mirror mixture sigma) [m]
+def load_limit(weights: Path) -> float | None:
+    """The weights' decline limit [m] alone (load_decline), or None."""
+    decline = load_decline(weights)
+    return None if decline is None else decline[0]
+
+
+def spread_of(model, images: np.ndarray, poses: np.ndarray | None, measure: str, bf16: bool = False):
+    """(mirror-averaged prediction, its sigma as inference.predict gives it, the decline measure) [m]
+    of pictures at the network's size."""
+    pred, sigma, spread = mirror_mean_sigma_spread(model, images, poses=poses, bf16=bf16)
+    gammas = MEASURE_GAMMAS[measure]
+    if gammas:
+        spread = np.hypot(spread, exposure_shift(model, images, pred, gammas, bf16=bf16, poses=poses))
+    return pred, sigma, spread
+
+
+def readings(model, images: np.ndarray, poses: np.ndarray | None = None, downsample: int = 1,
+             measure: str = MIRROR):
+    """(mirror-averaged prediction, its sigma as inference.predict gives it, the decline measure) [m]
     of full-size pictures (downsample: the network's, from its metadata)."""
-    return mirror_mean_sigma_spread(model, downsample_images(images, downsample), poses=poses)
+    return spread_of(model, downsample_images(images, downsample), poses, measure)
 
 
 def read_table(pred: np.ndarray, spread: np.ndarray, true: np.ndarray, limit_m: float) -> dict:
@@ -82,9 +111,12 @@ def read_table(pred: np.ndarray, spread: np.ndarray, true: np.ndarray, limit_m: 
     return table
 
 
-def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENTILE) -> dict:
-    """The limit: `percentile` of the mirror mixture sigma on the validation split's pictures whose
+def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENTILE,
+              measure: str = DEFAULT_MEASURE) -> dict:
+    """The limit: `percentile` of the decline measure on the validation split's pictures whose
     next stone is wholly in view (the pictures Table II is of)."""
+    if measure not in MEASURE_GAMMAS:
+        raise ValueError(f"unknown measure {measure!r} (known: {', '.join(MEASURE_GAMMAS)})")
     from atrias_perception.dataset import SODataset
     from atrias_perception.train import error_table
 
@@ -96,10 +128,11 @@ def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENT
     if not whole.any():
         raise ValueError(f"{data_dir}'s validation split has no picture with its next stone wholly in view")
     # the dataset is already downsampled as it loaded
-    pred, _, spread = readings(model, images[whole], data.poses("val")[whole])
+    pred, _, spread = readings(model, images[whole], data.poses("val")[whole], measure=measure)
     limit = float(np.percentile(spread, percentile))
     record = {"format": DECLINE_FORMAT, "weights": Path(weights).name, "state_dict_sha256": _weights_checksum(weights),
-              "limit_sigma_m": limit, "percentile": percentile, "measure": "mirror mixture sigma",
+              "limit_sigma_m": limit, "percentile": percentile, "measure": measure,
+              "exposure_gammas": list(MEASURE_GAMMAS[measure]),
               "dataset": str(data_dir), "dataset_version": data.index.get("version"), "split": "val",
               "subset": "next stone wholly in view", "n": int(whole.sum()),
               "validation_all": error_table(pred, labels[whole]),
@@ -113,6 +146,8 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", type=Path, default=MIX_WEIGHTS)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--percentile", type=float, default=DECLINE_PERCENTILE)
+    parser.add_argument("--measure", choices=sorted(MEASURE_GAMMAS), default=DEFAULT_MEASURE,
+                        help="what the limit is on (default: %(default)s)")
     args = parser.parse_args(argv)
     if not 0 < args.percentile <= 100:
         print(f"error: --percentile must be in (0, 100], got {args.percentile}", file=sys.stderr)
@@ -120,7 +155,7 @@ def main(argv=None) -> int:
     from atrias_perception.dataset import DatasetError
 
     try:
-        record = calibrate(args.weights, args.data, args.percentile)
+        record = calibrate(args.weights, args.data, args.percentile, args.measure)
     except (WeightsError, DatasetError, ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -128,7 +163,7 @@ def main(argv=None) -> int:
     print(f"{record['weights']}: decline above {100 * record['limit_sigma_m']:.2f} cm (the {args.percentile:g}th "
           f"percentile of {record['n']} validation pictures); validation max {record['validation_all']['max_cm']:.2f} cm, "
           f"on the pictures read {read['max_cm']:.2f} cm; written to {limit_path(args.weights)}")
-    print(json.dumps({k: record[k] for k in ("weights", "limit_sigma_m", "percentile", "n", "validation_all",
+    print(json.dumps({k: record[k] for k in ("weights", "limit_sigma_m", "measure", "percentile", "n", "validation_all",
                                              "validation_read")}))
     return 0
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from atrias_interfaces.joints import by_name, floating_order
-from atrias_perception.declining import load_limit
+from atrias_perception.declining import MEASURE_GAMMAS, load_decline, spread_of
 from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported: the estimator's API)
     BASELINE_WEIGHTS,
     CM,
@@ -33,7 +33,6 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     WeightsError,
     downsample_images,
     load_weights,
-    mirror_mean_sigma_spread,
     pose_inputs,
     predict,
     save_weights,
@@ -182,8 +181,9 @@ class StepLengthEstimator:
         self.default_sigma = float(self.metadata.get("best", {}).get("val_residual_std_m", math.nan))
         self.downsample = int(self.metadata.get("downsample", 1))
         self.mirror_average = mirror_average  # see inference.predict
-        # the limit is on the two looks' spread: none without the mirror (or seeing heads, which read their own)
-        self.decline_limit_m = load_limit(weights) if decline and mirror_average else None
+        # the limit is on the looks' spread: none without the mirror (or seeing heads, which read their own)
+        limit = load_decline(weights) if decline and mirror_average else None
+        self.decline_limit_m, self.decline_measure = limit if limit is not None else (None, None)
         self.heads = None
         self.pose_inputs = pose_inputs(self.model)
         if seeing is not None:
@@ -243,10 +243,10 @@ class StepLengthEstimator:
 
     def _forward(self, batch: np.ndarray, poses: np.ndarray | None = None):
         """(mean, sigma, seen, spread) in metres; seen: (in-view probability, next-but-one, its sigma) or None;
-        spread: the mirror mixture sigma where a decline limit is set, else None.
+        spread: the decline measure (declining.spread_of) where a decline limit is set, else None.
         poses: (N, 3) camera minus stance toe and pitch, for a network with pose inputs (seeing heads need none)."""
         if not self.sees and self.decline_limit_m is not None:
-            mean, sigma, spread = mirror_mean_sigma_spread(self.model, batch, bf16=self.bf16, poses=poses)
+            mean, sigma, spread = spread_of(self.model, batch, poses, self.decline_measure, bf16=self.bf16)
             return mean, sigma, None, spread
         if not self.sees:
             mean, sigma = predict(self.model, batch, bf16=self.bf16, mirror_average=self.mirror_average, poses=poses)
@@ -310,7 +310,8 @@ class StepLengthEstimator:
         if spread is not None and not spread[0] <= self.decline_limit_m:
             # the later looks are other networks' readings of other stones: they stay for the next pictures
             estimate.valid, estimate.declined, estimate.picture_saw_next_stone = False, True, False
-            estimate.status = (f"declined: the image's and mirror's readings spread to a sigma of {100 * float(spread[0]):.1f} "
+            looks = "image, mirror and bent exposures" if MEASURE_GAMMAS[self.decline_measure] else "image and mirror"
+            estimate.status = (f"declined: the readings of its {looks} spread to a sigma of {100 * float(spread[0]):.1f} "
                                f"cm, above this network's limit of {100 * self.decline_limit_m:.1f} cm")
         if seen is not None:
             estimate.in_view_probability = float(seen[0][0])

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.dataset import SODataset
-from atrias_perception.declining import load_limit, read_table, readings
+from atrias_perception.declining import load_decline, load_limit, read_table, readings
 from atrias_perception.estimator import (
     BASELINE_WEIGHTS,
     DEFAULT_WEIGHTS,
@@ -138,14 +138,15 @@ def print_read(read: dict, indent: str = " " * 42):
 
 
 def _predictions_and_spread(model, meta: dict, weights: Path, images: np.ndarray, mirror: bool, poses):
-    """(prediction, sigma, mirror mixture sigma, decline limit) [m]: the last two None unless the
+    """(prediction, sigma, decline measure, decline limit) [m]: the last two None unless the
     weights carry a decline limit and both looks are taken (the limit is on their spread)."""
-    limit = load_limit(weights) if mirror else None
-    if limit is None:
+    decline = load_decline(weights) if mirror else None
+    if decline is None:
         pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror,
                               poses=poses)
         return pred, sigma, None, None
-    return (*readings(model, images, poses, int(meta.get("downsample", 1))), limit)
+    limit, measure = decline
+    return (*readings(model, images, poses, int(meta.get("downsample", 1)), measure), limit)
 
 
 def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dict:

@@ -190,6 +190,24 @@ def mirror_mixture_sigma(first: np.ndarray, mirrored: np.ndarray, first_sigma: n
     return np.sqrt(rms_sigma(first_sigma, mirrored_sigma) ** 2 + ((first - mirrored) / 2) ** 2)
 
 
+def exposure_bent(images: np.ndarray, gamma: float) -> np.ndarray:
+    """The uint8 pictures with their exposure bent by a gamma curve (a lookup table; truncated)."""
+    table = (255.0 * (np.arange(256) / 255.0) ** gamma).astype(np.uint8)
+    return table[images]
+
+
+def exposure_shift(model: torch.nn.Module, images: np.ndarray, mean: np.ndarray, gammas: tuple[float, ...],
+                   batch_size: int = 250, bf16: bool = False, poses: np.ndarray | None = None) -> np.ndarray:
+    """The largest move [m] of the mirror-averaged reading `mean` when each picture's exposure is
+    bent by each of `gammas`: a reading that moves under a plain change of exposure was not of the
+    stone's geometry (docs/perception.md, declining)."""
+    shift = np.zeros(len(images))
+    for gamma in gammas:
+        first, mirrored, _, _ = mirror_readings(model, exposure_bent(images, gamma), batch_size, bf16, poses)
+        shift = np.maximum(shift, np.abs((first + mirrored) / 2 - mean))
+    return shift
+
+
 def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
             mirror_average: bool = False, poses: np.ndarray | None = None):
     """Predictions in metres (and sigma in metres when the model predicts uncertainty).

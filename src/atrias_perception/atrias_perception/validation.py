@@ -1,11 +1,14 @@
 """The renderer-robust networks' ship rule, measured: mirror-averaged validation means on sod-6's
 validation split (next stone wholly in view) and on each Blender training slice's last 400 pictures
-(the ones the presets hold out, `extra_val`), for every weights file given, on the same pictures.
+(the ones the presets hold out, `extra_val`), for every weights file given, on the same pictures;
+and, per decline measure (declining.py), what a limit at the 99th percentile on sod-6's split
+declines and leaves on both.
 
     python -m atrias_perception.validation --weights A.pt B.pt [--data data/sod] [--blender DIR ...]
 
 The last line is one JSON object: per weights file, the sod-6 mean, each slice's mean, the mean of
-the first two slices (the "old 800" the earlier rules used) and of every slice present [cm]."""
+the first two slices (the "old 800" the earlier rules used) and of every slice present [cm], and
+`decline`: per measure the limit, the share declined and the max read on both sources."""
 
 from __future__ import annotations
 
@@ -16,9 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from atrias_perception.declining import DECLINE_PERCENTILE, MEASURE_GAMMAS
 from atrias_perception.inference import (
     WeightsError,
     downsample_images,
+    exposure_shift,
     load_weights,
     mirror_mean_sigma_spread,
     pose_inputs,
@@ -49,9 +54,30 @@ def _slice_validation(folder: Path, pose_count: int, downsample: int):
     return downsample_images(images[cut:], downsample), labels[cut:], None if poses is None else poses[cut:]
 
 
-def _mean_cm(model, images, labels, poses) -> float:
-    pred, _, _ = mirror_mean_sigma_spread(model, images, poses=poses)
-    return float(100 * np.mean(np.abs(pred - labels)))
+def _readings(model, images, labels, poses) -> dict:
+    """|error| [cm] of the mirror-averaged reading and each decline measure [m] of every picture."""
+    pred, _, mirror = mirror_mean_sigma_spread(model, images, poses=poses)
+    measures = {}
+    for measure, gammas in MEASURE_GAMMAS.items():
+        measures[measure] = np.hypot(mirror, exposure_shift(model, images, pred, gammas, poses=poses)) if gammas else mirror
+    return {"error_cm": 100 * np.abs(pred - labels), "measures": measures}
+
+
+def _declined(sod: dict, blender: list[dict]) -> dict:
+    """Per measure: the limit at DECLINE_PERCENTILE on sod-6's split, and what it declines and leaves."""
+    out = {}
+    for measure in MEASURE_GAMMAS:
+        limit = float(np.percentile(sod["measures"][measure], DECLINE_PERCENTILE))
+        row = {"limit_cm": 100 * limit}
+        sources = [("sod6", [sod])] + ([("blender", blender)] if blender else [])
+        for name, parts in sources:
+            error = np.concatenate([p["error_cm"] for p in parts])
+            read = np.concatenate([p["measures"][measure] for p in parts]) <= limit
+            row[f"{name}_pct_declined"] = float(100 * (1 - read.mean()))
+            row[f"{name}_read_max_cm"] = float(error[read].max()) if read.any() else None
+            row[f"{name}_read_above_5cm"] = int((error[read] > 5).sum())
+        out[measure] = row
+    return out
 
 
 def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
@@ -63,20 +89,25 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
         key = ("sod", downsample)
         if key not in cache:
             cache[key] = _sod_validation(data_dir, downsample)
-        row = {"sod6_val_whole_cm": _mean_cm(model, *cache[key]), "n_sod6": int(len(cache[key][1]))}
+        sod = _readings(model, *cache[key])
+        row = {"sod6_val_whole_cm": float(sod["error_cm"].mean()), "n_sod6": int(len(cache[key][1]))}
         per_slice = []
         for folder in slices:
             key = (str(folder), pose_count, downsample)
             if key not in cache:
                 cache[key] = _slice_validation(folder, pose_count, downsample)
-            mean = _mean_cm(model, *cache[key])
-            row[f"{folder.name}_cm"] = mean
-            per_slice.append(mean)
+            per_slice.append(_readings(model, *cache[key]))
+            row[f"{folder.name}_cm"] = float(per_slice[-1]["error_cm"].mean())
         if per_slice:  # each slice holds out the same count, so a plain average is the pooled mean
-            row["blender_first_two_cm"] = float(np.mean(per_slice[:2]))
-            row["blender_all_cm"] = float(np.mean(per_slice))
+            means = [float(p["error_cm"].mean()) for p in per_slice]
+            row["blender_first_two_cm"] = float(np.mean(means[:2]))
+            row["blender_all_cm"] = float(np.mean(means))
+        row["decline"] = _declined(sod, per_slice)
         results[Path(path).stem] = row
         print(Path(path).stem, " ".join(f"{k} {v:.4f}" for k, v in row.items() if k.endswith("_cm")), flush=True)
+        for measure, figures in row["decline"].items():
+            print(f"  {measure}: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                                               for k, v in figures.items()), flush=True)
     return {"slices": [str(s) for s in slices], "held_out_per_slice": HELD_OUT, "weights": results}
 
 
