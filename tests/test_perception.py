@@ -1139,9 +1139,21 @@ def _copied_weights(source, tmp_path):
     return target
 
 
-def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validation_limit(small_dataset, tmp_path, capsys):
+def _test_split_as_folder(dataset_dir, folder):
+    """The dataset's test split (images, labels, poses) and a picture folder of it, every pose column beside."""
     from atrias_perception import image_folder
     from atrias_perception.dataset import SODataset
+
+    data = SODataset(dataset_dir)
+    images, labels = data.split("test")
+    poses = data.poses("test")
+    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
+             "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(len(labels))]
+    image_folder.write(folder, rows, list(images))
+    return images, labels, poses, folder
+
+
+def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validation_limit(small_dataset, tmp_path, capsys):
     from atrias_perception.declining import calibrate, limit_path, load_limit, readings
     from atrias_perception.evaluate import main
     from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, WeightsError, load_weights
@@ -1152,13 +1164,7 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     assert limit_path(weights).exists() and load_limit(weights) == pytest.approx(record["limit_sigma_m"])
     assert 0 < record["validation_read"]["pct_declined"] <= 50
     # a folder of the test split's pictures: exactly those whose spread is above the limit are declined
-    data = SODataset(small_dataset)
-    images, labels = data.split("test")
-    poses = data.poses("test")
-    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
-             "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(len(labels))]
-    folder = tmp_path / "pictures"
-    image_folder.write(folder, rows, list(images))
+    images, labels, poses, folder = _test_split_as_folder(small_dataset, tmp_path / "pictures")
     model, meta = load_weights(weights)
     _, _, spread = readings(model, images, poses, int(meta.get("downsample", 1)), record["measure"])
     assert main(["--images", str(folder), "--weights", str(weights)]) == 0
@@ -1218,18 +1224,11 @@ def test_a_limit_file_names_its_measure_and_an_unknown_one_is_refused(tmp_path):
 
 
 def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_dataset, tmp_path, monkeypatch, capsys):
-    from atrias_perception import image_folder, validation
-    from atrias_perception.dataset import SODataset
+    from atrias_perception import validation
     from atrias_perception.declining import calibrate, readings
     from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, load_weights
 
-    data = SODataset(small_dataset)
-    images, labels = data.split("test")
-    poses = data.poses("test")
-    rows = [{"file": f"p/{i}.png", "camera_to_stone_m": float(labels[i]), "camera_forward_m": float(poses[i, 0]),
-             "camera_up_m": float(poses[i, 1]), "camera_pitch_rad": float(poses[i, 2])} for i in range(len(labels))]
-    folder = tmp_path / "slice"
-    image_folder.write(folder, rows, list(images))
+    images, labels, poses, folder = _test_split_as_folder(small_dataset, tmp_path / "slice")
     monkeypatch.setattr(validation, "HELD_OUT", 3)  # a slice holds out its last pictures, as the presets do
     result = validation.compare([MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS], small_dataset, [folder])
     row = result["weights"][MIX_WEIGHTS.stem]
