@@ -586,7 +586,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_pitch_hard_cnn_112x75": 0.014,  # the renderer-robust one before: 0.89 cm here
            "coord_pitch_more_cnn_112x75": 0.008,  # the renderer-robust one before: 0.50 cm here
            "coord_pitch_more2_cnn_112x75": 0.007,  # the renderer-robust one before: 0.46 cm here
-           "coord_pitch_more3_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.48 cm here
+           "coord_pitch_more3_cnn_112x75": 0.007,  # the renderer-robust one before: 0.48 cm here
+           "coord_pitch_more4_cnn_112x75": 0.007,  # the shipped renderer-robust one
            "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
 
 
@@ -1207,6 +1208,7 @@ def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     record = json.loads(limit_path(MIX_WEIGHTS).read_text())
     assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
     assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum
+    assert record["measure"] == "mirror mixture and exposure shift"  # session 29's measure ships with it
     assert load_limit(DEFAULT_WEIGHTS) is None  # the walking network reads every picture: the default walks
 
 
@@ -1214,7 +1216,7 @@ def test_a_limit_file_names_its_measure_and_an_unknown_one_is_refused(tmp_path):
     from atrias_perception.declining import MEASURE_GAMMAS, MIRROR, limit_path, load_decline
     from atrias_perception.inference import PREVIOUS_MIX_WEIGHTS, WeightsError
 
-    limit, measure = load_decline(PREVIOUS_MIX_WEIGHTS)  # session 28's file: the mirror measure it was fixed on
+    limit, measure = load_decline(PREVIOUS_MIX_WEIGHTS)  # coord_pitch_more3's file: the mirror measure (session 28's)
     assert measure == MIRROR and MEASURE_GAMMAS[measure] == () and 0.005 < limit < 0.10
     weights = _copied_weights(PREVIOUS_MIX_WEIGHTS, tmp_path)
     record = json.loads(limit_path(PREVIOUS_MIX_WEIGHTS).read_text())
