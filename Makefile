@@ -249,7 +249,7 @@ pose-study: setup
 # The renderer-robust estimator's decline limit: the 99th percentile of its image/mirror spread on sod-6's
 # validation split, written beside the weights (declining.py); make eval-cnn then reports the pictures it reads
 calibrate-decline: setup
-	@$(ENV) python -m atrias_perception.declining --data data/sod $(if $(WEIGHTS),--weights $(WEIGHTS))
+	@$(ENV) python -m atrias_perception.declining --data data/sod $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
 
 # The renderer-robust networks' ship rule: mirror-averaged validation means on sod-6's validation
 # split and each Blender slice's held-out 400, on the same pictures (validation.py)
