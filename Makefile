@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-blender-train4 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline validate-mix eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-blender-train4 dataset-blender-train5 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline validate-mix eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -120,6 +120,10 @@ dataset-blender-train3: setup
 dataset-blender-train4: setup
 	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train4 --total 4000 --seed 2032 --samples 8 --workers 2
 
+# and a fifth (session 29), for `make train PRESET=coord_pitch_more5`
+dataset-blender-train5: setup
+	@$(ENV) python -m atrias_perception.blender_dataset --out data/sod_blender_train5 --total 4000 --seed 2033 --samples 8 --workers 2
+
 # 100,000 more scenes of sod-6's distribution (another seed; its train and val splits join
 # coord_pitch_more's training, its test split stays unseen): ~9 min on 2 cores, 10 GB
 dataset-more: setup
@@ -197,6 +201,7 @@ WEIGHTS_coord_pitch_more := coord_pitch_more_cnn_112x75
 WEIGHTS_coord_pitch_more2 := coord_pitch_more2_cnn_112x75
 WEIGHTS_coord_pitch_more3 := coord_pitch_more3_cnn_112x75
 WEIGHTS_coord_pitch_more4 := coord_pitch_more4_cnn_112x75
+WEIGHTS_coord_pitch_more5 := coord_pitch_more5_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75

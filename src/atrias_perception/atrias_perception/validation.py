@@ -30,7 +30,7 @@ from atrias_perception.inference import (
 )
 
 BLENDER_SLICES = ("data/sod_blender_train", "data/sod_blender_train2", "data/sod_blender_train3",
-                  "data/sod_blender_train4")
+                  "data/sod_blender_train4", "data/sod_blender_train5")
 HELD_OUT = 400  # the presets' extra_val
 
 
