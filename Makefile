@@ -251,8 +251,8 @@ train-seeing: setup
 pose-study: setup
 	@$(ENV) python -m atrias_perception.pose_study --data data/sod
 
-# The renderer-robust estimator's decline limit: the 99th percentile of its image/mirror spread on sod-6's
-# validation split, written beside the weights (declining.py); make eval-cnn then reports the pictures it reads
+# The renderer-robust estimator's decline limit: the 99th percentile of its looks' spread (image, mirror and
+# two bent exposures; ARGS="--measure mirror" for image and mirror alone) on sod-6's validation split, written beside the weights (declining.py); make eval-cnn then reports the pictures it reads
 calibrate-decline: setup
 	@$(ENV) python -m atrias_perception.declining --data data/sod $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
 

@@ -586,8 +586,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_pitch_hard_cnn_112x75": 0.014,  # the renderer-robust one before: 0.89 cm here
            "coord_pitch_more_cnn_112x75": 0.008,  # the renderer-robust one before: 0.50 cm here
            "coord_pitch_more2_cnn_112x75": 0.007,  # the renderer-robust one before: 0.46 cm here
-           "coord_pitch_more3_cnn_112x75": 0.007,  # the renderer-robust one before: 0.48 cm here
-           "coord_pitch_more4_cnn_112x75": 0.007,  # the shipped renderer-robust one
+           "coord_pitch_more3_cnn_112x75": 0.007,  # shipped in session 29 until coord_pitch_more4: 0.48 cm here
+           "coord_pitch_more4_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.44 cm here
            "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
 
 
@@ -605,7 +605,7 @@ def test_shipped_weights_are_accurate_on_freshly_rendered_images(name):
     from atrias_perception.dataset import camera_pitch
     from atrias_perception.estimator import WEIGHTS_DIR, StepLengthEstimator
 
-    estimator = StepLengthEstimator(WEIGHTS_DIR / f"{name}.pt")
+    estimator = StepLengthEstimator(WEIGHTS_DIR / f"{name}.pt", decline=False)  # accuracy on every picture
     assert estimator.metadata["dataset_version"].startswith("sod-")
     renderer = renderer_for(estimator.metadata)
     truth, predicted, sigma = [], [], []
@@ -1187,7 +1187,7 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     pose = (float(poses[wide, 0]), float(poses[wide, 1]), float(poses[wide, 2]))
     declined = StepLengthEstimator(weights, second_look=SECOND_LOOK_WEIGHTS).estimate(images[wide], *pose)
     assert not declined.valid and declined.declined and declined.status.startswith("declined")
-    assert "bent exposures" in declined.status
+    assert "bent exposures" in declined.status and f"{100 * spread[wide]:.1f} cm" in declined.status
     assert not declined.picture_saw_next_stone
     # the second look is another network's reading of the stone after: it stays for the next picture
     assert math.isfinite(declined.next_but_one_camera_to_stone_m) and declined.next_but_one_uncertainty_m > 0
@@ -1212,22 +1212,28 @@ def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     assert load_limit(DEFAULT_WEIGHTS) is None  # the walking network reads every picture: the default walks
 
 
-def test_a_limit_file_names_its_measure_and_an_unknown_one_is_refused(tmp_path):
-    from atrias_perception.declining import MEASURE_GAMMAS, MIRROR, limit_path, load_decline
-    from atrias_perception.inference import PREVIOUS_MIX_WEIGHTS, WeightsError
+def test_a_limit_file_names_its_measure_and_an_unknown_one_is_refused(small_dataset, tmp_path):
+    from atrias_perception.declining import MIRROR, MIRROR_AND_EXPOSURE, calibrate, limit_path, load_decline
+    from atrias_perception.inference import MIX_WEIGHTS, WeightsError
 
-    limit, measure = load_decline(PREVIOUS_MIX_WEIGHTS)  # coord_pitch_more3's file: the mirror measure (session 28's)
-    assert measure == MIRROR and MEASURE_GAMMAS[measure] == () and 0.005 < limit < 0.10
-    weights = _copied_weights(PREVIOUS_MIX_WEIGHTS, tmp_path)
-    record = json.loads(limit_path(PREVIOUS_MIX_WEIGHTS).read_text())
-    limit_path(weights).write_text(json.dumps({**record, "measure": "image and its neighbour"}))
-    with pytest.raises(WeightsError, match="unknown measure"):
-        load_decline(weights)
+    weights = _copied_weights(MIX_WEIGHTS, tmp_path)
+    mirror = calibrate(weights, small_dataset, measure=MIRROR)
+    assert load_decline(weights) == (pytest.approx(mirror["limit_sigma_m"]), MIRROR)
+    record = json.loads(limit_path(weights).read_text())
+    # a session-28 file without the gammas, and an older one without a measure: the mirror measure
+    limit_path(weights).write_text(json.dumps({k: v for k, v in record.items() if k not in ("measure", "exposure_gammas")}))
+    assert load_decline(weights)[1] == MIRROR
+    for broken, match in (({"measure": "image and its neighbour"}, "unknown measure"), ({"measure": ["a"]}, "unknown measure"),
+                          ({"measure": MIRROR_AND_EXPOSURE, "exposure_gammas": [0.5, 2.0]}, "gammas"),
+                          ({"measure": MIRROR_AND_EXPOSURE, "exposure_gammas": []}, "gammas")):
+        limit_path(weights).write_text(json.dumps({**record, **broken}))
+        with pytest.raises(WeightsError, match=match):
+            load_decline(weights)
 
 
 def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_dataset, tmp_path, monkeypatch, capsys):
     from atrias_perception import validation
-    from atrias_perception.declining import calibrate, readings
+    from atrias_perception.declining import MIRROR, MIRROR_AND_EXPOSURE, calibrate, readings
     from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, load_weights
 
     images, labels, poses, folder = _test_split_as_folder(small_dataset, tmp_path / "slice")
@@ -1239,14 +1245,14 @@ def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_
     copy = _copied_weights(MIX_WEIGHTS, tmp_path)
     assert row["sod6_val_whole_cm"] == pytest.approx(calibrate(copy, small_dataset)["validation_all"]["mean_cm"])
     model, meta = load_weights(MIX_WEIGHTS)
-    pred, _, _ = readings(model, images[-3:], poses[-3:], int(meta.get("downsample", 1)))
+    pred, _, _ = readings(model, images[-3:], poses[-3:], int(meta.get("downsample", 1)), MIRROR)
     assert row["slice_cm"] == pytest.approx(100 * np.mean(np.abs(pred - labels[-3:])), rel=1e-5)
-    assert row["blender_all_cm"] == row["slice_cm"]
-    # the exposure shift adds in quadrature: its limit is never below the mirror measure's alone
-    from atrias_perception.declining import MIRROR, MIRROR_AND_EXPOSURE
-
-    assert row["decline"][MIRROR_AND_EXPOSURE]["limit_cm"] >= row["decline"][MIRROR]["limit_cm"] > 0
-    assert 0 < row["decline"][MIRROR]["sod6_pct_declined"] <= 50
+    assert row["blender_all_cm"] == row["slice_cm"] and "blender_first_two_cm" not in row  # not the old 800
+    # each measure's limit is the one the calibration writes for it, on the same split
+    for measure in (MIRROR, MIRROR_AND_EXPOSURE):
+        limit = calibrate(copy, small_dataset, measure=measure)["limit_sigma_m"]
+        assert row["decline"][measure]["limit_cm"] == pytest.approx(100 * limit, rel=1e-5)
+        assert 0 < row["decline"][measure]["sod6_pct_declined"] <= 50
     # a slice no larger than what it holds out, or a missing one, is an error, not a figure
     monkeypatch.setattr(validation, "HELD_OUT", len(labels))
     with pytest.raises(ValueError, match="held out"):

@@ -35,6 +35,8 @@ MIRROR = "mirror mixture sigma"
 MIRROR_AND_EXPOSURE = "mirror mixture and exposure shift"
 MEASURE_GAMMAS = {MIRROR: (), MIRROR_AND_EXPOSURE: (0.7, 1.4)}
 DEFAULT_MEASURE = MIRROR_AND_EXPOSURE
+# the command line's short names for them
+MEASURE_NAMES = {"mirror": MIRROR, "mirror+exposure": MIRROR_AND_EXPOSURE}
 
 
 def limit_path(weights: Path) -> Path:
@@ -61,13 +63,17 @@ def load_decline(weights: Path) -> tuple[float, str] | None:
     try:
         record = json.loads(path.read_text())
         measured_on, limit = record["state_dict_sha256"], float(record["limit_sigma_m"])
-        measure = record.get("measure", MIRROR)
-    except (ValueError, KeyError, TypeError) as error:
+        measure = record.get("measure", MIRROR)  # session 28's files name the mirror measure; older ones none
+        gammas = tuple(float(g) for g in record.get("exposure_gammas", ()))
+    except (ValueError, KeyError, TypeError, AttributeError) as error:
         raise WeightsError(f"{path} is not a decline limit ({error}): rerun `make calibrate-decline`") from error
     if record.get("format") != DECLINE_FORMAT:
         raise WeightsError(f"{path} is not an {DECLINE_FORMAT} file")
-    if measure not in MEASURE_GAMMAS:
+    if not isinstance(measure, str) or measure not in MEASURE_GAMMAS:
         raise WeightsError(f"{path}: unknown measure {measure!r} (known: {', '.join(MEASURE_GAMMAS)})")
+    if gammas != MEASURE_GAMMAS[measure]:  # the limit holds for the looks it was measured on only
+        raise WeightsError(f"{path} was measured with exposure gammas {list(gammas)}, this code bends "
+                           f"{list(MEASURE_GAMMAS[measure])}: rerun `make calibrate-decline`")
     if measured_on != _weights_checksum(weights):
         raise WeightsError(f"{path} was measured on other weights than {weights}: rerun `make calibrate-decline`")
     return limit, measure
@@ -79,29 +85,47 @@ def load_limit(weights: Path) -> float | None:
     return None if decline is None else decline[0]
 
 
+def measures_of(model, images: np.ndarray, poses: np.ndarray | None, bf16: bool = False,
+                measures: tuple[str, ...] = tuple(MEASURE_GAMMAS)):
+    """(mirror-averaged prediction, its sigma as inference.predict gives it, {measure: spread}) [m] of
+    pictures at the network's size: one mirror pass and one per gamma serve every measure asked."""
+    pred, sigma, mirror = mirror_mean_sigma_spread(model, images, poses=poses, bf16=bf16)
+    gammas = sorted({g for measure in measures for g in MEASURE_GAMMAS[measure]})
+    shifts = {g: exposure_shift(model, images, pred, (g,), bf16=bf16, poses=poses) for g in gammas}
+    spreads = {}
+    for measure in measures:
+        shift = np.max([shifts[g] for g in MEASURE_GAMMAS[measure]], axis=0) if MEASURE_GAMMAS[measure] else 0.0
+        spreads[measure] = np.hypot(mirror, shift)
+    return pred, sigma, spreads
+
+
 def spread_of(model, images: np.ndarray, poses: np.ndarray | None, measure: str, bf16: bool = False):
     """(mirror-averaged prediction, its sigma as inference.predict gives it, the decline measure) [m]
-    of pictures at the network's size."""
-    pred, sigma, spread = mirror_mean_sigma_spread(model, images, poses=poses, bf16=bf16)
-    gammas = MEASURE_GAMMAS[measure]
-    if gammas:
-        spread = np.hypot(spread, exposure_shift(model, images, pred, gammas, bf16=bf16, poses=poses))
-    return pred, sigma, spread
+    of pictures at the network's size. bf16 reads them in bfloat16 against a limit measured in float32:
+    for training hosts only, as inference.predict says."""
+    pred, sigma, spreads = measures_of(model, images, poses, bf16, (measure,))
+    return pred, sigma, spreads[measure]
 
 
-def readings(model, images: np.ndarray, poses: np.ndarray | None = None, downsample: int = 1,
-             measure: str = MIRROR):
+def readings(model, images: np.ndarray, poses: np.ndarray | None, downsample: int, measure: str):
     """(mirror-averaged prediction, its sigma as inference.predict gives it, the decline measure) [m]
     of full-size pictures (downsample: the network's, from its metadata)."""
     return spread_of(model, downsample_images(images, downsample), poses, measure)
 
 
-def read_table(pred: np.ndarray, spread: np.ndarray, true: np.ndarray, limit_m: float) -> dict:
+def whole_validation(data) -> np.ndarray:
+    """Which of a dataset's validation pictures have their next stone wholly in view (Table II's subset)."""
+    scenes = data.scenes[data.split_slices["val"]]
+    return np.array([scene.get("visibility", "whole") == "whole" for scene in scenes])
+
+
+def read_table(pred: np.ndarray, spread: np.ndarray, true: np.ndarray, limit_m: float,
+               measure: str | None = None) -> dict:
     """Table II on the pictures whose spread is within the limit, and the share declined."""
     from atrias_perception.train import error_table  # not at the top: the estimator node loads no training code
 
     read = spread <= limit_m
-    table = {"limit_sigma_cm": 100 * limit_m, "pictures": int(len(read)),
+    table = {"limit_sigma_cm": 100 * limit_m, "measure": measure, "pictures": int(len(read)),
              "pct_declined": float(100 * (1 - read.mean())) if len(read) else 0.0}
     if read.any():
         table.update(error_table(pred[read], true[read]))
@@ -123,12 +147,11 @@ def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENT
     model, meta = load_weights(weights)
     data = SODataset(data_dir, downsample=int(meta.get("downsample", 1)))
     images, labels = data.split("val")
-    scenes = data.scenes[data.split_slices["val"]]
-    whole = np.array([scene.get("visibility", "whole") == "whole" for scene in scenes])
+    whole = whole_validation(data)
     if not whole.any():
         raise ValueError(f"{data_dir}'s validation split has no picture with its next stone wholly in view")
     # the dataset is already downsampled as it loaded
-    pred, _, spread = readings(model, images[whole], data.poses("val")[whole], measure=measure)
+    pred, _, spread = readings(model, images[whole], data.poses("val")[whole], 1, measure)  # loaded downsampled
     limit = float(np.percentile(spread, percentile))
     record = {"format": DECLINE_FORMAT, "weights": Path(weights).name, "state_dict_sha256": _weights_checksum(weights),
               "limit_sigma_m": limit, "percentile": percentile, "measure": measure,
@@ -136,7 +159,7 @@ def calibrate(weights: Path, data_dir: Path, percentile: float = DECLINE_PERCENT
               "dataset": str(data_dir), "dataset_version": data.index.get("version"), "split": "val",
               "subset": "next stone wholly in view", "n": int(whole.sum()),
               "validation_all": error_table(pred, labels[whole]),
-              "validation_read": read_table(pred, spread, labels[whole], limit)}
+              "validation_read": read_table(pred, spread, labels[whole], limit, measure)}
     limit_path(weights).write_text(json.dumps(record, indent=1) + "\n")
     return record
 
@@ -146,8 +169,9 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", type=Path, default=MIX_WEIGHTS)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--percentile", type=float, default=DECLINE_PERCENTILE)
-    parser.add_argument("--measure", choices=sorted(MEASURE_GAMMAS), default=DEFAULT_MEASURE,
-                        help="what the limit is on (default: %(default)s)")
+    parser.add_argument("--measure", choices=sorted(MEASURE_NAMES), default="mirror+exposure",
+                        help="what the limit is on: the image/mirror mixture alone, or with the exposure "
+                             "shift added (default: %(default)s)")
     args = parser.parse_args(argv)
     if not 0 < args.percentile <= 100:
         print(f"error: --percentile must be in (0, 100], got {args.percentile}", file=sys.stderr)
@@ -155,7 +179,7 @@ def main(argv=None) -> int:
     from atrias_perception.dataset import DatasetError
 
     try:
-        record = calibrate(args.weights, args.data, args.percentile, args.measure)
+        record = calibrate(args.weights, args.data, args.percentile, MEASURE_NAMES[args.measure])
     except (WeightsError, DatasetError, ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -172,7 +172,8 @@ class StepLengthEstimator:
         third_look: a network that reads camera -> the stone after that one (`make train
         PRESET=third_look_walk`); it runs after the second look, on its thread.
         decline: where the weights carry a decline limit (declining.py, `make calibrate-decline`),
-        a picture whose image and mirror spread beyond it gives an invalid estimate, "declined"."""
+        a picture whose looks (image, mirror and, where the limit's measure says so, bent exposures)
+        spread beyond it gives an invalid estimate, "declined"."""
         torch.set_num_threads(threads)
         self.model, self.metadata = load_weights(weights)
         self.model = self.model.to(memory_format=torch.channels_last)

@@ -69,7 +69,7 @@ PARAMETERS = {
     "threads": 1,
     "mirror_average": True,  # average the image's and its mirror's prediction (train.predict)
     # where the weights carry a decline limit (`make calibrate-decline`: the renderer-robust network),
-    # a picture whose image and mirror read too far apart is published invalid, "declined"
+    # a picture whose looks (image, mirror, bent exposures) read too far apart is published invalid, "declined"
     "decline": True,
     "snapshot_timeout_s": 1.0,  # wall time an image waits for its joint state before it is refused
     # "transient_local": also get the picture published just before this reader was matched (the

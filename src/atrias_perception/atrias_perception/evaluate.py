@@ -138,15 +138,14 @@ def print_read(read: dict, indent: str = " " * 42):
 
 
 def _predictions_and_spread(model, meta: dict, weights: Path, images: np.ndarray, mirror: bool, poses):
-    """(prediction, sigma, decline measure, decline limit) [m]: the last two None unless the
-    weights carry a decline limit and both looks are taken (the limit is on their spread)."""
+    """(prediction, sigma, decline measure [m], (decline limit [m], measure name)): the last two None
+    unless the weights carry a decline limit and the mirror is taken (every measure starts from it)."""
     decline = load_decline(weights) if mirror else None
     if decline is None:
         pred, sigma = predict(model, downsample_images(images, int(meta.get("downsample", 1))), mirror_average=mirror,
                               poses=poses)
         return pred, sigma, None, None
-    limit, measure = decline
-    return (*readings(model, images, poses, int(meta.get("downsample", 1)), measure), limit)
+    return (*readings(model, images, poses, int(meta.get("downsample", 1)), decline[1]), decline)
 
 
 def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dict:
@@ -160,7 +159,7 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
            "images": int(len(labels)), "models": {}}
     for weights, mirror in runs:
         model, meta = load_weights(weights)
-        pred, sigma, spread, limit = _predictions_and_spread(model, meta, weights, images, mirror, data.poses("test"))
+        pred, sigma, spread, decline = _predictions_and_spread(model, meta, weights, images, mirror, data.poses("test"))
         name = Path(weights).stem + (" + mirror average" if mirror else "")
         row = {"weights": str(weights), "mirror_average": mirror, "trained_on": meta.get("dataset_version")}
         for subset in ("whole", "cut"):
@@ -170,12 +169,12 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
             row[subset] = error_table(pred[keep], labels[keep])
             if sigma is not None:
                 row[subset]["uncertainty"] = calibration(pred[keep], sigma[keep], labels[keep])
-            if limit is not None:
-                row[subset]["read"] = read_table(pred[keep], spread[keep], labels[keep], limit)
+            if decline is not None:
+                row[subset]["read"] = read_table(pred[keep], spread[keep], labels[keep], *decline)
             print(f"  {name:40s} {subset:5s} mean |error| {row[subset]['mean_cm']:.3f} cm, std {row[subset]['std_cm']:.3f} cm, "
                   f"{row[subset]['pct_above_5cm']:.3f} % above 5 cm, max {row[subset]['max_cm']:.2f} cm "
                   f"({row[subset]['n']} images)", flush=True)
-            if limit is not None:
+            if decline is not None:
                 print_read(row[subset]["read"])
         if figures_dir is not None:
             keep = np.flatnonzero(visibility == "whole")
@@ -195,12 +194,12 @@ def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_
 
     model, meta = load_weights(weights)
     images, labels, poses, _ = image_folder.load(directory, pose_inputs=pose_inputs(model))
-    pred, sigma, spread, limit = _predictions_and_spread(model, meta, weights, images, mirror_average, poses)
+    pred, sigma, spread, decline = _predictions_and_spread(model, meta, weights, images, mirror_average, poses)
     table = {k: error_table(pred, labels)[k] for k in TABLE_KEYS}
     if sigma is not None:
         table["uncertainty"] = calibration(pred, sigma, labels)
-    if limit is not None:
-        table["read"] = read_table(pred, spread, labels, limit)
+    if decline is not None:
+        table["read"] = read_table(pred, spread, labels, *decline)
     return {**table, "images": str(directory), "weights": str(weights), "mirror_average": mirror_average,
             "trained_on": meta.get("dataset_version")}
 

@@ -57,7 +57,7 @@ POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 # bent exposures) read too far apart (its limit beside it, `make calibrate-decline`). Measured and
 # shipped beside the walking one (docs/perception.md).
 MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more4_cnn_112x75.pt"
-# the one before (`PRESET=coord_pitch_more3`, sessions 28-29, its limit on image and mirror alone);
+# the one before (`PRESET=coord_pitch_more3`, shipped earlier in session 29, its limit on image and mirror alone);
 # coord_pitch_more2, coord_pitch_more, coord_pitch_hard, coord_pitch_mix and coord_mix5 (session 9,
 # without the pitch) stay in the folder as the chain's steps
 PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more3_cnn_112x75.pt"

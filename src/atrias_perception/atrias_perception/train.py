@@ -600,7 +600,7 @@ PRESETS = {
     "coord_mix2": {**_COORD, "pose_inputs": 2, "lr": 4e-4, "epochs": 16, "photometric": 0.2, "bn_recalibrate": True,
                    "after": "coord_mix", "visibility": "whole",
                    "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
-    # and once more, the estimator shipped as inference.MIX_WEIGHTS
+    # and once more (once shipped as inference.MIX_WEIGHTS)
     "coord_mix3": {**_COORD, "pose_inputs": 2, "lr": 3e-4, "epochs": 20, "photometric": 0.2, "bn_recalibrate": True,
                    "after": "coord_mix2", "visibility": "whole",
                    "extra_folders": ("data/sod_blender_train",), "extra_repeat": 3, "extra_val": 400},
@@ -669,8 +669,8 @@ PRESETS = {
                                             "data/sod_blender_train2"),
                           "extra_repeat": (1, 1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # Blender's pictures are the ones still read confidently wrong: coord_pitch_more2 once more
-    # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4 (session 28:
-    # validation below coord_pitch_more2's on both sources; not yet shipped, its test figures to come)
+    # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4 (session 28;
+    # shipped in session 29, then replaced by coord_pitch_more4 the same session)
     "coord_pitch_more3": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
                           "bn_recalibrate": True, "visibility": "whole",
                           "init_from": str(_WEIGHTS / "coord_pitch_more2_cnn_112x75.pt"),

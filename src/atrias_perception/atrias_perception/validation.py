@@ -19,19 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from atrias_perception.declining import DECLINE_PERCENTILE, MEASURE_GAMMAS
-from atrias_perception.inference import (
-    WeightsError,
-    downsample_images,
-    exposure_shift,
-    load_weights,
-    mirror_mean_sigma_spread,
-    pose_inputs,
-)
+from atrias_perception.declining import DECLINE_PERCENTILE, MEASURE_GAMMAS, measures_of, whole_validation
+from atrias_perception.inference import WeightsError, downsample_images, load_weights, pose_inputs
 
 BLENDER_SLICES = ("data/sod_blender_train", "data/sod_blender_train2", "data/sod_blender_train3",
                   "data/sod_blender_train4", "data/sod_blender_train5")
-HELD_OUT = 400  # the presets' extra_val
+HELD_OUT = 400  # the presets' extra_val: a picture folder's last 400 validate (train.with_extra_folders)
 
 
 def _sod_validation(data_dir: Path, downsample: int):
@@ -39,8 +32,7 @@ def _sod_validation(data_dir: Path, downsample: int):
 
     data = SODataset(data_dir, downsample=downsample)
     images, labels = data.split("val")
-    scenes = data.scenes[data.split_slices["val"]]
-    whole = np.array([scene.get("visibility", "whole") == "whole" for scene in scenes])
+    whole = whole_validation(data)
     return images[whole], labels[whole], data.poses("val")[whole]
 
 
@@ -56,10 +48,7 @@ def _slice_validation(folder: Path, pose_count: int, downsample: int):
 
 def _readings(model, images, labels, poses) -> dict:
     """|error| [cm] of the mirror-averaged reading and each decline measure [m] of every picture."""
-    pred, _, mirror = mirror_mean_sigma_spread(model, images, poses=poses)
-    measures = {}
-    for measure, gammas in MEASURE_GAMMAS.items():
-        measures[measure] = np.hypot(mirror, exposure_shift(model, images, pred, gammas, poses=poses)) if gammas else mirror
+    pred, _, measures = measures_of(model, images, poses)
     return {"error_cm": 100 * np.abs(pred - labels), "measures": measures}
 
 
@@ -100,7 +89,8 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
             row[f"{folder.name}_cm"] = float(per_slice[-1]["error_cm"].mean())
         if per_slice:  # each slice holds out the same count, so a plain average is the pooled mean
             means = [float(p["error_cm"].mean()) for p in per_slice]
-            row["blender_first_two_cm"] = float(np.mean(means[:2]))
+            if [Path(f).name for f in slices[:2]] == [Path(f).name for f in BLENDER_SLICES[:2]]:
+                row["blender_first_two_cm"] = float(np.mean(means[:2]))  # the earlier rules' "old 800"
             row["blender_all_cm"] = float(np.mean(means))
         row["decline"] = _declined(sod, per_slice)
         results[Path(path).stem] = row
@@ -116,16 +106,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", type=Path, nargs="+", required=True)
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--blender", type=Path, nargs="*", default=None,
-                        help="Blender slices (default: those of BLENDER_SLICES present)")
+                        help="Blender picture folders, each holding out its last 400 (default: those of "
+                             "BLENDER_SLICES present; the JSON names the ones scored)")
     args = parser.parse_args(argv)
     slices = args.blender if args.blender is not None else [Path(s) for s in BLENDER_SLICES if Path(s).exists()]
-    missing = [s for s in [args.data, *slices] if not Path(s).exists()]
+    missing = [s for s in [args.data / "index.json", *slices] if not Path(s).exists()]
     if missing:
         print(f"missing: {', '.join(map(str, missing))} (make dataset, make dataset-blender-train...)", file=sys.stderr)
         return 2
+    from atrias_perception.dataset import DatasetError
+
     try:
         print(json.dumps(compare(args.weights, args.data, slices)))
-    except (WeightsError, ValueError) as error:
+    except (WeightsError, DatasetError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     return 0
