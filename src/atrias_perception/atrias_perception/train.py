@@ -688,14 +688,15 @@ PRESETS = {
                                             "data/sod_blender_train4"),
                           "extra_repeat": (1, 1, 5, 5, 5, 5), "extra_val": 400, "hard_repeat": 2,
                           "hard_threshold_cm": 2.0},
-    # and once more beside a fifth slice (`make dataset-blender-train5`), the same schedule (session 29)
+    # and once more beside a fifth slice (`make dataset-blender-train5`), the same schedule (session 29).
+    # Each slice 3 times, not 5: with five slices x 5 (copies) the run outgrew 24 GB and was killed
     "coord_pitch_more5": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
                           "bn_recalibrate": True, "visibility": "whole",
                           "init_from": str(_WEIGHTS / "coord_pitch_more4_cnn_112x75.pt"),
                           "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
                                             "data/sod_blender_train2", "data/sod_blender_train3",
                                             "data/sod_blender_train4", "data/sod_blender_train5"),
-                          "extra_repeat": (1, 1, 5, 5, 5, 5, 5), "extra_val": 400, "hard_repeat": 2,
+                          "extra_repeat": (1, 1, 3, 3, 3, 3, 3), "extra_val": 400, "hard_repeat": 2,
                           "hard_threshold_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
