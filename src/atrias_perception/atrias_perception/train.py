@@ -552,6 +552,17 @@ _WEIGHTS = Path(__file__).with_name("weights")
 _COORD = {"architecture": "coord", "schedule": "cosine", "batch_size": 64, "l2_dense": 1e-4, "loss": "mse+nll",
           "downsample": 2, "flip": True, "select_on": "mean_cm"}
 BLENDER_SHARE_REPEATS = (1, 3, 8)  # `make share-study`: the Blender slice's repeats per epoch
+def _blender_round(init_from: str, slices: int, repeat: int) -> dict:
+    """One more round of the renderer-robust network from `init_from`'s weights: 3 cosine epochs at
+    1e-4 beside both 61,000-scene sod-6 draws (once an epoch) and the first `slices` Blender slices
+    (`repeat` times each), the pictures it misreads by more than 2 cm twice more."""
+    blender = ("data/sod_blender_train",) + tuple(f"data/sod_blender_train{n}" for n in range(2, slices + 1))
+    return {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
+            "visibility": "whole", "init_from": str(_WEIGHTS / f"{init_from}_cnn_112x75.pt"),
+            "extra_folders": ("data/sod_more", "data/sod_more2") + blender,
+            "extra_repeat": (1, 1) + (repeat,) * slices, "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0}
+
+
 PRESETS = {
     "paper": {"architecture": "paper", "lr": 1e-4, "lr_decay": 0.93, "batch_size": 50, "l2_dense": 0.01, "loss": "mse",
               "downsample": 1, "epochs": 20},
@@ -671,33 +682,13 @@ PRESETS = {
     # Blender's pictures are the ones still read confidently wrong: coord_pitch_more2 once more
     # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4 (session 28;
     # shipped in session 29, then replaced by coord_pitch_more4 the same session)
-    "coord_pitch_more3": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
-                          "bn_recalibrate": True, "visibility": "whole",
-                          "init_from": str(_WEIGHTS / "coord_pitch_more2_cnn_112x75.pt"),
-                          "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
-                                            "data/sod_blender_train2", "data/sod_blender_train3"),
-                          "extra_repeat": (1, 1, 5, 5, 5), "extra_val": 400, "hard_repeat": 2,
-                          "hard_threshold_cm": 2.0},
+    "coord_pitch_more3": _blender_round("coord_pitch_more2", slices=3, repeat=5),
     # coord_pitch_more3 cut Blender's validation mean by a sixth with 4,000 more Blender pictures:
     # once more beside a fourth slice (`make dataset-blender-train4`), the same schedule (session 29)
-    "coord_pitch_more4": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
-                          "bn_recalibrate": True, "visibility": "whole",
-                          "init_from": str(_WEIGHTS / "coord_pitch_more3_cnn_112x75.pt"),
-                          "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
-                                            "data/sod_blender_train2", "data/sod_blender_train3",
-                                            "data/sod_blender_train4"),
-                          "extra_repeat": (1, 1, 5, 5, 5, 5), "extra_val": 400, "hard_repeat": 2,
-                          "hard_threshold_cm": 2.0},
+    "coord_pitch_more4": _blender_round("coord_pitch_more3", slices=4, repeat=5),
     # and once more beside a fifth slice (`make dataset-blender-train5`), the same schedule (session 29).
     # Each slice 3 times, not 5: with five slices x 5 (copies) the run outgrew 24 GB and was killed
-    "coord_pitch_more5": {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2,
-                          "bn_recalibrate": True, "visibility": "whole",
-                          "init_from": str(_WEIGHTS / "coord_pitch_more4_cnn_112x75.pt"),
-                          "extra_folders": ("data/sod_more", "data/sod_more2", "data/sod_blender_train",
-                                            "data/sod_blender_train2", "data/sod_blender_train3",
-                                            "data/sod_blender_train4", "data/sod_blender_train5"),
-                          "extra_repeat": (1, 1, 3, 3, 3, 3, 3), "extra_val": 400, "hard_repeat": 2,
-                          "hard_threshold_cm": 2.0},
+    "coord_pitch_more5": _blender_round("coord_pitch_more4", slices=5, repeat=3),
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
