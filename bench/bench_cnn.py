@@ -2,6 +2,7 @@
 thread (the estimator node's setting, leaving a core for the simulator). Last line: JSON."""
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -15,13 +16,16 @@ def latency(weights, mirror_average: bool) -> dict:
     estimator = StepLengthEstimator(weights, threads=1, mirror_average=mirror_average)
     rng = np.random.default_rng(0)
     images = rng.integers(0, 256, (50, 223, 149, 3), dtype=np.uint8)
+    pose = (0.0, 1.0, math.radians(50.0))  # camera over the toe, 1 m up, the dataset's nominal pitch
     for image in images[:10]:
-        estimator.estimate(image, 0.0, 1.0)
+        estimate = estimator.estimate(image, *pose)
+        if not (estimate.valid or estimate.declined):  # refused before the network ran: no latency to time
+            raise SystemExit(f"{weights}: the estimator refused the benchmark's picture: {estimate.status}")
     times = []
     for _ in range(4):
         for image in images:
             start = time.perf_counter()
-            estimator.estimate(image, 0.0, 1.0)
+            estimator.estimate(image, *pose)
             times.append(time.perf_counter() - start)
     ms = 1e3 * np.array(times)
     return {"latency_ms_median": round(float(np.median(ms)), 2), "latency_ms_p99": round(float(np.percentile(ms, 99)), 2),
