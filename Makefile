@@ -259,7 +259,7 @@ calibrate-decline: setup
 # The renderer-robust networks' ship rule: mirror-averaged validation means on sod-6's validation
 # split and each Blender slice's held-out 400, on the same pictures (validation.py)
 validate-mix: setup
-	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more3_cnn_112x75.pt coord_pitch_more4_cnn_112x75.pt))
+	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more4_cnn_112x75.pt coord_pitch_more5_cnn_112x75.pt))
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

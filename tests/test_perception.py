@@ -587,7 +587,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_pitch_more_cnn_112x75": 0.008,  # the renderer-robust one before: 0.50 cm here
            "coord_pitch_more2_cnn_112x75": 0.007,  # the renderer-robust one before: 0.46 cm here
            "coord_pitch_more3_cnn_112x75": 0.007,  # shipped in session 29 until coord_pitch_more4: 0.48 cm here
-           "coord_pitch_more4_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.44 cm here
+           "coord_pitch_more4_cnn_112x75": 0.007,  # shipped in session 29 until coord_pitch_more5: 0.44 cm here
+           "coord_pitch_more5_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.42 cm here
            "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
 
 

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
                              "(estimator.DEFAULT_NEAR_CAMERA)")
     parser.add_argument("--weights", default="",
                         help="the estimator's torso network, a path or a file of the package's weights/ (e.g. "
-                             "coord_pitch_more4_cnn_112x75.pt, the renderer-robust one, which declines what it cannot "
+                             "coord_pitch_more5_cnn_112x75.pt, the renderer-robust one, which declines what it cannot "
                              "read); default: the estimator's own")
     args = parser.parse_args(argv)
     if args.weights:

@@ -61,7 +61,7 @@ PARAMETERS = {
     # previous look's stone too, and a first look agreeing with the previous look is fused though
     # that look alone puts the stone below the picture; ..._ahead: and a previous look at or behind
     # the stance toe is left out (it read the stone underfoot; for a network that declines, such as
-    # coord_pitch_more4); map: every look at every stone, by place
+    # coord_pitch_more5); map: every look at every stone, by place
     # in odom (StoneMap); none: each picture alone
     "fusion": DEFAULT_FUSION,
     # an estimate whose sigma exceeds this is published invalid: the controller retakes, then halts

@@ -681,12 +681,13 @@ PRESETS = {
                           "extra_repeat": (1, 1, 5, 5), "extra_val": 400, "hard_repeat": 2, "hard_threshold_cm": 2.0},
     # Blender's pictures are the ones still read confidently wrong: coord_pitch_more2 once more
     # beside a third Blender slice (`make dataset-blender-train3`), 3 cosine epochs at 1e-4 (session 28;
-    # shipped in session 29, then replaced by coord_pitch_more4 the same session)
+    # shipped in session 29, then replaced by coord_pitch_more4 the same session, and that by
+    # coord_pitch_more5 in session 30)
     "coord_pitch_more3": _blender_round("coord_pitch_more2", slices=3, repeat=5),
     # coord_pitch_more3 cut Blender's validation mean by a sixth with 4,000 more Blender pictures:
     # once more beside a fourth slice (`make dataset-blender-train4`), the same schedule (session 29)
     "coord_pitch_more4": _blender_round("coord_pitch_more3", slices=4, repeat=5),
-    # and once more beside a fifth slice (`make dataset-blender-train5`), the same schedule (session 29).
+    # and once more beside a fifth slice (`make dataset-blender-train5`), the same schedule (session 29; shipped in 30).
     # Each slice 3 times, not 5: with five slices x 5 (copies) the run outgrew 24 GB and was killed
     "coord_pitch_more5": _blender_round("coord_pitch_more4", slices=5, repeat=3),
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
