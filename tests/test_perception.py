@@ -1202,6 +1202,30 @@ def test_a_network_declines_the_pictures_whose_looks_spread_beyond_its_validatio
     assert "calibrate-decline" in capsys.readouterr().err
 
 
+def test_the_looks_go_as_one_batch_and_read_as_each_look_alone(small_dataset):
+    """bent_looks stacks image, mirror and both under each gamma into one batch (one forward pass a
+    picture in the graph): each row must be that look read on its own, and a picture's measure must
+    not depend on the pictures read beside it."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.declining import MEASURE_GAMMAS, MIRROR_AND_EXPOSURE, spread_of
+    from atrias_perception.inference import MIX_WEIGHTS, bent_looks, downsample_images, exposure_bent, load_weights, predict
+
+    data = SODataset(small_dataset)
+    model, meta = load_weights(MIX_WEIGHTS)
+    images = downsample_images(data.split("test")[0][:7], int(meta["downsample"]))
+    poses = data.poses("test")[:7]
+    gammas = MEASURE_GAMMAS[MIRROR_AND_EXPOSURE]
+    means, sigmas = bent_looks(model, images, gammas, batch_size=12, poses=poses)  # blocks of 2 pictures: 4 batches
+    alone = [exposure_bent(images, gamma) for gamma in gammas]
+    for row, look in enumerate(look for exposed in [images, *alone] for look in (exposed, exposed[:, :, ::-1])):
+        mean, sigma = predict(model, look, poses=poses)
+        assert np.allclose(means[row], mean, atol=1e-6) and np.allclose(sigmas[row], sigma, atol=1e-6), row
+    assert not np.allclose(means[0], means[2], atol=1e-4)  # a bent exposure is another look
+    pred, _, spread = spread_of(model, images, poses, MIRROR_AND_EXPOSURE)
+    one_pred, _, one_spread = spread_of(model, images[3:4], poses[3:4], MIRROR_AND_EXPOSURE)
+    assert one_pred[0] == pytest.approx(pred[3], abs=1e-6) and one_spread[0] == pytest.approx(spread[3], abs=1e-6)
+
+
 def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     from atrias_perception.declining import limit_path, load_limit
     from atrias_perception.inference import DEFAULT_WEIGHTS, MIX_WEIGHTS

@@ -19,17 +19,19 @@ import numpy as np
 from atrias_perception.inference import (
     MIX_WEIGHTS,
     WeightsError,
+    bent_looks,
     downsample_images,
-    exposure_shift,
     load_weights,
-    mirror_mean_sigma_spread,
+    mirror_mixture_sigma,
+    rms_sigma,
 )
 
 # Decline the widest 1 % of validation readings: fixed before any test figure of it (docs/choices.md).
 DECLINE_PERCENTILE = 99.0
 DECLINE_FORMAT = "atrias-decline-limit-1"
 # What the limit is on, by the name a limit file records: the mirror mixture sigma (session 28), or
-# that and the exposure shift (inference.exposure_shift) added in quadrature (session 29: on
+# that and the exposure shift (the largest move of the mirror-averaged reading
+# under the bent exposures, inference.bent_looks) added in quadrature (session 29: on
 # validation it flagged the Blender pictures read confidently wrong that image and mirror agree on)
 MIRROR = "mirror mixture sigma"
 MIRROR_AND_EXPOSURE = "mirror mixture and exposure shift"
@@ -88,15 +90,21 @@ def load_limit(weights: Path) -> float | None:
 def measures_of(model, images: np.ndarray, poses: np.ndarray | None, bf16: bool = False,
                 measures: tuple[str, ...] = tuple(MEASURE_GAMMAS)):
     """(mirror-averaged prediction, its sigma as inference.predict gives it, {measure: spread}) [m] of
-    pictures at the network's size: one mirror pass and one per gamma serve every measure asked."""
-    pred, sigma, mirror = mirror_mean_sigma_spread(model, images, poses=poses, bf16=bf16)
+    pictures at the network's size: one batch of looks (image, mirror, each gamma's) serves every measure asked."""
     gammas = sorted({g for measure in measures for g in MEASURE_GAMMAS[measure]})
-    shifts = {g: exposure_shift(model, images, pred, (g,), bf16=bf16, poses=poses) for g in gammas}
+    means, sigmas = bent_looks(model, images, tuple(gammas), bf16=bf16, poses=poses)
+    if sigmas is None:
+        raise WeightsError("this network predicts no sigma: it cannot say when it cannot see")
+    first, mirrored = means[0], means[1]
+    pred = (first + mirrored) / 2
+    mirror = mirror_mixture_sigma(first, mirrored, sigmas[0], sigmas[1])
+    # a reading that moves under a plain change of exposure was not of the stone's geometry
+    shifts = {g: np.abs((means[2 + 2 * k] + means[3 + 2 * k]) / 2 - pred) for k, g in enumerate(gammas)}
     spreads = {}
     for measure in measures:
         shift = np.max([shifts[g] for g in MEASURE_GAMMAS[measure]], axis=0) if MEASURE_GAMMAS[measure] else 0.0
         spreads[measure] = np.hypot(mirror, shift)
-    return pred, sigma, spreads
+    return pred, rms_sigma(sigmas[0], sigmas[1]), spreads
 
 
 def spread_of(model, images: np.ndarray, poses: np.ndarray | None, measure: str, bf16: bool = False):

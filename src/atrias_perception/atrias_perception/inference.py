@@ -172,17 +172,6 @@ def rms_sigma(first_sigma: np.ndarray, mirrored_sigma: np.ndarray) -> np.ndarray
     return np.sqrt((first_sigma ** 2 + mirrored_sigma ** 2) / 2)
 
 
-def mirror_mean_sigma_spread(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
-                             poses: np.ndarray | None = None):
-    """(mirror-averaged mean, its sigma as predict gives it, the mirror mixture sigma) [m], for a
-    network that predicts its sigma (a WeightsError for one that does not: it cannot say it cannot see)."""
-    first, mirrored, first_sigma, mirrored_sigma = mirror_readings(model, images, batch_size, bf16, poses)
-    if first_sigma is None:
-        raise WeightsError("this network predicts no sigma: it cannot say when it cannot see")
-    return ((first + mirrored) / 2, rms_sigma(first_sigma, mirrored_sigma),
-            mirror_mixture_sigma(first, mirrored, first_sigma, mirrored_sigma))
-
-
 def mirror_mixture_sigma(first: np.ndarray, mirrored: np.ndarray, first_sigma: np.ndarray,
                          mirrored_sigma: np.ndarray) -> np.ndarray:
     """The spread of the two looks taken as a mixture (law of total variance): their mean variance plus
@@ -197,16 +186,30 @@ def exposure_bent(images: np.ndarray, gamma: float) -> np.ndarray:
     return table[images]
 
 
-def exposure_shift(model: torch.nn.Module, images: np.ndarray, mean: np.ndarray, gammas: tuple[float, ...],
-                   batch_size: int = 250, bf16: bool = False, poses: np.ndarray | None = None) -> np.ndarray:
-    """The largest move [m] of the mirror-averaged reading `mean` when each picture's exposure is
-    bent by each of `gammas`: a reading that moves under a plain change of exposure was not of the
-    stone's geometry (docs/perception.md, declining)."""
-    shift = np.zeros(len(images))
-    for gamma in gammas:
-        first, mirrored, _, _ = mirror_readings(model, exposure_bent(images, gamma), batch_size, bf16, poses)
-        shift = np.maximum(shift, np.abs((first + mirrored) / 2 - mean))
-    return shift
+def bent_looks(model: torch.nn.Module, images: np.ndarray, gammas: tuple[float, ...], batch_size: int = 250,
+               bf16: bool = False, poses: np.ndarray | None = None):
+    """(means, sigmas or None) [m], each (2 + 2 len(gammas), N): the image, its mirror, then both again
+    with the exposure bent by each of `gammas` in turn. All the looks at a block of pictures go as
+    one batch, so one picture in the graph pays one forward pass, not one per look."""
+    looks_per_picture = 2 * (1 + len(gammas))
+    block = max(1, batch_size // looks_per_picture)
+    n = len(images)
+    means = np.empty((looks_per_picture, n))
+    sigmas = np.empty((looks_per_picture, n))
+    has_sigma = True
+    for start in range(0, n, block):
+        pictures = images[start:start + block]
+        count = len(pictures)
+        exposures = [pictures] + [exposure_bent(pictures, gamma) for gamma in gammas]
+        stacked = np.concatenate([look for exposed in exposures for look in (exposed, exposed[:, :, ::-1])])
+        pose_block = None if poses is None else np.tile(poses[start:start + count], (looks_per_picture, 1))
+        mean, sigma = predict(model, stacked, batch_size=len(stacked), bf16=bf16, poses=pose_block)
+        means[:, start:start + count] = mean.reshape(looks_per_picture, count)
+        if sigma is None:
+            has_sigma = False
+        else:
+            sigmas[:, start:start + count] = sigma.reshape(looks_per_picture, count)
+    return means, (sigmas if has_sigma else None)
 
 
 def predict(model: torch.nn.Module, images: np.ndarray, batch_size: int = 250, bf16: bool = False,
