@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from atrias_perception.blender_dataset import draw_scenes
-from atrias_perception.estimator import DEFAULT_WEIGHTS, StepLengthEstimator
+from atrias_perception.estimator import WALK_WEIGHTS, StepLengthEstimator
 from atrias_sim import blender_render
 from atrias_sim.look import Look, finish_image
 
@@ -26,7 +26,7 @@ SCENES = 16
 
 def main():
     scenes = draw_scenes(SCENES, seed=77, preset="sod-5-looks")
-    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, threads=2, mirror_average=True)
+    estimator = StepLengthEstimator(WALK_WEIGHTS, threads=2, mirror_average=True)
     crop = scenes[0][3]["camera"]["crop_pixels"]
     rows, pictures = {}, {}
     with tempfile.TemporaryDirectory() as tmp:

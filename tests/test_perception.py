@@ -97,12 +97,12 @@ def test_corrupt_or_mismatched_weights_files_fail(tmp_path):
 
 
 def test_a_third_look_runs_only_beside_a_second_look_and_must_read_the_third_stone(tmp_path):
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
+    from atrias_perception.estimator import SECOND_LOOK_WEIGHTS, WALK_WEIGHTS, StepLengthEstimator
 
     with pytest.raises(WeightsError, match="second_look"):
-        StepLengthEstimator(DEFAULT_WEIGHTS, third_look=tmp_path / "third.pt")
+        StepLengthEstimator(WALK_WEIGHTS, third_look=tmp_path / "third.pt")
     with pytest.raises(WeightsError, match="next_but_one stone"):  # the second look given as the third
-        StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=SECOND_LOOK_WEIGHTS)
+        StepLengthEstimator(WALK_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=SECOND_LOOK_WEIGHTS)
 
 
 @pytest.fixture(scope="module")
@@ -867,7 +867,7 @@ def test_the_tail_counts_errors_beyond_half_the_next_stone(small_dataset, capsys
     """make eval-tail: the next stone's length is the one a step ahead of the toe, and an error counts
     as beyond half the stone where a foot put down there would miss its top."""
     from atrias_perception.dataset import SODataset
-    from atrias_perception.estimator import DEFAULT_WEIGHTS
+    from atrias_perception.estimator import WALK_WEIGHTS
     from atrias_perception.evaluate import main, next_stone_lengths, tail_table, test_scenes
 
     data = SODataset(small_dataset)
@@ -880,9 +880,9 @@ def test_the_tail_counts_errors_beyond_half_the_next_stone(small_dataset, capsys
     row = tail_table(true + np.array([0.049, -0.051, 0.06, 0.056]), true, stone)
     assert (row["beyond_half_stone"], row["beyond_half_stone_short_stones"], row["above_5cm"]) == (2, 2, 3)
     assert row["beyond_half_stone_rate"] == 0.5 and abs(row["max_cm"] - 6.0) < 1e-9
-    assert main(["--tail-only", "--data", str(small_dataset), "--weights", str(DEFAULT_WEIGHTS), "--baseline"]) == 0
+    assert main(["--tail-only", "--data", str(small_dataset), "--weights", str(WALK_WEIGHTS), "--baseline"]) == 0
     tables = json.loads(capsys.readouterr().out.splitlines()[-1])["tail"][str(small_dataset)]
-    assert tables[DEFAULT_WEIGHTS.stem]["n"] == sum(sc.get("visibility", "whole") == "whole" for sc in scenes)
+    assert tables[WALK_WEIGHTS.stem]["n"] == sum(sc.get("visibility", "whole") == "whole" for sc in scenes)
     assert main(["--tail-only", "--data", str(small_dataset / "absent")]) == 2
     assert "absent" in capsys.readouterr().err
 
@@ -949,20 +949,20 @@ def test_training_repeats_the_pictures_its_starting_network_misreads(small_datas
     """coord_walk_hard's way to the error tail: the training pictures init_from's network misreads
     by more than hard_threshold_cm, added hard_repeat more times; refused without a network."""
     from atrias_perception.dataset import SODataset
-    from atrias_perception.estimator import DEFAULT_WEIGHTS
+    from atrias_perception.estimator import WALK_WEIGHTS
     from atrias_perception.inference import predict
     from atrias_perception.train import TrainConfig, load_training_data
 
     data = SODataset(small_dataset)
     base = dict(architecture="coord", epochs=1, batch_size=8, downsample=2, threads=1)
     plain = load_training_data(data, TrainConfig(**base), None)
-    model, _ = load_weights(DEFAULT_WEIGHTS)  # the walking network (coord_walk)
+    model, _ = load_weights(WALK_WEIGHTS)  # the walking network (coord_walk)
     pred, _ = predict(model, plain.train_x, mirror_average=True, poses=plain.train_pose)
     errors_cm = np.abs(pred - plain.train_y) * 100
     threshold = float(np.median(errors_cm))  # about half of them are hard
     hard = np.flatnonzero(errors_cm > threshold)
     assert 0 < len(hard) < len(errors_cm)
-    config = TrainConfig(**base, init_from=str(DEFAULT_WEIGHTS), hard_repeat=2, hard_threshold_cm=threshold)
+    config = TrainConfig(**base, init_from=str(WALK_WEIGHTS), hard_repeat=2, hard_threshold_cm=threshold)
     training = load_training_data(data, config, None)
     n = len(plain.train_x)
     assert len(training.train_x) == n + 2 * len(hard)
@@ -973,9 +973,9 @@ def test_training_repeats_the_pictures_its_starting_network_misreads(small_datas
     with pytest.raises(ValueError, match="need init_from"):
         load_training_data(data, TrainConfig(**base, hard_repeat=2), None)
     with pytest.raises(ValueError, match="hard_repeat must be >= 0"):
-        load_training_data(data, TrainConfig(**base, init_from=str(DEFAULT_WEIGHTS), hard_repeat=-1), None)
+        load_training_data(data, TrainConfig(**base, init_from=str(WALK_WEIGHTS), hard_repeat=-1), None)
     with pytest.raises(ValueError, match="downsampled"):
-        load_training_data(data, TrainConfig(**{**base, "downsample": 1}, init_from=str(DEFAULT_WEIGHTS),
+        load_training_data(data, TrainConfig(**{**base, "downsample": 1}, init_from=str(WALK_WEIGHTS),
                                              hard_repeat=1), None)
 
 
@@ -1061,10 +1061,10 @@ def _pictures_seeing(estimator, seed: int, count: int, stone: str):
 
 def test_the_third_look_reads_the_stone_after_the_next_but_one():
     """The shipped third-look network, run after the second look on its thread (off by default)."""
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
+    from atrias_perception.estimator import SECOND_LOOK_WEIGHTS, WALK_WEIGHTS, StepLengthEstimator
     from atrias_perception.inference import THIRD_LOOK_WEIGHTS, downsample_images, predict
 
-    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=THIRD_LOOK_WEIGHTS)
+    estimator = StepLengthEstimator(WALK_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS, third_look=THIRD_LOOK_WEIGHTS)
     errors = []
     for image, scene, estimate in _pictures_seeing(estimator, 43, 16, "next_but_two"):
         assert estimate.next_but_two_uncertainty_m > 0
@@ -1074,16 +1074,16 @@ def test_the_third_look_reads_the_stone_after_the_next_but_one():
         assert (estimate.next_but_two_camera_to_stone_m, estimate.next_but_two_uncertainty_m) == (
             float(third[0]), float(third_sigma[0]))
     assert len(errors) >= 4 and np.median(errors) < 0.08  # validation: mean 3.8 cm
-    assert math.isnan(StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS).estimate(
+    assert math.isnan(StepLengthEstimator(WALK_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS).estimate(
         image, scene["camera_offset"][0]).next_but_two_camera_to_stone_m)
 
 
 def test_the_second_look_reads_the_stone_after_the_next():
     """The shipped second-look network (camera -> the stone after the next), as LookFusion uses it."""
-    from atrias_perception.estimator import DEFAULT_WEIGHTS, SECOND_LOOK_WEIGHTS, StepLengthEstimator
+    from atrias_perception.estimator import SECOND_LOOK_WEIGHTS, WALK_WEIGHTS, StepLengthEstimator
     from atrias_perception.inference import downsample_images, predict
 
-    estimator = StepLengthEstimator(DEFAULT_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
+    estimator = StepLengthEstimator(WALK_WEIGHTS, second_look=SECOND_LOOK_WEIGHTS)
     errors = []
     for image, scene, estimate in _pictures_seeing(estimator, 41, 12, "next_but_one"):
         assert estimate.valid and estimate.next_but_one_uncertainty_m > 0
@@ -1228,13 +1228,14 @@ def test_the_looks_go_as_one_batch_and_read_as_each_look_alone(small_dataset):
 
 def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     from atrias_perception.declining import limit_path, load_limit
-    from atrias_perception.inference import DEFAULT_WEIGHTS, MIX_WEIGHTS
+    from atrias_perception.inference import DEFAULT_WEIGHTS, MIX_WEIGHTS, WALK_WEIGHTS
 
     record = json.loads(limit_path(MIX_WEIGHTS).read_text())
     assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
     assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum
     assert record["measure"] == "mirror mixture and exposure shift"  # session 29's measure ships with it
-    assert load_limit(DEFAULT_WEIGHTS) is None  # the walking network reads every picture: the default walks
+    assert DEFAULT_WEIGHTS == MIX_WEIGHTS  # since session 30 the graph walks with it, declining
+    assert load_limit(WALK_WEIGHTS) is None  # the walking network before it reads every picture
 
 
 def test_a_limit_file_names_its_measure_and_an_unknown_one_is_refused(small_dataset, tmp_path):

@@ -28,6 +28,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
     SEEING_TRUNK_WEIGHTS,
     SEEING_WEIGHTS,
     THIRD_LOOK_WEIGHTS,
+    WALK_WEIGHTS,
     WEIGHTS_DIR,
     WEIGHTS_FORMAT,
     WeightsError,

@@ -17,7 +17,6 @@ from atrias_perception.dataset import SODataset
 from atrias_perception.declining import load_decline, load_limit, read_table, readings
 from atrias_perception.estimator import (
     BASELINE_WEIGHTS,
-    DEFAULT_WEIGHTS,
     MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
     SEEING_WEIGHTS,
@@ -33,6 +32,7 @@ from atrias_perception.inference import (
     PREVIOUS_SEEING_WEIGHTS,
     PREVIOUS_WEIGHTS,
     SEEING_TRUNK_WEIGHTS,
+    WALK_WEIGHTS,
     WeightsError,
     downsample_images,
     predict,
@@ -187,7 +187,7 @@ def score_test_set(data_dir: Path, runs, figures_dir: Path | None, mount) -> dic
 TABLE_KEYS = ("n", "mean_cm", "std_cm", "pct_above_5cm", "max_cm", "signed_mean_cm")
 
 
-def score_image_folder(directory: Path, weights: Path = DEFAULT_WEIGHTS, mirror_average: bool = True) -> dict:
+def score_image_folder(directory: Path, weights: Path = WALK_WEIGHTS, mirror_average: bool = True) -> dict:
     """Table II of one network on a folder of labelled pictures (image_folder's format)."""
     from atrias_perception import image_folder
     from atrias_perception.inference import pose_inputs
@@ -355,7 +355,9 @@ def main(argv=None) -> int:
     parser.add_argument("--image-sets", type=Path, nargs="*", default=None,
                         help="folders of pictures scored as with --images (default, where present: "
                              "data/sod_blender_test, `make dataset-blender`, and its MuJoCo twin data/sod_blender_test/mujoco)")
-    parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the model the top-level figures are of")
+    # the walking network by default: it reads a folder without camera-pose columns (the graph's
+    # default, MIX_WEIGHTS, needs them: --weights it for folders that have them)
+    parser.add_argument("--weights", type=Path, default=WALK_WEIGHTS, help="the model the top-level figures are of")
     parser.add_argument("--baseline", type=Path, nargs="*",
                         default=[MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS,
                                  PAPER_FULL_WEIGHTS],
@@ -451,7 +453,7 @@ def main(argv=None) -> int:
             try:
                 estimator = StepLengthEstimator(args.weights, threads=2, mirror_average=True, seeing=SEEING_WEIGHTS)
             except WeightsError:  # the heads are for another trunk: score them on the one they were trained on
-                trunk, heads = ((SEEING_TRUNK_WEIGHTS, SEEING_WEIGHTS) if Path(args.weights) == Path(DEFAULT_WEIGHTS)
+                trunk, heads = ((SEEING_TRUNK_WEIGHTS, SEEING_WEIGHTS) if Path(args.weights) == Path(WALK_WEIGHTS)
                                 else (PREVIOUS_WEIGHTS, PREVIOUS_SEEING_WEIGHTS))
                 estimator = StepLengthEstimator(trunk, threads=2, mirror_average=True, seeing=heads)
                 print(f"seeing heads on the trunk they were trained on, {trunk.name}")

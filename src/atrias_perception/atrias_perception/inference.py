@@ -18,12 +18,14 @@ from atrias_perception.network import architecture_of, build_network
 CM = 100.0  # the networks work in centimetres
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
-# The estimator the graph runs: the coordinate network (network.CoordStepLengthCNN), fine-tuned on
-# fresh scenes of the walks' distribution (`make train PRESET=coord_walk`), then twice more with the
-# pictures it still misread repeated (`PRESET=coord_walk_hard`, then `coord_walk_hard2`, session 16),
-# then on a second draw of those scenes beside the first (`PRESET=coord_walk_more`, session 17);
-# the paper's network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_walk_more_cnn_112x75.pt"
+# The walking network of sessions 17-29 (the graph's default until session 30, when the renderer-robust
+# MIX_WEIGHTS below walked the tuning walks better): the coordinate network (network.CoordStepLengthCNN),
+# fine-tuned on fresh scenes of the walks' distribution (`make train PRESET=coord_walk`), then twice more
+# with the pictures it still misread repeated (`PRESET=coord_walk_hard`, then `coord_walk_hard2`, session
+# 16), then on a second draw of those scenes beside the first (`PRESET=coord_walk_more`, session 17). It
+# reads every picture (no decline limit); `make eval-cnn`'s top-level figures are of it. The paper's
+# network is shipped beside it as the baseline. Both see 112 x 75 (half-resolution) images.
+WALK_WEIGHTS = WEIGHTS_DIR / "coord_walk_more_cnn_112x75.pt"
 # coord_walk, the walking estimator of sessions 10-15: the trunk the seeing heads were trained on
 SEEING_TRUNK_WEIGHTS = WEIGHTS_DIR / "coord_walk_cnn_112x75.pt"
 # In-view and next-but-one heads on SEEING_TRUNK_WEIGHTS' frozen trunk (seeing.py, `make train-seeing`,
@@ -61,6 +63,9 @@ MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more5_cnn_112x75.pt"
 # on image and mirror alone), coord_pitch_more2, coord_pitch_more, coord_pitch_hard, coord_pitch_mix and coord_mix5 (session 9,
 # without the pitch) stay in the folder as the chain's steps
 PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more4_cnn_112x75.pt"
+# The estimator the graph and the Monte Carlo walk with (session 30, by the rule fixed before its
+# walks: docs/figures.md): the renderer-robust network, declining what it cannot read
+DEFAULT_WEIGHTS = MIX_WEIGHTS
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 

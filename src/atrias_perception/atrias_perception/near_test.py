@@ -57,8 +57,8 @@ def score(data_dir: Path, weights: Path | None = None, limit: int | None = None,
     from atrias_perception.dataset import PRESETS, SceneRenderer, SODataset
     from atrias_perception.estimator import (
         DEFAULT_NEAR_CAMERA,
-        DEFAULT_WEIGHTS,
         MAX_USABLE_SIGMA_M,
+        WALK_WEIGHTS,
         Estimate,
         load_weights,
         with_near_look,
@@ -69,7 +69,7 @@ def score(data_dir: Path, weights: Path | None = None, limit: int | None = None,
     from atrias_sim.camera import NearDepthCamera
     from atrias_sim.world import DATASET_NEAR_CAMERA
 
-    weights = Path(weights or DEFAULT_WEIGHTS)
+    weights = Path(weights or WALK_WEIGHTS)
     data = SODataset(data_dir)
     preset = data.index.get("preset")
     if preset not in PRESETS:

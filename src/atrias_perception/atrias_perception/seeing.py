@@ -27,8 +27,8 @@ from torch import nn
 
 from atrias_perception.inference import (
     CM,
-    DEFAULT_WEIGHTS,
     SEEING_WEIGHTS,
+    WALK_WEIGHTS,
     WeightsError,
     downsample_images,
     load_weights,
@@ -213,7 +213,7 @@ def train_heads(data_dir: Path, weights: Path, out: Path, epochs: int = 40, lr: 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/sod_walk"), help="a dataset with negatives (sod-4-walk)")
-    parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="the trunk (kept frozen)")
+    parser.add_argument("--weights", type=Path, default=WALK_WEIGHTS, help="the trunk (kept frozen)")
     parser.add_argument("--out", type=Path, default=SEEING_WEIGHTS)
     parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
