@@ -243,7 +243,7 @@ train: setup
 share-study: setup
 	@$(ENV) python -m atrias_perception.share_study
 
-# The in-view and next-but-one heads on the shipped estimator's frozen trunk (needs `make dataset-walk`)
+# The in-view and next-but-one heads on the walking network's frozen trunk (coord_walk) (needs `make dataset-walk`)
 train-seeing: setup
 	@$(ENV) python -m atrias_perception.seeing --data $(DATA_coord_walk)
 
@@ -265,7 +265,8 @@ eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod
 
 # Table II of the estimator that walks (the torso network and the near depth camera, fused) on
-# sod-4's 6,000 test scenes, each scene's near depth rendered on the dataset rig (`make dataset-sod4-test`)
+# The walking network and the near depth camera together on sod-4's 6,000 test scenes, each scene's near
+# depth rendered on the dataset rig (`make dataset-sod4-test`)
 eval-near-test: setup
 	@$(ENV) python -m atrias_perception.near_test --data $${DATA:-data/sod4_test}
 

@@ -4,7 +4,7 @@
 The same 16 scenes (seed 77, not a dataset seed) at 4, 8, 16, 32 and 128 samples, two Blender
 processes of one thread each (the dataset's setting). Per setting: images per minute on this
 machine, the mean absolute pixel difference to the 128-sample pictures (8-bit levels, before the
-camera's noise and blur), and the shipped estimator's mean |error| on the finished pictures.
+camera's noise and blur), and the walking network's (`coord_walk_more`) mean |error| on the finished pictures.
 Last line: JSON."""
 
 import json

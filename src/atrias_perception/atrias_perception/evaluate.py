@@ -233,7 +233,7 @@ def _renderer_of(directory: Path) -> str:
 
 
 def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> dict:
-    """Table II of the shipped estimator (mirror average) on the MuJoCo test split, the Blender
+    """Table II of one network (mirror average; `make eval-cnn` gives it the renderer-robust one) on the MuJoCo test split, the Blender
     test split and the held-out textures, each with its targets and whether they are met."""
     def row(scored: dict) -> dict:
         return {k: scored[k] for k in (*TABLE_KEYS, "read") if k in scored}
@@ -402,7 +402,7 @@ def main(argv=None) -> int:
     from atrias_description.params import load_robot_params
 
     mount = load_robot_params().camera
-    # The estimator as the graph runs it (mirror averaging on), then each model's single pass.
+    # --weights mirror averaged (as the graph reads), then each model's single pass.
     others = [b for b in args.baseline if Path(b) != Path(args.weights) and Path(b).exists()]
     runs = [(args.weights, True)] + [(w, False) for w in [args.weights, *others]]
     for robust in (PREVIOUS_MIX_WEIGHTS, MIX_WEIGHTS):  # the renderer-robust estimators as they would run: mirror averaged

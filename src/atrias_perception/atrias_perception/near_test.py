@@ -1,5 +1,5 @@
-"""`make eval-near-test`: Table II of the estimator that walks, torso network and near depth
-camera together, on a dataset's test scenes (no rclpy).
+"""`make eval-near-test`: Table II of the walking network `coord_walk_more` (the graph's torso network
+until session 30) and the near depth camera together, on a dataset's test scenes (no rclpy).
 
 Each test scene of a dataset folder is applied again in a dataset world that also holds the near
 camera where the torso carries it (world.DATASET_NEAR_CAMERA, on the same rig as the torso
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/sod4_test"),
                         help="a dataset folder (`make dataset-sod4-test`: 6,000 test scenes of sod-4's distribution)")
-    parser.add_argument("--weights", type=Path, default=None, help="the torso network (default: the walking one)")
+    parser.add_argument("--weights", type=Path, default=None, help="the torso network (default: the walking network, inference.WALK_WEIGHTS; read without declining)")
     parser.add_argument("--limit", type=int, default=None, help="the first N test scenes only")
     parser.add_argument("--no-progress", action="store_true")
     from atrias_perception.estimator import DEFAULT_NEAR_CAMERA

@@ -1,4 +1,4 @@
-"""Heads that tell what the estimator sees, on the frozen trunk of the shipped step-length CNN.
+"""Heads that tell what the estimator sees, on the frozen trunk of the walking step-length CNN (coord_walk).
 
 Each picture shows more than the next stone. Two small heads read the trunk's convolutional
 features (the same forward pass that gives the step length):
