@@ -233,8 +233,8 @@ def _renderer_of(directory: Path) -> str:
 
 
 def three_tables(top: dict, test_sets: dict, folders: dict, top_name: str) -> dict:
-    """Table II of one network (mirror average; `make eval-cnn` gives it the renderer-robust one) on the MuJoCo test split, the Blender
-    test split and the held-out textures, each with its targets and whether they are met."""
+    """Table II of one network (mirror average) on the MuJoCo test split, the Blender test split and
+    the held-out textures, each with its targets and whether they are met."""
     def row(scored: dict) -> dict:
         return {k: scored[k] for k in (*TABLE_KEYS, "read") if k in scored}
 

@@ -149,7 +149,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/sod4_test"),
                         help="a dataset folder (`make dataset-sod4-test`: 6,000 test scenes of sod-4's distribution)")
-    parser.add_argument("--weights", type=Path, default=None, help="the torso network (default: the walking network, inference.WALK_WEIGHTS; read without declining)")
+    parser.add_argument("--weights", type=Path, default=None,
+                        help="the torso network (default: the walking network, inference.WALK_WEIGHTS; read without declining)")
     parser.add_argument("--limit", type=int, default=None, help="the first N test scenes only")
     parser.add_argument("--no-progress", action="store_true")
     from atrias_perception.estimator import DEFAULT_NEAR_CAMERA
