@@ -536,8 +536,9 @@ def test_ten_steps_with_vision_in_the_loop_through_the_graph(graph):
     assert len(impacts) == 10 and all(i.on_stone for i in impacts)
     truth = {t.step_index: t.step_length_m for t in truths}
     errors = [abs(e.step_length_m - truth[e.step_index]) for e in estimates if e.step_index in truth]
+    # valid: a picture the default network declines is walked on the previous picture's look
     assert len(errors) >= 10 and all(e.valid for e in estimates)
-    assert max(errors) < 0.06, errors  # measured 4.2 cm on this seed; the stones are 10-20 cm long
+    assert max(errors) < 0.06, errors  # 4.2 cm on this seed with the walking network; the stones are 10-20 cm long
     assert controller.counters["invalid_estimates"] == 0 and controller.counters["late_estimates"] == 0
 
 
