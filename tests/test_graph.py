@@ -247,6 +247,41 @@ def test_estimator_refuses_an_image_without_its_joint_state(graph):
     assert "no joint state" in estimates[0].status
 
 
+def _default_weights_declining_everything(tmp_path):
+    """The shipped default weights under a limit below any picture's spread (the same checksum)."""
+    import json
+    import shutil
+
+    from atrias_perception.declining import limit_path
+    from atrias_perception.inference import DEFAULT_WEIGHTS
+
+    weights = tmp_path / DEFAULT_WEIGHTS.name
+    for source, target in ((DEFAULT_WEIGHTS, weights), (DEFAULT_WEIGHTS.with_suffix(".json"), weights.with_suffix(".json"))):
+        shutil.copy(source, target)
+    record = json.loads(limit_path(DEFAULT_WEIGHTS).read_text())
+    limit_path(weights).write_text(json.dumps({**record, "limit_sigma_m": 1e-5}))
+    return weights
+
+
+@pytest.mark.parametrize("decline", [True, False])
+def test_the_default_estimator_publishes_a_picture_it_cannot_read_as_declined(graph, tmp_path, decline):
+    """The network the graph walks with (since session 30) declines a picture whose looks spread
+    beyond its limit: the estimate is invalid and says why (the controller retakes, then halts).
+    With the node's decline parameter off the same picture is read."""
+    weights = _default_weights_declining_everything(tmp_path)
+    executor, estimates, pub_image, pub_state, msg, state = estimator_under_test(graph, weights=str(weights),
+                                                                                 decline=decline)
+    pub_state.publish(state)
+    pub_image.publish(msg)
+    assert spin_until(executor, lambda: estimates)
+    est = estimates[0]
+    if decline:
+        assert not est.valid and math.isnan(est.step_length_m)
+        assert est.status.startswith("declined") and "bent exposures" in est.status, est.status
+    else:
+        assert est.valid and est.status == "ok"
+
+
 @pytest.mark.parametrize("make_bad", [
     lambda image: image_message(image, encoding="bgr8"),
     lambda image: image_message(image[:100]),
