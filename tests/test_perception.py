@@ -237,7 +237,7 @@ def _estimate(step_length, sigma=0.01, in_view=0.99, further=math.nan, further_s
 
 
 def test_a_look_that_puts_the_next_stone_behind_the_toe_is_no_step():
-    """fused_step (the node's and eval-mc's) refuses a step length <= 0, whatever gave it (here the
+    """fused_step (the node's and eval-mc's) refuses a step length below 5 cm, whatever gave it (here the
     previous picture's look at a stone the toe has passed), rather than leave the controller to
     clamp it to the library's shortest step; a positive one passes."""
     from atrias_perception.estimator import LookFusion, fused_step
@@ -250,6 +250,16 @@ def test_a_look_that_puts_the_next_stone_behind_the_toe_is_no_step():
     assert "-10.0 cm" in behind.status and "previous picture" in behind.status
     ahead = fused_step(LookFusion(), 5, _estimate(0.55), camera_x_m=1.6, lowest_visible_m=math.nan, near_camera="off")
     assert ahead.valid and ahead.step_length_m == 0.55
+    # nor a stone on the stance stone: nearer the toe than half the shortest stone (seed 866 walked one
+    # 0.02 cm ahead of it, clamped to the library's shortest step, and fell)
+    from atrias_perception.estimator import MIN_STEP_AHEAD_M
+    from atrias_sim.terrain import TerrainConfig
+
+    assert MIN_STEP_AHEAD_M == TerrainConfig().stone_length_range[0] / 2 == 0.05
+    for step_length, valid in ((0.0002, False), (0.049, False), (0.051, True)):
+        step = fused_step(LookFusion(), 5, _estimate(step_length), camera_x_m=1.6, lowest_visible_m=math.nan,
+                          near_camera="off")
+        assert step.valid == valid and (valid or "not ahead of it by half the shortest stone, 5 cm" in step.status), step
 
 
 def test_a_previous_look_behind_the_toe_is_left_out_by_the_ahead_fusion():

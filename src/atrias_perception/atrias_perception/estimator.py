@@ -41,6 +41,7 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
 )
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, POSE_CENTRE, architecture_of
 from atrias_perception.seeing import IN_VIEW_THRESHOLD, load_heads, trunk_and_output
+from atrias_sim.terrain import TerrainConfig
 
 
 class ImageError(ValueError):
@@ -550,6 +551,10 @@ def make_fusion(kind: str) -> LookFusion | StoneMap | None:
 # shortest stone's half length (5 cm) one time in five by the estimate's own word, and on the
 # tuning walks every estimate above it was 15-24 cm off and felled its walk (docs/choices.md)
 MAX_USABLE_SIGMA_M = 0.04
+# A next stone nearer the stance toe than half the shortest stone would overlap the stance stone:
+# such a look read the stone underfoot (session 30: seed 866 walked a previous look 0.02 cm ahead of
+# the toe, which the controller clamped to the library's shortest step, and fell)
+MIN_STEP_AHEAD_M = TerrainConfig().stone_length_range[0] / 2
 
 
 # How the near depth camera's look at the next stone joins the torso camera's estimate:
@@ -639,12 +644,13 @@ def fused_step(fusion: LookFusion | StoneMap | None, step_index: int, estimate: 
         estimate = fusion.fuse(step_index, estimate, camera_x_m, lowest_visible_m)
     if math.isfinite(estimate.camera_offset_m):
         estimate = with_near_look(estimate, near_look, near_camera, lowest_visible_m)
-    if estimate.valid and not estimate.step_length_m > 0:
-        # the next stone lies ahead of the stance toe: a look that puts it behind read something
-        # else (the controller would have clamped it to the library's shortest step and walked it)
+    if estimate.valid and not estimate.step_length_m >= MIN_STEP_AHEAD_M:
+        # the next stone lies ahead of the stance stone: a look that puts it behind the toe, or on
+        # the stance stone, read something else (the controller would have clamped it to the
+        # library's shortest step and walked it)
         return dataclasses.replace(estimate, valid=False, picture_saw_next_stone=False, status=(
             f"no step: the next stone {100 * estimate.step_length_m:.1f} cm from the stance toe, not ahead of it "
-            f"({estimate.source})"))
+            f"by half the shortest stone, {100 * MIN_STEP_AHEAD_M:.0f} cm ({estimate.source})"))
     if estimate.valid and estimate.uncertainty_m > max_sigma_m:
         estimate = dataclasses.replace(estimate, valid=False, picture_saw_next_stone=False, status=(
             f"too uncertain to step on: sigma {100 * estimate.uncertainty_m:.1f} cm > {100 * max_sigma_m:.1f} cm "
