@@ -41,7 +41,6 @@ from atrias_perception.inference import (  # noqa: F401 (weights IO re-exported:
 )
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, POSE_CENTRE, architecture_of
 from atrias_perception.seeing import IN_VIEW_THRESHOLD, load_heads, trunk_and_output
-from atrias_sim.terrain import TerrainConfig
 
 
 class ImageError(ValueError):
@@ -553,8 +552,10 @@ def make_fusion(kind: str) -> LookFusion | StoneMap | None:
 MAX_USABLE_SIGMA_M = 0.04
 # A next stone nearer the stance toe than half the shortest stone would overlap the stance stone:
 # such a look read the stone underfoot (session 30: seed 866 walked a previous look 0.02 cm ahead of
-# the toe, which the controller clamped to the library's shortest step, and fell)
-MIN_STEP_AHEAD_M = TerrainConfig().stone_length_range[0] / 2
+# the toe, which the controller clamped to the library's shortest step, and fell). Half of
+# atrias_sim.terrain.TerrainConfig's shortest stone, written out: the estimator node imports no
+# simulator (a test holds the two equal)
+MIN_STEP_AHEAD_M = 0.05
 
 
 # How the near depth camera's look at the next stone joins the torso camera's estimate:
