@@ -251,8 +251,9 @@ train-seeing: setup
 pose-study: setup
 	@$(ENV) python -m atrias_perception.pose_study --data data/sod
 
-# The renderer-robust estimator's decline limit: the 99th percentile of its looks' spread (image, mirror and
-# two bent exposures; ARGS="--measure mirror" for image and mirror alone) on sod-6's validation split, written beside the weights (declining.py); make eval-cnn then reports the pictures it reads
+# The renderer-robust estimator's decline limit: the 99th percentile of its looks' spread (image, mirror
+# and two bent exposures; ARGS="--measure mirror" for image and mirror alone) on sod-6's validation
+# split, written beside the weights (declining.py); make eval-cnn then reports the pictures it reads
 calibrate-decline: setup
 	@$(ENV) python -m atrias_perception.declining --data data/sod $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
 
@@ -264,9 +265,8 @@ validate-mix: setup
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod
 
-# Table II of the estimator that walks (the torso network and the near depth camera, fused) on
-# The walking network and the near depth camera together on sod-4's 6,000 test scenes, each scene's near
-# depth rendered on the dataset rig (`make dataset-sod4-test`)
+# Table II of the walking network `coord_walk_more` and the near depth camera, fused, on sod-4's 6,000
+# test scenes, each scene's near depth rendered on the dataset rig (`make dataset-sod4-test`)
 eval-near-test: setup
 	@$(ENV) python -m atrias_perception.near_test --data $${DATA:-data/sod4_test}
 
