@@ -278,6 +278,12 @@ def test_a_previous_look_behind_the_toe_is_left_out_by_the_ahead_fusion():
     stopped, ahead = steps.values()
     assert not stopped.valid and "not ahead of it" in stopped.status and "previous picture" in stopped.status
     assert ahead.valid and ahead.step_length_m == 0.55 and ahead.source == "picture"
+    # nor one that puts the stone on the stance stone (2 cm ahead of the toe: the guard refuses it)
+    fusion = make_fusion("looks_hidden_farther_agree_ahead")
+    fusion.fuse(4, _estimate(0.6, further=0.52, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)
+    on_stance = fused_step(fusion, 5, _estimate(0.55, in_view=math.nan), camera_x_m=1.6, lowest_visible_m=0.7,
+                           near_camera="off")
+    assert on_stance.valid and on_stance.step_length_m == 0.55 and on_stance.source == "picture"
     # a look ahead of the toe is used as before
     fusion = make_fusion("looks_hidden_farther_agree_ahead")
     fusion.fuse(4, _estimate(0.6, further=1.2, further_sigma=0.02, in_view=math.nan), camera_x_m=1.0)

@@ -361,9 +361,10 @@ class LookFusion:
         cut by the picture's lower edge, which the estimator skips). agreeing_look_in_view: a
         first look that agrees with the previous look (within the gate) and lies in view shows
         the stone is in view, though the previous look alone would put it below the picture:
-        the two are fused. prior_ahead_only: a previous look that puts the next stone at or behind
-        the stance toe read the stone the robot now stands on, not this one: it is left out, and
-        the picture stands alone (before, the walk stopped on it)."""
+        the two are fused. prior_ahead_only: a previous look that puts the next stone behind the
+        stance toe, or nearer it than the toe guard allows (MIN_STEP_AHEAD_M), read the stone the
+        robot now stands on, not this one: it is left out, and the picture stands alone (before,
+        the walk stopped on it)."""
         self.further: dict[int, tuple[float, float]] = {}  # step index -> (stone x in odom, sigma)
         self.third: dict[int, tuple[float, float]] = {}  # the same, of the stone after (a third look)
         self.first_look_past_hidden = first_look_past_hidden
@@ -413,7 +414,7 @@ class LookFusion:
         if prior is None or not math.isfinite(toe_x):
             return estimate
         prior_step, prior_sigma = prior[0] - toe_x, prior[1]
-        if self.prior_ahead_only and not prior_step > 0:
+        if self.prior_ahead_only and not prior_step >= MIN_STEP_AHEAD_M:  # the guard would refuse it
             return estimate
         sigma = estimate.uncertainty_m
         agrees = abs(estimate.step_length_m - prior_step) <= self.GATE_SIGMAS * math.hypot(sigma, prior_sigma)
