@@ -195,7 +195,8 @@ def bent_looks(model: torch.nn.Module, images: np.ndarray, gammas: tuple[float, 
                bf16: bool = False, poses: np.ndarray | None = None):
     """(means, sigmas or None) [m], each (2 + 2 len(gammas), N): the image, its mirror, then both again
     with the exposure bent by each of `gammas` in turn. All the looks at a block of pictures go as
-    one batch, so one picture in the graph pays one forward pass, not one per look."""
+    one batch, so one picture in the graph pays one forward pass, not one per look. No pictures: empty
+    arrays (its callers' tables stay empty rather than fail)."""
     looks_per_picture = 2 * (1 + len(gammas))
     block = max(1, batch_size // looks_per_picture)
     n = len(images)
