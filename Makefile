@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-blender-train4 dataset-blender-train5 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline validate-mix eval-cnn pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-blender-train4 dataset-blender-train5 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline validate-mix eval-cnn eval-contrast pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -261,6 +261,11 @@ calibrate-decline: setup
 # split and each Blender slice's held-out 400, on the same pictures (validation.py)
 validate-mix: setup
 	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more4_cnn_112x75.pt coord_pitch_more5_cnn_112x75.pt))
+
+# How much each test picture's next stone stands out (rendered again with and without it), and the
+# renderer-robust network's Table II by that contrast; DATA=data/sod_held_out for the held-out textures
+eval-contrast: setup
+	@$(ENV) python -m atrias_perception.stone_contrast --data $(or $(DATA),data/sod) $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

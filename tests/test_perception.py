@@ -175,6 +175,28 @@ def test_the_dataset_labels_the_two_stones_after_the_next_where_they_are_whole_i
     assert len(data.next_but_one_split("train")[0]) > 0  # the second look's split is as it was
 
 
+def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(small_dataset):
+    """stone_contrast renders each record again to the stored pixels, measures the next stone on
+    its own pixels, and gives a stone out of the picture no contrast rather than a number."""
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.inference import MIX_WEIGHTS
+    from atrias_perception.stone_contrast import ContrastRenderer, contrast_table, study
+
+    data = SODataset(small_dataset)
+    renderer = ContrastRenderer(data.index["preset"])
+    contrast, pixels, again = renderer.contrast(data.scenes[0])
+    assert np.array_equal(again, data.images[0]) and pixels > 100 and 0 < contrast < 255
+    behind = {**data.scenes[0], "label_stone": 0}  # the stone behind the stance one: not in the picture
+    assert renderer.contrast(behind)[:2] == (pytest.approx(float("nan"), nan_ok=True), 0)
+    table = contrast_table(np.array([1.0, 12.0, 3.0]), np.array([2.0, 20.0, np.nan]), np.array([True, False, True]))
+    assert table["0-4"]["every"]["max_cm"] == 1.0 and table["16-32"]["read"]["n"] == 0
+    assert table["stands_out"]["every"] == {"n": 1, "mean_cm": 12.0, "pct_above_5cm": 100.0, "max_cm": 12.0}
+    assert table["no_stone_pixels"]["read"]["n"] == 1
+    result = study(small_dataset, MIX_WEIGHTS, progress=False)
+    assert result["rendered_again_identical"] == result["pictures"] > 0
+    assert sum(cells["every"]["n"] for name, cells in result["by_contrast"].items() if name != "stands_out") == result["pictures"]
+
+
 def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):
     """sod-5: positives are scenes whose next stone is wholly in view or cut (only its far edge in
     the picture); the first out-of-view draw of an index is kept as a negative (what the in-view

@@ -1,0 +1,167 @@
+"""How much a test picture's next stone stands out from what lies behind it, and Table II by that.
+
+Each scene record is rendered again by the dataset's MuJoCo renderer with and without its next
+stone (the look's gain, gamma and blur, no sensor noise). The stone's contrast is the mean, over
+its own pixels (MuJoCo's segmentation), of |blur(with) - blur(without)|: RGB averaged, 0-255,
+Gaussian blur sigma 2 px so that a stone whose photo shares the ground's colours at that scale
+scores low however busy both are. It asks whether the every-picture maxima of Table II are of
+stones nobody could see (low contrast) or of visible stones misread (session 31, docs/figures.md).
+
+    python -m atrias_perception.stone_contrast [--data data/sod] [--weights W]   (make eval-contrast)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from atrias_perception.inference import MIX_WEIGHTS, WeightsError, load_weights
+
+BLUR_SIGMA_PX = 2.0
+# fixed before the first figure (session 31): the bins of Table II, and 8/255 (~3 %) as "stands out"
+CONTRAST_BINS = (0.0, 4.0, 8.0, 16.0, 32.0)
+STANDS_OUT = 8.0
+
+
+class ContrastRenderer:
+    """The dataset's renderer for one preset, with a segmentation pass of the same camera."""
+
+    def __init__(self, preset: str):
+        import mujoco
+
+        from atrias_perception.dataset import PRESETS, SceneRenderer
+
+        if preset not in PRESETS:
+            raise ValueError(f"unknown dataset preset {preset!r} (known: {', '.join(sorted(PRESETS))})")
+        self.scenes = SceneRenderer(PRESETS[preset])
+        self.camera = self.scenes.camera
+        size = self.camera.mount.render_size
+        self.segmentation = mujoco.Renderer(self.scenes.model, size, size)
+        self.segmentation.enable_segmentation_rendering()
+        self._geom = int(mujoco.mjtObj.mjOBJ_GEOM)
+
+    def _crop(self, image: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(image[:, self.camera.crop:image.shape[1] - self.camera.crop])
+
+    def contrast(self, scene: dict) -> tuple[float, int, np.ndarray]:
+        """(the next stone's contrast, its pixel count, the picture rendered again with the look's
+        noise: equal to the stored one when the record re-renders faithfully)."""
+        import cv2
+
+        from atrias_sim.look import Look, finish_image
+        from atrias_sim.world import place_stone
+
+        scene = json.loads(json.dumps(scene))  # apply() writes into the record
+        renderer = self.scenes
+        renderer.apply(scene)
+        renderer.visibility(scene)  # runs the kinematics: the rig's camera pose for both renderers
+        stone = int(scene.get("label_stone", 2))
+        look = Look(**scene["look"])
+        quiet = dataclasses.replace(look, noise_std=0.0)
+        raw = self.camera.render(renderer.data)
+        self.segmentation.update_scene(renderer.data, camera=self.camera.camera, scene_option=self.camera.scene_option)
+        ids = self._crop(self.segmentation.render())
+        mask = (ids[..., 0] == renderer.stone_geoms[stone]) & (ids[..., 1] == self._geom)
+        with_stone = finish_image(raw, quiet)
+        place_stone(renderer.model, renderer.stone_geoms[stone], None, renderer.data)
+        without = finish_image(self.camera.render(renderer.data), quiet)
+        if not mask.any():
+            return float("nan"), 0, finish_image(raw, look)
+        size = 2 * int(np.ceil(3 * BLUR_SIGMA_PX)) + 1
+
+        def blur(image):
+            return cv2.GaussianBlur(image.astype(np.float32), (size, size), BLUR_SIGMA_PX)
+
+        difference = np.abs(blur(with_stone) - blur(without)).mean(axis=2)
+        return float(difference[mask].mean()), int(mask.sum()), finish_image(raw, look)
+
+
+def contrast_table(errors_cm: np.ndarray, contrast: np.ndarray, read: np.ndarray) -> dict:
+    """Table II (n, mean, % > 5 cm, max) of every picture and of those read, per contrast bin and
+    on the pictures whose stone stands out."""
+    def row(keep):
+        e = errors_cm[keep]
+        if not len(e):
+            return {"n": 0, "mean_cm": None, "pct_above_5cm": None, "max_cm": None}
+        return {"n": int(len(e)), "mean_cm": round(float(e.mean()), 3),
+                "pct_above_5cm": round(float(100 * (e > 5).mean()), 2), "max_cm": round(float(e.max()), 2)}
+
+    table = {}
+    edges = list(CONTRAST_BINS) + [np.inf]
+    for low, high in zip(edges[:-1], edges[1:]):
+        keep = (contrast >= low) & (contrast < high)
+        table[f"{low:g}-{high:g}"] = {"every": row(keep), "read": row(keep & read)}
+    stands_out = contrast >= STANDS_OUT
+    table["stands_out"] = {"every": row(stands_out), "read": row(stands_out & read)}
+    table["no_stone_pixels"] = {"every": row(np.isnan(contrast)), "read": row(np.isnan(contrast) & read)}
+    return table
+
+
+def study(data_dir: Path, weights: Path, limit: int | None = None, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from atrias_perception import declining
+    from atrias_perception.dataset import SODataset
+
+    data = SODataset(data_dir)
+    test = data.split_slices["test"]
+    scenes = data.scenes[test]
+    whole = np.flatnonzero(np.array([scene.get("visibility", "whole") for scene in scenes]) == "whole")[:limit]
+    if not len(whole):
+        raise ValueError(f"{data_dir}'s test split has no picture with its next stone wholly in view")
+    decline = declining.load_decline(weights)
+    if decline is None:
+        raise WeightsError(f"{weights} has no decline limit: `make calibrate-decline WEIGHTS={weights}`")
+    limit_m, measure = decline
+    model, meta = load_weights(weights)
+    images = data.images[test][whole]
+    pred, _, spread = declining.readings(model, images, data.poses("test")[whole], int(meta.get("downsample", 1)), measure)
+    errors_cm = 100 * np.abs(pred - data.labels[test][whole])
+    renderer = ContrastRenderer(data.index["preset"])
+    contrast, pixels, faithful = np.empty(len(whole)), np.empty(len(whole), int), 0
+    for k, i in enumerate(tqdm(whole, desc="contrast", disable=not progress)):
+        contrast[k], pixels[k], again = renderer.contrast(scenes[i])
+        faithful += bool(np.array_equal(again, images[k]))
+    read = spread <= limit_m
+    worst = np.argsort(-errors_cm)[:10]
+    textures = renderer.scenes.textures
+    backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
+    return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
+            "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT, "by_contrast": contrast_table(errors_cm, contrast, read),
+            "worst": [{"error_cm": round(float(errors_cm[w]), 2), "contrast": round(float(contrast[w]), 1),
+                       "read": bool(read[w]), "background": backgrounds[scenes[whole[w]]["background"]],
+                       "stone_texture": stones[scenes[whole[w]]["stone_texture"]]} for w in worst]}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, default=Path("data/sod"))
+    parser.add_argument("--weights", type=Path, default=MIX_WEIGHTS)
+    parser.add_argument("--limit", type=int, default=None, help="the first N test pictures only")
+    args = parser.parse_args(argv)
+    from atrias_perception.dataset import DatasetError
+
+    try:
+        result = study(args.data, args.weights, args.limit)
+    except (WeightsError, DatasetError, ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"{result['pictures']} test pictures of {result['dataset']}, {result['rendered_again_identical']} rendered "
+          f"again to the same pixels; {result['weights']}, every picture / read:")
+    for name, cells in result["by_contrast"].items():
+        every, read = cells["every"], cells["read"]
+        print(f"  contrast {name:>12}: {every['n']:5d} mean {every['mean_cm']} max {every['max_cm']} | "
+              f"read {read['n']:5d} mean {read['mean_cm']} max {read['max_cm']}")
+    for worst in result["worst"]:
+        print(f"  worst: {worst}")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
