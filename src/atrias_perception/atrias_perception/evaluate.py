@@ -26,6 +26,7 @@ from atrias_perception.image_folder import ImageFolderError
 from atrias_perception.inference import (
     MIX_WEIGHTS,
     PAPER_FULL_WEIGHTS,
+    PAPER_SOD6_WEIGHTS,
     POSE_WEIGHTS,
     PREVIOUS_MIX_WEIGHTS,
     PREVIOUS_SECOND_LOOK_WEIGHTS,
@@ -360,7 +361,7 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", type=Path, default=WALK_WEIGHTS, help="the model the top-level figures are of")
     parser.add_argument("--baseline", type=Path, nargs="*",
                         default=[MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS,
-                                 PAPER_FULL_WEIGHTS],
+                                 PAPER_FULL_WEIGHTS, PAPER_SOD6_WEIGHTS],
                         help="further weights files evaluated on the same images (table rows)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     parser.add_argument("--second-look-only", action="store_true",
@@ -484,6 +485,7 @@ def main(argv=None) -> int:
              "renderer_robust_weights": str(MIX_WEIGHTS),
              # the paper's network at full size with the paper's settings, single pass as the paper scored it
              "tables_paper_full_size": tables_by_model.get(Path(PAPER_FULL_WEIGHTS).stem),
+             "tables_paper_full_size_sod6": tables_by_model.get(Path(PAPER_SOD6_WEIGHTS).stem),
              "paper": {"mean_cm": 1.618, "std_cm": 1.32, "pct_above_5cm": 2.116, "max_cm": 10.38}, "seeing": seeing,
              "second_look": second_look}
     print(json.dumps(table))

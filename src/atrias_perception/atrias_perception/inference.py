@@ -37,6 +37,10 @@ BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # bfloat16 autocast on a CPU with native bf16, read in float32; epoch 4 of 20 kept by the validation max):
 # Table II's reproduction.
 PAPER_FULL_WEIGHTS = WEIGHTS_DIR / "paper_sod4_cnn_223x149.pt"
+# The same network and settings trained on sod-6, the dataset every other network here trains on
+# (`make train PRESET=paper`: 8 epochs in session 26, resumed to all 20 in session 31 on the same CPU;
+# the epoch the validation max keeps). The paper's figure with this project's randomization.
+PAPER_SOD6_WEIGHTS = WEIGHTS_DIR / "paper_cnn_223x149.pt"
 # The second look: camera -> the stone after the next, the first second look (`make train
 # PRESET=second_look`, sod-4) fine-tuned on the walks' distribution (`PRESET=second_look_walk`, sod-4-walk).
 SECOND_LOOK_WEIGHTS = WEIGHTS_DIR / "second_look_walk_cnn_112x75.pt"
