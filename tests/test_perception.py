@@ -1312,6 +1312,9 @@ def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_
     pred, _, _ = readings(model, images[-3:], poses[-3:], int(meta.get("downsample", 1)), MIRROR)
     assert row["slice_cm"] == pytest.approx(100 * np.mean(np.abs(pred - labels[-3:])), rel=1e-5)
     assert row["blender_all_cm"] == row["slice_cm"] and "blender_first_two_cm" not in row  # not the old 800
+    errors_cm = 100 * np.abs(pred - labels[-3:])  # the tail over every picture, declined or not
+    assert row["blender_max_cm"] == pytest.approx(errors_cm.max(), rel=1e-5)
+    assert row["blender_above_5cm"] == int((errors_cm > 5).sum()) and 0 <= row["sod6_above_5cm"] <= row["n_sod6"]
     # each measure's limit is the one the calibration writes for it, on the same split
     for measure in (MIRROR, MIRROR_AND_EXPOSURE):
         limit = calibrate(copy, small_dataset, measure=measure)["limit_sigma_m"]

@@ -690,6 +690,10 @@ PRESETS = {
     # and once more beside a fifth slice (`make dataset-blender-train5`), the same schedule (session 29; shipped in 30).
     # Each slice 3 times, not 5: with five slices x 5 (copies) the run outgrew 24 GB and was killed
     "coord_pitch_more5": _blender_round("coord_pitch_more4", slices=5, repeat=3),
+    # session 31: the every-picture maxima are of stones that stand out (`make eval-contrast`), so
+    # once more on the same pictures with the ones coord_pitch_more5 misreads by more than 2 cm 8
+    # times more, not 2 (no new slice: the CPU hours went to the paper's network)
+    "coord_pitch_more6": {**_blender_round("coord_pitch_more5", slices=5, repeat=3), "hard_repeat": 8},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,

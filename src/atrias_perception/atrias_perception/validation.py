@@ -79,7 +79,8 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
         if key not in cache:
             cache[key] = _sod_validation(data_dir, downsample)
         sod = _readings(model, *cache[key])
-        row = {"sod6_val_whole_cm": float(sod["error_cm"].mean()), "n_sod6": int(len(cache[key][1]))}
+        row = {"sod6_val_whole_cm": float(sod["error_cm"].mean()), "n_sod6": int(len(cache[key][1])),
+               "sod6_above_5cm": int((sod["error_cm"] > 5).sum()), "sod6_max_cm": float(sod["error_cm"].max())}
         per_slice = []
         for folder in slices:
             key = (str(folder), pose_count, downsample)
@@ -92,9 +93,12 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
             if [Path(f).name for f in slices[:2]] == [Path(f).name for f in BLENDER_SLICES[:2]]:
                 row["blender_first_two_cm"] = float(np.mean(means[:2]))  # the earlier rules' "old 800"
             row["blender_all_cm"] = float(np.mean(means))
+            every = np.concatenate([p["error_cm"] for p in per_slice])  # every picture, declined or not
+            row["blender_above_5cm"], row["blender_max_cm"] = int((every > 5).sum()), float(every.max())
         row["decline"] = _declined(sod, per_slice)
         results[Path(path).stem] = row
-        print(Path(path).stem, " ".join(f"{k} {v:.4f}" for k, v in row.items() if k.endswith("_cm")), flush=True)
+        print(Path(path).stem, " ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}"
+                                        for k, v in row.items() if k.endswith(("_cm", "_5cm"))), flush=True)
         for measure, figures in row["decline"].items():
             print(f"  {measure}: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                                for k, v in figures.items()), flush=True)
