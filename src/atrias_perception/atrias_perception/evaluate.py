@@ -359,10 +359,11 @@ def main(argv=None) -> int:
     # the walking network by default: it reads a folder without camera-pose columns (the graph's
     # default, MIX_WEIGHTS, needs them: --weights it for folders that have them)
     parser.add_argument("--weights", type=Path, default=WALK_WEIGHTS, help="the model the top-level figures are of")
-    parser.add_argument("--baseline", type=Path, nargs="*",
-                        default=[MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS,
-                                 PAPER_FULL_WEIGHTS, PAPER_SOD6_WEIGHTS],
-                        help="further weights files evaluated on the same images (table rows)")
+    default_baselines = [MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS,
+                         PAPER_FULL_WEIGHTS, PAPER_SOD6_WEIGHTS]
+    parser.add_argument("--baseline", type=Path, nargs="*", default=default_baselines,
+                        help="further weights files evaluated on the same images (table rows; of the default "
+                             "list, those shipped)")
     parser.add_argument("--figures", type=Path, default=Path("runs/cnn_eval"))
     parser.add_argument("--second-look-only", action="store_true",
                         help="only the second looks' Table II on the test splits of DATA and --also, by where the next "
@@ -377,7 +378,10 @@ def main(argv=None) -> int:
         return main_images(args)
     if args.tail_only:
         directories = [args.data, *(args.also or [])]
-        weights = [Path(args.weights), *(Path(b) for b in args.baseline if Path(b) != Path(args.weights))]
+        baselines = [Path(b) for b in args.baseline if Path(b) != Path(args.weights)]
+        if args.baseline is default_baselines:  # a file named on the command line must exist; a default may not yet
+            baselines = [b for b in baselines if b.exists()]
+        weights = [Path(args.weights), *baselines]
         missing = [str(p) for p in [*weights, *(d / "index.json" for d in directories)] if not p.exists()]
         if missing:
             print(f"error: missing {', '.join(missing)}", file=sys.stderr)

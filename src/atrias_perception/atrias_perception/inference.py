@@ -38,8 +38,8 @@ BASELINE_WEIGHTS = WEIGHTS_DIR / "paper_cnn_112x75.pt"
 # Table II's reproduction.
 PAPER_FULL_WEIGHTS = WEIGHTS_DIR / "paper_sod4_cnn_223x149.pt"
 # The same network and settings trained on sod-6, the dataset every other network here trains on
-# (`make train PRESET=paper`: 8 epochs in session 26, resumed to all 20 in session 31 on the same CPU;
-# the epoch the validation max keeps). The paper's figure with this project's randomization.
+# (`make train PRESET=paper`; its metadata names the epoch the paper's rule, the validation max, kept):
+# the paper's recipe on this project's randomization.
 PAPER_SOD6_WEIGHTS = WEIGHTS_DIR / "paper_cnn_223x149.pt"
 # The second look: camera -> the stone after the next, the first second look (`make train
 # PRESET=second_look`, sod-4) fine-tuned on the walks' distribution (`PRESET=second_look_walk`, sod-4-walk).
@@ -200,7 +200,7 @@ def bent_looks(model: torch.nn.Module, images: np.ndarray, gammas: tuple[float, 
     """(means, sigmas or None) [m], each (2 + 2 len(gammas), N): the image, its mirror, then both again
     with the exposure bent by each of `gammas` in turn. All the looks at a block of pictures go as
     one batch, so one picture in the graph pays one forward pass, not one per look. No pictures: empty
-    arrays (its callers' tables stay empty rather than fail)."""
+    arrays, sigmas included whatever the network (no forward pass says; its callers' tables stay empty)."""
     looks_per_picture = 2 * (1 + len(gammas))
     block = max(1, batch_size // looks_per_picture)
     n = len(images)

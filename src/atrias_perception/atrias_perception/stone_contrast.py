@@ -67,11 +67,11 @@ class ContrastRenderer:
         self.segmentation.update_scene(renderer.data, camera=self.camera.camera, scene_option=self.camera.scene_option)
         ids = self._crop(self.segmentation.render())
         mask = (ids[..., 0] == renderer.stone_geoms[stone]) & (ids[..., 1] == self._geom)
+        if not mask.any():
+            return float("nan"), 0, finish_image(raw, look)
         with_stone = finish_image(raw, quiet)
         place_stone(renderer.model, renderer.stone_geoms[stone], None, renderer.data)
         without = finish_image(self.camera.render(renderer.data), quiet)
-        if not mask.any():
-            return float("nan"), 0, finish_image(raw, look)
         size = 2 * int(np.ceil(3 * BLUR_SIGMA_PX)) + 1
 
         def blur(image):
@@ -108,7 +108,12 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     from atrias_perception import declining
     from atrias_perception.dataset import SODataset
 
+    if limit is not None and limit < 1:
+        raise ValueError(f"--limit must be at least 1, got {limit}")
+    if not Path(weights).exists():
+        raise FileNotFoundError(f"{weights} not found")
     data = SODataset(data_dir)
+    renderer = ContrastRenderer(str(data.index.get("preset")))  # an unknown preset fails before minutes of reading
     test = data.split_slices["test"]
     scenes = data.scenes[test]
     whole = np.flatnonzero(np.array([scene.get("visibility", "whole") for scene in scenes]) == "whole")[:limit]
@@ -122,7 +127,6 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     images = data.images[test][whole]
     pred, _, spread = declining.readings(model, images, data.poses("test")[whole], int(meta.get("downsample", 1)), measure)
     errors_cm = 100 * np.abs(pred - data.labels[test][whole])
-    renderer = ContrastRenderer(data.index["preset"])
     contrast, pixels, faithful = np.empty(len(whole)), np.empty(len(whole), int), 0
     for k, i in enumerate(tqdm(whole, desc="contrast", disable=not progress)):
         contrast[k], pixels[k], again = renderer.contrast(scenes[i])
@@ -133,8 +137,9 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
             "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT, "by_contrast": contrast_table(errors_cm, contrast, read),
-            "worst": [{"error_cm": round(float(errors_cm[w]), 2), "contrast": round(float(contrast[w]), 1),
-                       "read": bool(read[w]), "background": backgrounds[scenes[whole[w]]["background"]],
+            "worst": [{"error_cm": round(float(errors_cm[w]), 2),
+                       "contrast": round(float(contrast[w]), 1) if np.isfinite(contrast[w]) else None,
+                       "stone_pixels": int(pixels[w]), "read": bool(read[w]), "background": backgrounds[scenes[whole[w]]["background"]],
                        "stone_texture": stones[scenes[whole[w]]["stone_texture"]]} for w in worst]}
 
 

@@ -692,7 +692,9 @@ PRESETS = {
     "coord_pitch_more5": _blender_round("coord_pitch_more4", slices=5, repeat=3),
     # session 31: the every-picture maxima are of stones that stand out (`make eval-contrast`), so
     # once more on the same pictures with the ones coord_pitch_more5 misreads by more than 2 cm 8
-    # times more, not 2 (no new slice: the CPU hours went to the paper's network)
+    # times more, not 2 (no new slice: the CPU hours went to the paper's network). The hard pass runs on
+    # the epoch's pictures after the slices are repeated, so a misread Blender picture comes 3 x 9 times
+    # an epoch, as with 2 it came 3 x 3 (the same weighting as before, scaled)
     "coord_pitch_more6": {**_blender_round("coord_pitch_more5", slices=5, repeat=3), "hard_repeat": 8},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)

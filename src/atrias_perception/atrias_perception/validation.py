@@ -80,7 +80,8 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
             cache[key] = _sod_validation(data_dir, downsample)
         sod = _readings(model, *cache[key])
         row = {"sod6_val_whole_cm": float(sod["error_cm"].mean()), "n_sod6": int(len(cache[key][1])),
-               "sod6_above_5cm": int((sod["error_cm"] > 5).sum()), "sod6_max_cm": float(sod["error_cm"].max())}
+               "sod6_val_whole_above_5cm": int((sod["error_cm"] > 5).sum()),
+               "sod6_val_whole_max_cm": float(sod["error_cm"].max())}
         per_slice = []
         for folder in slices:
             key = (str(folder), pose_count, downsample)
