@@ -175,7 +175,8 @@ dataset-walk-back: setup
 	@$(ENV) python -m atrias_perception.dataset --out data/sod_walk_back --preset sod-4-walk-back --total 40000 --seed 2026 --workers 2
 
 # PRESET=coord (the shipped estimator; first runs, or resumes, its earlier cycles coord_stage1-3),
-# paper_112x75 (the shipped baseline) or paper (full size, the paper's settings: a GPU job);
+# paper_112x75 (the shipped baseline) or paper (full size, the paper's settings; ~4-6 min an epoch
+# under bf16 autocast where the CPU has it, ~40 min in float32 on 2 cores);
 # resumes from data/train/<PRESET>
 PRESET ?= coord
 WEIGHTS_coord := coord_cnn_112x75

@@ -639,7 +639,8 @@ SHIPPED = {"coord_walk_more_cnn_112x75": 0.013, "coord_walk_hard2_cnn_112x75": 0
            "coord_pitch_more3_cnn_112x75": 0.007,  # shipped in session 29 until coord_pitch_more4: 0.48 cm here
            "coord_pitch_more4_cnn_112x75": 0.007,  # shipped in session 29 until coord_pitch_more5: 0.44 cm here
            "coord_pitch_more5_cnn_112x75": 0.007,  # the shipped renderer-robust one: 0.42 cm here
-           "paper_sod4_cnn_223x149": 0.06}  # the paper's network at full size: 3.99 cm here
+           "paper_sod4_cnn_223x149": 0.06,  # the paper's network at full size: 3.99 cm here
+           "paper_cnn_223x149": 0.13}  # the same on sod-6, epoch 1 (the paper's rule): 9.7 cm here, a constant 15.5
 
 
 def renderer_for(metadata: dict):

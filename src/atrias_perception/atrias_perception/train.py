@@ -539,7 +539,8 @@ def export(state_path: Path, weights_out: Path, network: dict, config: TrainConf
     print(f"wrote {weights_out}")
 
 
-# Named settings. "paper": the paper's network and optimizer at full size (the GPU job).
+# Named settings. "paper": the paper's network and optimizer at full size (a GPU job in float32;
+# ~5 min an epoch under bfloat16 on a CPU that has it).
 # "paper_112x75": the shipped baseline, the same network on 2x-downsampled images at 10x the lr
 # (at 1e-4 it learns too slowly for the epochs a CPU affords, see docs/perception.md). "coord": the shipped
 # estimator (network.CoordStepLengthCNN), trained in four cosine cycles (warm restarts):
