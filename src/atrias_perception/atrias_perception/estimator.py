@@ -518,11 +518,11 @@ class StoneMap:
 # fusing a first look that agrees with the previous one: on the tuning seeds looks_hidden fell less
 # often than LookFusion alone (StoneMap did not), and this one as often as looks_hidden with a lower
 # pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees).
-# `..._ahead` (a previous look behind the stance toe, or within the toe guard's 5 cm of it, left out;
-# the 5 cm since session 31) is for a network that declines what
-# it cannot read: with the walking network it turned a safe stop into a fall (session 28). With
-# coord_pitch_more5, the default network since session 30, it missed the rule on a tie-break
-# (a mean error 0.0015 cm higher on a tuning walk) and halved the held-out stops: an option
+# `..._ahead` (a previous look behind the stance toe, or within the toe guard's 5 cm of it, left
+# out) is for a network that declines what it cannot read: with the walking network it turned a
+# safe stop into a fall (session 28). With coord_pitch_more5, the default network since session 30,
+# it misses the rule on a tie-break (a mean error 0.0015 cm higher on a tuning walk), and on 30
+# held-out seeds it stops 4 times where the default fusion stops 11 (session 31): an option
 DEFAULT_FUSION = "looks_hidden_farther_agree"
 
 
