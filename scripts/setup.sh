@@ -29,11 +29,18 @@ fi
 req_hash=$(sha256sum "$REQ" | cut -d' ' -f1)
 if [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
   echo "[setup] installing the locked requirements (first time: a few minutes)"
+  # The venv takes about 2.4 GB; pip unpacks each wheel beside it. A full disk fails in pip with
+  # "No space left on device", so say it first.
+  free_kb=$(df -Pk "$ROOT" | awk 'NR==2 {print $4}')
+  if [ "${free_kb:-0}" -lt 3500000 ]; then
+    echo "[setup] WARNING: $((free_kb / 1024)) MB free under $ROOT; the locked requirements need about 3,500 MB"
+  fi
   # PIP_PROGRESS_BAR etc. stay as the user has them; the filter drops pip's noise about
   # local mirror folders that do not exist on this machine.
   # The lock: exact versions, every file checked against its sha256 (pip refuses any other).
+  # No wheel cache: it would keep a second copy of every download on the same disk.
   set +e
-  "$VENV/bin/pip" install --disable-pip-version-check -q --require-hashes -r "$REQ" 2>&1 \
+  "$VENV/bin/pip" install --disable-pip-version-check --no-cache-dir -q --require-hashes -r "$REQ" 2>&1 \
     | grep -v "is ignored: it is neither a file nor a directory"
   pip_status=${PIPESTATUS[0]}
   set -e
