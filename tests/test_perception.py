@@ -203,8 +203,18 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     bins = {name: cells for name, cells in result["by_contrast"].items() if name != "stands_out"}
     assert sum(cells["every"]["n"] for cells in bins.values()) == result["pictures"]
     assert result["worst"][0]["error_cm"] == max(c["every"]["max_cm"] for c in bins.values() if c["every"]["n"])
-    from atrias_perception.stone_contrast import main
+    listed = sum(w["error_cm"] > 10 for w in result["worst"])  # the misreads among the ten worst
+    assert result["misreads"]["n"] == listed if listed < len(result["worst"]) else result["misreads"]["n"] >= listed
+    from atrias_perception.stone_contrast import main, misread_table, nearest_stone
 
+    # a scene of stones at 0.5 m intervals; the camera 0.1 m behind the stance stone, the label stone the next
+    scene = {"stones": [{"x": x} for x in (-0.5, 0.0, 0.5, 1.0)], "camera": [-0.1, 0.0, 1.0], "label_stone": 2}
+    assert nearest_stone(scene, 0.62) == (0, pytest.approx(0.02))
+    assert nearest_stone(scene, 1.08) == (1, pytest.approx(-0.02))  # reads the stone after the next
+    assert nearest_stone(scene, 0.12)[0] == -1  # reads the stance stone
+    table = misread_table([scene] * 4, np.array([0.62, 1.08, 0.12, 0.35]), np.array([2.0, 48.0, 48.0, 25.0]))
+    assert table == {"above_cm": 10.0, "within_cm": 5.0, "n": 3, "reads_another_stone": 2, "near_no_stone": 1,
+                     "by_stone": {"+1": 1, "-1": 1}}
     assert main(["--data", str(small_dataset / "nowhere")]) == 2
     assert main(["--data", str(small_dataset), "--limit", "0"]) == 2
 

@@ -12,6 +12,7 @@ import pytest
 
 from atrias_perception import image_folder
 from atrias_perception.image_folder import ImageFolderError
+from atrias_sim.camera import crop_to_camera
 
 HAS_BLENDER = bool(os.environ.get("ATRIAS_BLENDER") or shutil.which("blender"))
 needs_blender = pytest.mark.skipif(not HAS_BLENDER, reason="Blender not installed: `make blender` (setup installs it)")
@@ -180,8 +181,8 @@ def test_blender_and_mujoco_put_the_stones_on_the_same_pixels(tmp_path):
             segmentation = gl.render()
         finally:
             gl.disable_segmentation_rendering()
-        mujoco_mask = blender_render.crop(np.isin(segmentation[:, :, 0], renderer.stone_geoms)
-                                          & (segmentation[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)), crop)
+        mujoco_mask = crop_to_camera(np.isin(segmentation[:, :, 0], renderer.stone_geoms)
+                                     & (segmentation[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)), crop)
         blender_mask = blender_render.read_render(job["out"], crop)[:, :, 0] > 127
         assert blender_mask.shape == mujoco_mask.shape == (223, 149)
         assert mujoco_mask.sum() > 500, "the scene shows stones"

@@ -5,7 +5,8 @@ stone (the look's gain, gamma and blur, no sensor noise). The stone's contrast i
 its own pixels (MuJoCo's segmentation), of |blur(with) - blur(without)|: RGB averaged, 0-255,
 Gaussian blur sigma 2 px so that a stone whose photo shares the ground's colours at that scale
 scores low however busy both are. It asks whether the every-picture maxima of Table II are of
-stones nobody could see (low contrast) or of visible stones misread (session 31, docs/figures.md).
+stones nobody could see (low contrast) or of visible stones misread (session 31, docs/figures.md),
+and of the misreads, whether they read another stone of the scene (session 32).
 
     python -m atrias_perception.stone_contrast [--data data/sod] [--weights W]   (make eval-contrast)
 """
@@ -26,6 +27,10 @@ BLUR_SIGMA_PX = 2.0
 # fixed before the first figure (session 31): the bins of Table II, and 8/255 (~3 %) as "stands out"
 CONTRAST_BINS = (0.0, 4.0, 8.0, 16.0, 32.0)
 STANDS_OUT = 8.0
+# fixed before the first figure (session 32): a misread is one off by more than the issue's 10 cm
+# maximum; it reads another stone when that stone's distance lies within half the shortest stone
+MISREAD_CM = 10.0
+SAME_STONE_CM = 5.0
 
 
 class ContrastRenderer:
@@ -45,9 +50,6 @@ class ContrastRenderer:
         self.segmentation.enable_segmentation_rendering()
         self._geom = int(mujoco.mjtObj.mjOBJ_GEOM)
 
-    def _crop(self, image: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(image[:, self.camera.crop:image.shape[1] - self.camera.crop])
-
     def contrast(self, scene: dict) -> tuple[float, int, np.ndarray]:
         """(the next stone's contrast, its pixel count, the picture rendered again with the look's
         noise: equal to the stored one when the record re-renders faithfully)."""
@@ -65,7 +67,7 @@ class ContrastRenderer:
         quiet = dataclasses.replace(look, noise_std=0.0)
         raw = self.camera.render(renderer.data)
         self.segmentation.update_scene(renderer.data, camera=self.camera.camera, scene_option=self.camera.scene_option)
-        ids = self._crop(self.segmentation.render())
+        ids = self.camera.crop_image(self.segmentation.render())
         mask = (ids[..., 0] == renderer.stone_geoms[stone]) & (ids[..., 1] == self._geom)
         if not mask.any():
             return float("nan"), 0, finish_image(raw, look)
@@ -102,6 +104,31 @@ def contrast_table(errors_cm: np.ndarray, contrast: np.ndarray, read: np.ndarray
     return table
 
 
+def nearest_stone(scene: dict, reading_m: float) -> tuple[int, float]:
+    """(the stone of the record whose camera distance, stone x - camera x as the label's, lies
+    nearest the reading, counted from the label's stone: -1 the stone before it, +1 the one after;
+    the reading minus that distance [m])."""
+    distances = np.array([stone["x"] for stone in scene["stones"]]) - scene["camera"][0]
+    nearest = int(np.argmin(np.abs(distances - reading_m)))
+    return nearest - int(scene.get("label_stone", 2)), float(reading_m - distances[nearest])
+
+
+def misread_table(scenes: list[dict], readings_m: np.ndarray, errors_cm: np.ndarray) -> dict:
+    """Of the pictures off by more than MISREAD_CM: how many read another stone of the scene (within
+    SAME_STONE_CM of it), which one (relative to the label's), and how many lie near no stone."""
+    misread = np.flatnonzero(errors_cm > MISREAD_CM)
+    by_stone, near_none = {}, 0
+    for i in misread:
+        offset, off_m = nearest_stone(scenes[i], float(readings_m[i]))
+        if abs(100 * off_m) > SAME_STONE_CM:
+            near_none += 1
+        else:
+            by_stone[f"{offset:+d}"] = by_stone.get(f"{offset:+d}", 0) + 1
+    return {"above_cm": MISREAD_CM, "within_cm": SAME_STONE_CM, "n": int(len(misread)),
+            "reads_another_stone": int(sum(by_stone.values())), "near_no_stone": near_none,
+            "by_stone": dict(sorted(by_stone.items()))}
+
+
 def study(data_dir: Path, weights: Path, limit: int | None = None, progress: bool = True) -> dict:
     from tqdm import tqdm
 
@@ -133,11 +160,15 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
         faithful += bool(np.array_equal(again, images[k]))
     read = spread <= limit_m
     worst = np.argsort(-errors_cm)[:10]
+    picture_scenes = [scenes[i] for i in whole]
+    nearest = {w: nearest_stone(picture_scenes[w], float(pred[w])) for w in worst}
     textures = renderer.scenes.textures
     backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
             "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT, "by_contrast": contrast_table(errors_cm, contrast, read),
-            "worst": [{"error_cm": round(float(errors_cm[w]), 2),
+            "misreads": misread_table(picture_scenes, pred, errors_cm),
+            "worst": [{"error_cm": round(float(errors_cm[w]), 2), "reading_m": round(float(pred[w]), 3),
+                       "nearest_stone": nearest[w][0], "nearest_off_cm": round(100 * nearest[w][1], 1),
                        "contrast": round(float(contrast[w]), 1) if np.isfinite(contrast[w]) else None,
                        "stone_pixels": int(pixels[w]), "read": bool(read[w]), "background": backgrounds[scenes[whole[w]]["background"]],
                        "stone_texture": stones[scenes[whole[w]]["stone_texture"]]} for w in worst]}
@@ -162,6 +193,9 @@ def main(argv=None) -> int:
         every, read = cells["every"], cells["read"]
         print(f"  contrast {name:>12}: {every['n']:5d} mean {every['mean_cm']} max {every['max_cm']} | "
               f"read {read['n']:5d} mean {read['mean_cm']} max {read['max_cm']}")
+    misreads = result["misreads"]
+    print(f"  off by more than {misreads['above_cm']:g} cm: {misreads['n']}, of which {misreads['reads_another_stone']} "
+          f"read another stone within {misreads['within_cm']:g} cm {misreads['by_stone']} and {misreads['near_no_stone']} no stone")
     for worst in result["worst"]:
         print(f"  worst: {worst}")
     print(json.dumps(result))

@@ -128,18 +128,16 @@ def describe(scene: dict, camera_position, camera_rotation, mount, textures, see
     }
 
 
-def crop(image: np.ndarray, crop_pixels: int) -> np.ndarray:
-    return np.ascontiguousarray(image[:, crop_pixels:image.shape[1] - crop_pixels])
-
-
 def read_render(path: Path, crop_pixels: int) -> np.ndarray:
     """A worker's square RGB PNG, cropped as the torso camera crops."""
     import cv2
 
+    from atrias_sim.camera import crop_to_camera
+
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise BlenderFailed(f"{path}: Blender wrote no readable picture")
-    return crop(image[:, :, ::-1], crop_pixels)
+    return crop_to_camera(image[:, :, ::-1], crop_pixels)
 
 
 def render(jobs: list[dict], settings: BlenderSettings | None = None, workers: int = 1, on_done=None,

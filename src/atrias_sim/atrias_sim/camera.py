@@ -22,6 +22,11 @@ def ensure_gl_backend():
         raise RuntimeError("set MUJOCO_GL=egl (or osmesa) for offscreen rendering; scripts/env.sh does")
 
 
+def crop_to_camera(image: np.ndarray, crop_pixels: int) -> np.ndarray:
+    """A square render cut left and right to the camera image: for every renderer of it."""
+    return np.ascontiguousarray(image[:, crop_pixels:image.shape[1] - crop_pixels])
+
+
 @dataclasses.dataclass(frozen=True)
 class Intrinsics:
     width: int
@@ -60,8 +65,11 @@ class TorsoCamera:
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """RGB uint8 image, (223, 149, 3) row-major: what the estimator receives."""
         self.renderer.update_scene(data, camera=self.camera, scene_option=self.scene_option)
-        image = self.renderer.render()
-        return np.ascontiguousarray(image[:, self.crop:image.shape[1] - self.crop])
+        return self.crop_image(self.renderer.render())
+
+    def crop_image(self, image: np.ndarray) -> np.ndarray:
+        """The square render cut to the camera image (colour, depth or segmentation)."""
+        return crop_to_camera(image, self.crop)
 
     def pose(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """(position, rotation) of the camera in the world now: MuJoCo's camera frame, x right,
