@@ -165,13 +165,15 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     textures = renderer.scenes.textures
     backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
-            "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT, "by_contrast": contrast_table(errors_cm, contrast, read),
+            "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT,
+            "by_contrast": contrast_table(errors_cm, contrast, read),
             "misreads": misread_table(picture_scenes, pred, errors_cm),
             "worst": [{"error_cm": round(float(errors_cm[w]), 2), "reading_m": round(float(pred[w]), 3),
                        "nearest_stone": nearest[w][0], "nearest_off_cm": round(100 * nearest[w][1], 1),
                        "contrast": round(float(contrast[w]), 1) if np.isfinite(contrast[w]) else None,
-                       "stone_pixels": int(pixels[w]), "read": bool(read[w]), "background": backgrounds[scenes[whole[w]]["background"]],
-                       "stone_texture": stones[scenes[whole[w]]["stone_texture"]]} for w in worst]}
+                       "stone_pixels": int(pixels[w]), "read": bool(read[w]),
+                       "background": backgrounds[picture_scenes[w]["background"]],
+                       "stone_texture": stones[picture_scenes[w]["stone_texture"]]} for w in worst]}
 
 
 def main(argv=None) -> int:
@@ -195,7 +197,8 @@ def main(argv=None) -> int:
               f"read {read['n']:5d} mean {read['mean_cm']} max {read['max_cm']}")
     misreads = result["misreads"]
     print(f"  off by more than {misreads['above_cm']:g} cm: {misreads['n']}, of which {misreads['reads_another_stone']} "
-          f"read another stone within {misreads['within_cm']:g} cm {misreads['by_stone']} and {misreads['near_no_stone']} no stone")
+          f"read another stone within {misreads['within_cm']:g} cm {misreads['by_stone']}, "
+          f"{misreads['near_no_stone']} no stone")
     for worst in result["worst"]:
         print(f"  worst: {worst}")
     print(json.dumps(result))
