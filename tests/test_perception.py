@@ -192,6 +192,9 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     assert table["0-4"]["every"]["max_cm"] == 1.0 and table["16-32"]["read"]["n"] == 0
     assert table["stands_out"]["every"] == {"n": 1, "mean_cm": 12.0, "pct_above_5cm": 100.0, "max_cm": 12.0}
     assert table["no_stone_pixels"]["read"]["n"] == 1
+    # the next stone is whole: its near edge lies inside the cut row; the stone behind is behind the camera or below it
+    label_row, behind_row = renderer.near_edge_rows(data.scenes[0], (2, 0))
+    assert label_row < 0 and (behind_row is None or behind_row > 0)
     # the mask is the next stone's: moved a stone length nearer, its pixels move down the picture
     nearer = json.loads(json.dumps(data.scenes[0]))
     nearer["stones"][2]["x"] -= 0.05

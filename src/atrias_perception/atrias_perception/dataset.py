@@ -185,28 +185,34 @@ class SceneRenderer:
         "cut" when only its far edge does, else "out". With an edge cut off, the centre (the
         label) is ambiguous by up to half the stone length (5-10 cm). Stone 2 is the next one,
         3 the one after it."""
+        if stone_index >= len(scene["stones"]):
+            return "out"
+        k = self.camera.intrinsics
+        inside = [pixel is not None and IN_VIEW_MARGIN_PX <= pixel[0] < k.width - IN_VIEW_MARGIN_PX
+                  and IN_VIEW_MARGIN_PX <= pixel[1] < k.height - IN_VIEW_MARGIN_PX
+                  for pixel in self.edge_pixels(scene, stone_index)]
+        near, far = inside
+        return "whole" if near and far else "cut" if far else "out"
+
+    def edge_pixels(self, scene, stone_index: int) -> list[tuple[float, float] | None]:
+        """(u, v) in the cropped image of the stone's near and far top edges where they cross the
+        camera's vertical plane (the stone is wide), None for an edge behind the camera. Runs the
+        kinematics of the scene last applied."""
         cam_id = self.model.camera(DATASET_CAMERA).id
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         rot = self.data.cam_xmat[cam_id].reshape(3, 3)
-        if stone_index >= len(scene["stones"]):
-            return "out"
-        nxt = scene["stones"][stone_index]
+        stone = scene["stones"][stone_index]
         k = self.camera.intrinsics
-        inside = []
-        for x in (nxt["x"] - nxt["length"] / 2, nxt["x"] + nxt["length"] / 2):
-            # The stone is wide: test where its edges cross the camera's vertical plane.
-            point = np.array([x, self.data.cam_xpos[cam_id][1], nxt["height"]])
+        pixels = []
+        for x in (stone["x"] - stone["length"] / 2, stone["x"] + stone["length"] / 2):
+            point = np.array([x, self.data.cam_xpos[cam_id][1], stone["height"]])
             local = rot.T @ (point - self.data.cam_xpos[cam_id])
             if local[2] >= 0:  # behind the camera (MuJoCo cameras look along -z)
-                inside.append(False)
+                pixels.append(None)
                 continue
-            u = k.cx + k.fx * local[0] / -local[2]
-            v = k.cy - k.fy * local[1] / -local[2]
-            inside.append(IN_VIEW_MARGIN_PX <= u < k.width - IN_VIEW_MARGIN_PX
-                          and IN_VIEW_MARGIN_PX <= v < k.height - IN_VIEW_MARGIN_PX)
-        near, far = inside
-        return "whole" if near and far else "cut" if far else "out"
+            pixels.append((k.cx + k.fx * local[0] / -local[2], k.cy - k.fy * local[1] / -local[2]))
+        return pixels
 
     def _in_view(self, scene, stone_index: int = 2) -> bool:
         return self.visibility(scene, stone_index) == "whole"

@@ -31,6 +31,8 @@ STANDS_OUT = 8.0
 # maximum; it reads another stone when that stone's distance lies within half the shortest stone
 MISREAD_CM = 10.0
 SAME_STONE_CM = 5.0
+# a misread scene lies at the in-view rule's boundary when a near edge is this close to the cut row
+AT_BOUNDARY_PX = 5.0
 
 
 class ContrastRenderer:
@@ -81,6 +83,21 @@ class ContrastRenderer:
 
         difference = np.abs(blur(with_stone) - blur(without)).mean(axis=2)
         return float(difference[mask].mean()), int(mask.sum()), finish_image(raw, look)
+
+
+    def near_edge_rows(self, scene: dict, stones: tuple[int, ...]) -> list[float | None]:
+        """Per stone of the record, its near edge's image row minus the row the in-view rule cuts
+        at (negative: inside the picture) [px], None behind the camera."""
+        from atrias_perception.dataset import IN_VIEW_MARGIN_PX
+
+        scene = json.loads(json.dumps(scene))
+        self.scenes.apply(scene)
+        cut_row = self.camera.intrinsics.height - IN_VIEW_MARGIN_PX
+        rows = []
+        for stone in stones:
+            near = self.scenes.edge_pixels(scene, stone)[0]
+            rows.append(None if near is None else float(near[1] - cut_row))
+        return rows
 
 
 def contrast_table(errors_cm: np.ndarray, contrast: np.ndarray, read: np.ndarray) -> dict:
@@ -162,12 +179,24 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     worst = np.argsort(-errors_cm)[:10]
     picture_scenes = [scenes[i] for i in whole]
     nearest = {w: nearest_stone(picture_scenes[w], float(pred[w])) for w in worst}
+    misread_pictures = []
+    for m in np.flatnonzero(errors_cm > MISREAD_CM):
+        label_stone = int(picture_scenes[m].get("label_stone", 2))
+        offset, off_m = nearest_stone(picture_scenes[m], float(pred[m]))
+        rows = renderer.near_edge_rows(picture_scenes[m], (label_stone, label_stone + offset))
+        misread_pictures.append({
+            "error_cm": round(float(errors_cm[m]), 2), "reading_m": round(float(pred[m]), 3), "nearest_stone": offset,
+            "nearest_off_cm": round(100 * off_m, 1), "label_near_edge_px": rows[0], "read_near_edge_px": rows[1],
+            "at_boundary": any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in rows),
+            "contrast": round(float(contrast[m]), 1) if np.isfinite(contrast[m]) else None, "read": bool(read[m])})
+    misreads = misread_table(picture_scenes, pred, errors_cm)
+    misreads["at_boundary"] = sum(p["at_boundary"] for p in misread_pictures)
     textures = renderer.scenes.textures
     backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
             "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT,
             "by_contrast": contrast_table(errors_cm, contrast, read),
-            "misreads": misread_table(picture_scenes, pred, errors_cm),
+            "misreads": misreads, "misread_pictures": sorted(misread_pictures, key=lambda p: -p["error_cm"]),
             "worst": [{"error_cm": round(float(errors_cm[w]), 2), "reading_m": round(float(pred[w]), 3),
                        "nearest_stone": nearest[w][0], "nearest_off_cm": round(100 * nearest[w][1], 1),
                        "contrast": round(float(contrast[w]), 1) if np.isfinite(contrast[w]) else None,
@@ -198,7 +227,10 @@ def main(argv=None) -> int:
     misreads = result["misreads"]
     print(f"  off by more than {misreads['above_cm']:g} cm: {misreads['n']}, of which {misreads['reads_another_stone']} "
           f"read another stone within {misreads['within_cm']:g} cm {misreads['by_stone']}, "
-          f"{misreads['near_no_stone']} no stone")
+          f"{misreads['near_no_stone']} no stone; {misreads['at_boundary']} at the in-view boundary "
+          f"(a near edge within {AT_BOUNDARY_PX:g} px of the cut row)")
+    for picture in result["misread_pictures"]:
+        print(f"  misread: {picture}")
     for worst in result["worst"]:
         print(f"  worst: {worst}")
     print(json.dumps(result))
