@@ -180,7 +180,7 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     its own pixels, and gives a stone out of the picture no contrast rather than a number."""
     from atrias_perception.dataset import SODataset
     from atrias_perception.inference import MIX_WEIGHTS
-    from atrias_perception.stone_contrast import ContrastRenderer, contrast_table, study
+    from atrias_perception.stone_contrast import ContrastRenderer, boundary_table, contrast_table, study
 
     data = SODataset(small_dataset)
     renderer = ContrastRenderer(data.index["preset"])
@@ -195,6 +195,16 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     # the next stone is whole: its near edge lies inside the cut row; the stone behind is behind the camera or below it
     label_row, behind_row = renderer.near_edge_rows(data.scenes[0], (2, 0))
     assert label_row < 0 and (behind_row is None or behind_row > 0)
+    assert renderer.at_boundary(data.scenes[0]) == (abs(label_row) <= 5)
+    edge = json.loads(json.dumps(data.scenes[0]))  # the next stone moved nearer until its near edge sits on the cut row
+    for _ in range(500):
+        if renderer.near_edge_rows(edge, (2,))[0] >= -1.0:
+            break
+        edge["stones"][2]["x"] -= 0.002
+    assert renderer.at_boundary(edge)
+    split = boundary_table(np.array([1.0, 30.0]), np.array([False, True]), np.array([True, False]))
+    assert split["at_boundary"]["every"]["max_cm"] == 30.0 and split["at_boundary"]["read"]["n"] == 0
+    assert split["away_from_it"]["read"]["max_cm"] == 1.0
     # the mask is the next stone's: moved a stone length nearer, its pixels move down the picture
     nearer = json.loads(json.dumps(data.scenes[0]))
     nearer["stones"][2]["x"] -= 0.05

@@ -100,15 +100,35 @@ class ContrastRenderer:
         return rows
 
 
+    def at_boundary(self, scene: dict) -> bool:
+        """Whether the label hangs on less than AT_BOUNDARY_PX: the label stone's near edge that
+        close to the cut row, or, where the label stone lies past the next, the stone before it
+        (a few pixels the other way, the label would be the other stone)."""
+        label_stone = int(scene.get("label_stone", 2))
+        stones = (label_stone, label_stone - 1) if label_stone > 2 else (label_stone,)
+        return any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in self.near_edge_rows(scene, stones))
+
+
+def _table_row(errors_cm: np.ndarray, keep: np.ndarray) -> dict:
+    """Table II's n, mean, % > 5 cm and max of the pictures kept."""
+    e = errors_cm[keep]
+    if not len(e):
+        return {"n": 0, "mean_cm": None, "pct_above_5cm": None, "max_cm": None}
+    return {"n": int(len(e)), "mean_cm": round(float(e.mean()), 3),
+            "pct_above_5cm": round(float(100 * (e > 5).mean()), 2), "max_cm": round(float(e.max()), 2)}
+
+
+def boundary_table(errors_cm: np.ndarray, boundary: np.ndarray, read: np.ndarray) -> dict:
+    """Table II of every picture and of those read, at the in-view boundary and away from it."""
+    return {name: {"every": _table_row(errors_cm, keep), "read": _table_row(errors_cm, keep & read)}
+            for name, keep in (("at_boundary", boundary), ("away_from_it", ~boundary))}
+
+
 def contrast_table(errors_cm: np.ndarray, contrast: np.ndarray, read: np.ndarray) -> dict:
     """Table II (n, mean, % > 5 cm, max) of every picture and of those read, per contrast bin and
     on the pictures whose stone stands out."""
     def row(keep):
-        e = errors_cm[keep]
-        if not len(e):
-            return {"n": 0, "mean_cm": None, "pct_above_5cm": None, "max_cm": None}
-        return {"n": int(len(e)), "mean_cm": round(float(e.mean()), 3),
-                "pct_above_5cm": round(float(100 * (e > 5).mean()), 2), "max_cm": round(float(e.max()), 2)}
+        return _table_row(errors_cm, keep)
 
     table = {}
     edges = list(CONTRAST_BINS) + [np.inf]
@@ -172,9 +192,11 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     pred, _, spread = declining.readings(model, images, data.poses("test")[whole], int(meta.get("downsample", 1)), measure)
     errors_cm = 100 * np.abs(pred - data.labels[test][whole])
     contrast, pixels, faithful = np.empty(len(whole)), np.empty(len(whole), int), 0
+    boundary = np.zeros(len(whole), bool)
     for k, i in enumerate(tqdm(whole, desc="contrast", disable=not progress)):
         contrast[k], pixels[k], again = renderer.contrast(scenes[i])
         faithful += bool(np.array_equal(again, images[k]))
+        boundary[k] = renderer.at_boundary(scenes[i])
     read = spread <= limit_m
     worst = np.argsort(-errors_cm)[:10]
     picture_scenes = [scenes[i] for i in whole]
@@ -196,6 +218,7 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
             "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT,
             "by_contrast": contrast_table(errors_cm, contrast, read),
+            "by_boundary": boundary_table(errors_cm, boundary, read),
             "misreads": misreads, "misread_pictures": sorted(misread_pictures, key=lambda p: -p["error_cm"]),
             "worst": [{"error_cm": round(float(errors_cm[w]), 2), "reading_m": round(float(pred[w]), 3),
                        "nearest_stone": nearest[w][0], "nearest_off_cm": round(100 * nearest[w][1], 1),
@@ -223,6 +246,10 @@ def main(argv=None) -> int:
     for name, cells in result["by_contrast"].items():
         every, read = cells["every"], cells["read"]
         print(f"  contrast {name:>12}: {every['n']:5d} mean {every['mean_cm']} max {every['max_cm']} | "
+              f"read {read['n']:5d} mean {read['mean_cm']} max {read['max_cm']}")
+    for name, cells in result["by_boundary"].items():
+        every, read = cells["every"], cells["read"]
+        print(f"  {name.replace('_', ' '):>17}: {every['n']:5d} mean {every['mean_cm']} max {every['max_cm']} | "
               f"read {read['n']:5d} mean {read['mean_cm']} max {read['max_cm']}")
     misreads = result["misreads"]
     print(f"  off by more than {misreads['above_cm']:g} cm: {misreads['n']}, of which {misreads['reads_another_stone']} "
