@@ -265,9 +265,11 @@ validate-mix: setup
 	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more4_cnn_112x75.pt coord_pitch_more5_cnn_112x75.pt))
 
 # How much each test picture's next stone stands out (rendered again with and without it), and the
-# renderer-robust network's Table II by that contrast; DATA=data/sod_held_out for the held-out textures
+# renderer-robust network's Table II by that contrast; DATA=data/sod_held_out for the held-out textures;
+# IMAGES=data/sod_blender_test for a folder with scene records (the in-view boundary split only)
 eval-contrast: setup
-	@$(ENV) python -m atrias_perception.stone_contrast --data $(or $(DATA),data/sod) $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
+	@$(ENV) python -m atrias_perception.stone_contrast $(if $(IMAGES),--images $(IMAGES),--data $(or $(DATA),data/sod)) \
+	  $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
 
 eval-cnn: setup
 	@$(ENV) python -m atrias_perception.evaluate --data data/sod

@@ -229,7 +229,31 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     assert table == {"above_cm": 10.0, "within_cm": 5.0, "n": 3, "reads_another_stone": 2, "near_no_stone": 1,
                      "by_stone": {"+1": 1, "-1": 1}}
     assert main(["--data", str(small_dataset / "nowhere")]) == 2
+    assert main(["--images", str(small_dataset)]) == 2  # a dataset folder, not a folder of PNGs with records
     assert main(["--data", str(small_dataset), "--limit", "0"]) == 2
+
+
+def test_a_folder_of_pictures_with_its_scene_records_is_split_at_the_in_view_boundary(small_dataset, tmp_path):
+    """stone_contrast --images: the pictures read from PNGs, the boundary from the records (as the
+    Blender sets carry them); a labels.csv row naming no record is an error, not a skipped picture."""
+    from atrias_perception import image_folder
+    from atrias_perception.blender_dataset import _row
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.inference import MIX_WEIGHTS
+    from atrias_perception.stone_contrast import folder_study, main
+
+    data = SODataset(small_dataset)
+    count = 6
+    rows = [_row(i, data.scenes[i], {}, "mujoco") for i in range(count)]
+    image_folder.write(tmp_path, rows, list(data.images[:count]))
+    (tmp_path / "index.json").write_text(json.dumps({"preset": data.index["preset"]}))
+    (tmp_path / "scenes.json").write_text(json.dumps([{"index": i, "scene": data.scenes[i]} for i in range(count)]))
+    result = folder_study(tmp_path, MIX_WEIGHTS)
+    split = result["by_boundary"]
+    assert result["pictures"] == count == split["at_boundary"]["every"]["n"] + split["away_from_it"]["every"]["n"]
+    assert result["misreads"]["n"] == len(result["misread_pictures"])
+    (tmp_path / "scenes.json").write_text(json.dumps([{"index": i, "scene": data.scenes[i]} for i in range(count - 1)]))
+    assert main(["--images", str(tmp_path)]) == 2
 
 
 def test_the_dataset_keeps_out_of_view_scenes_as_negatives(small_dataset):

@@ -9,6 +9,7 @@ stones nobody could see (low contrast) or of visible stones misread (session 31,
 and of the misreads, whether they read another stone of the scene (session 32).
 
     python -m atrias_perception.stone_contrast [--data data/sod] [--weights W]   (make eval-contrast)
+    python -m atrias_perception.stone_contrast --images data/sod_blender_test     (make eval-contrast IMAGES=...)
 """
 
 from __future__ import annotations
@@ -166,6 +167,64 @@ def misread_table(scenes: list[dict], readings_m: np.ndarray, errors_cm: np.ndar
             "by_stone": dict(sorted(by_stone.items()))}
 
 
+def _misreads(renderer: ContrastRenderer, scenes: list[dict], pred: np.ndarray, errors_cm: np.ndarray,
+              read: np.ndarray, contrast: np.ndarray | None = None) -> tuple[dict, list[dict]]:
+    """misread_table, with how many lie at the in-view boundary, and each misread picture worst first:
+    its reading, the stone nearest it, the near-edge rows of the label stone and of that one."""
+    pictures = []
+    for m in np.flatnonzero(errors_cm > MISREAD_CM):
+        label_stone = int(scenes[m].get("label_stone", 2))
+        offset, off_m = nearest_stone(scenes[m], float(pred[m]))
+        rows = renderer.near_edge_rows(scenes[m], (label_stone, label_stone + offset))
+        pictures.append({
+            "error_cm": round(float(errors_cm[m]), 2), "reading_m": round(float(pred[m]), 3), "nearest_stone": offset,
+            "nearest_off_cm": round(100 * off_m, 1), "label_near_edge_px": rows[0], "read_near_edge_px": rows[1],
+            "at_boundary": any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in rows),
+            "contrast": round(float(contrast[m]), 1) if contrast is not None and np.isfinite(contrast[m]) else None,
+            "read": bool(read[m])})
+    table = misread_table(scenes, pred, errors_cm)
+    table["at_boundary"] = sum(p["at_boundary"] for p in pictures)
+    return table, sorted(pictures, key=lambda p: -p["error_cm"])
+
+
+def folder_study(directory: Path, weights: Path) -> dict:
+    """The boundary split and the misreads of a folder of pictures (`evaluate --images`' format) that
+    carries its scene records (scenes.json and index.json, as the Blender dataset writes them): the
+    pictures read from their PNGs, the geometry from the records. No contrast: that needs MuJoCo's
+    pictures of the same scenes."""
+    from atrias_perception import declining, image_folder
+    from atrias_perception.inference import pose_inputs
+
+    directory = Path(directory)
+    if not Path(weights).exists():
+        raise FileNotFoundError(f"{weights} not found")
+    try:
+        preset = json.loads((directory / "index.json").read_text())["preset"]
+        records = {int(r["index"]): r["scene"] for r in json.loads((directory / "scenes.json").read_text())}
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{directory} has no readable scene records (index.json with its preset, scenes.json): "
+                         f"the boundary needs them ({error})") from error
+    decline = declining.load_decline(weights)
+    if decline is None:
+        raise WeightsError(f"{weights} has no decline limit: `make calibrate-decline WEIGHTS={weights}`")
+    limit_m, measure = decline
+    model, meta = load_weights(weights)
+    images, labels, poses, rows = image_folder.load(directory, pose_inputs=pose_inputs(model))
+    try:
+        scenes = [records[int(float(row["index"]))] for row in rows]
+    except (KeyError, ValueError) as error:
+        raise ValueError(f"{directory}: a labels.csv row names no scene of scenes.json ({error})") from error
+    renderer = ContrastRenderer(str(preset))
+    pred, _, spread = declining.readings(model, images, poses, int(meta.get("downsample", 1)), measure)
+    errors_cm = 100 * np.abs(pred - labels)
+    read = spread <= limit_m
+    boundary = np.array([renderer.at_boundary(scene) for scene in scenes])
+    misreads, misread_pictures = _misreads(renderer, scenes, pred, errors_cm, read)
+    return {"dataset": str(directory), "weights": Path(weights).name, "pictures": int(len(scenes)),
+            "by_boundary": boundary_table(errors_cm, boundary, read),
+            "misreads": misreads, "misread_pictures": misread_pictures}
+
+
 def study(data_dir: Path, weights: Path, limit: int | None = None, progress: bool = True) -> dict:
     from tqdm import tqdm
 
@@ -201,25 +260,14 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     worst = np.argsort(-errors_cm)[:10]
     picture_scenes = [scenes[i] for i in whole]
     nearest = {w: nearest_stone(picture_scenes[w], float(pred[w])) for w in worst}
-    misread_pictures = []
-    for m in np.flatnonzero(errors_cm > MISREAD_CM):
-        label_stone = int(picture_scenes[m].get("label_stone", 2))
-        offset, off_m = nearest_stone(picture_scenes[m], float(pred[m]))
-        rows = renderer.near_edge_rows(picture_scenes[m], (label_stone, label_stone + offset))
-        misread_pictures.append({
-            "error_cm": round(float(errors_cm[m]), 2), "reading_m": round(float(pred[m]), 3), "nearest_stone": offset,
-            "nearest_off_cm": round(100 * off_m, 1), "label_near_edge_px": rows[0], "read_near_edge_px": rows[1],
-            "at_boundary": any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in rows),
-            "contrast": round(float(contrast[m]), 1) if np.isfinite(contrast[m]) else None, "read": bool(read[m])})
-    misreads = misread_table(picture_scenes, pred, errors_cm)
-    misreads["at_boundary"] = sum(p["at_boundary"] for p in misread_pictures)
+    misreads, misread_pictures = _misreads(renderer, picture_scenes, pred, errors_cm, read, contrast)
     textures = renderer.scenes.textures
     backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),
             "rendered_again_identical": faithful, "stands_out_at": STANDS_OUT,
             "by_contrast": contrast_table(errors_cm, contrast, read),
             "by_boundary": boundary_table(errors_cm, boundary, read),
-            "misreads": misreads, "misread_pictures": sorted(misread_pictures, key=lambda p: -p["error_cm"]),
+            "misreads": misreads, "misread_pictures": misread_pictures,
             "worst": [{"error_cm": round(float(errors_cm[w]), 2), "reading_m": round(float(pred[w]), 3),
                        "nearest_stone": nearest[w][0], "nearest_off_cm": round(100 * nearest[w][1], 1),
                        "contrast": round(float(contrast[w]), 1) if np.isfinite(contrast[w]) else None,
@@ -233,17 +281,23 @@ def main(argv=None) -> int:
     parser.add_argument("--data", type=Path, default=Path("data/sod"))
     parser.add_argument("--weights", type=Path, default=MIX_WEIGHTS)
     parser.add_argument("--limit", type=int, default=None, help="the first N test pictures only")
+    parser.add_argument("--images", type=Path, default=None,
+                        help="a folder of pictures with its scene records (a Blender set): the boundary split only")
     args = parser.parse_args(argv)
     from atrias_perception.dataset import DatasetError
+    from atrias_perception.image_folder import ImageFolderError
 
     try:
-        result = study(args.data, args.weights, args.limit)
-    except (WeightsError, DatasetError, ValueError, FileNotFoundError) as error:
+        result = folder_study(args.images, args.weights) if args.images else study(args.data, args.weights, args.limit)
+    except (WeightsError, DatasetError, ImageFolderError, ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    print(f"{result['pictures']} test pictures of {result['dataset']}, {result['rendered_again_identical']} rendered "
-          f"again to the same pixels; {result['weights']}, every picture / read:")
-    for name, cells in result["by_contrast"].items():
+    if args.images:
+        print(f"{result['pictures']} pictures of {result['dataset']}; {result['weights']}, every picture / read:")
+    else:
+        print(f"{result['pictures']} test pictures of {result['dataset']}, {result['rendered_again_identical']} "
+              f"rendered again to the same pixels; {result['weights']}, every picture / read:")
+    for name, cells in result.get("by_contrast", {}).items():
         every, read = cells["every"], cells["read"]
         print(f"  contrast {name:>12}: {every['n']:5d} mean {every['mean_cm']} max {every['max_cm']} | "
               f"read {read['n']:5d} mean {read['mean_cm']} max {read['max_cm']}")
@@ -258,7 +312,7 @@ def main(argv=None) -> int:
           f"(a near edge within {AT_BOUNDARY_PX:g} px of the cut row)")
     for picture in result["misread_pictures"]:
         print(f"  misread: {picture}")
-    for worst in result["worst"]:
+    for worst in result.get("worst", []):
         print(f"  worst: {worst}")
     print(json.dumps(result))
     return 0
