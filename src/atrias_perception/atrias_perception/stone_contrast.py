@@ -177,7 +177,7 @@ def _misreads(renderer: ContrastRenderer, scenes: list[dict], pred: np.ndarray, 
         offset, off_m = nearest_stone(scenes[m], float(pred[m]))
         rows = renderer.near_edge_rows(scenes[m], (label_stone, label_stone + offset))
         pictures.append({
-            "error_cm": round(float(errors_cm[m]), 2), "reading_m": round(float(pred[m]), 3), "nearest_stone": offset,
+            "index": scenes[m].get("index"), "error_cm": round(float(errors_cm[m]), 2), "reading_m": round(float(pred[m]), 3), "nearest_stone": offset,
             "nearest_off_cm": round(100 * off_m, 1), "label_near_edge_px": rows[0], "read_near_edge_px": rows[1],
             "at_boundary": any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in rows),
             "contrast": round(float(contrast[m]), 1) if contrast is not None and np.isfinite(contrast[m]) else None,
@@ -200,7 +200,8 @@ def folder_study(directory: Path, weights: Path) -> dict:
         raise FileNotFoundError(f"{weights} not found")
     try:
         preset = json.loads((directory / "index.json").read_text())["preset"]
-        records = {int(r["index"]): r["scene"] for r in json.loads((directory / "scenes.json").read_text())}
+        records = {int(r["index"]): {**r["scene"], "index": int(r["index"])}
+                   for r in json.loads((directory / "scenes.json").read_text())}
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ValueError(f"{directory} has no readable scene records (index.json with its preset, scenes.json): "
                          f"the boundary needs them ({error})") from error
@@ -258,7 +259,7 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
         boundary[k] = renderer.at_boundary(scenes[i])
     read = spread <= limit_m
     worst = np.argsort(-errors_cm)[:10]
-    picture_scenes = [scenes[i] for i in whole]
+    picture_scenes = [{**scenes[i], "index": int(range(len(data.labels))[test][i])} for i in whole]  # the dataset's
     nearest = {w: nearest_stone(picture_scenes[w], float(pred[w])) for w in worst}
     misreads, misread_pictures = _misreads(renderer, picture_scenes, pred, errors_cm, read, contrast)
     textures = renderer.scenes.textures
