@@ -102,9 +102,9 @@ class ContrastRenderer:
 
 
     def at_boundary(self, scene: dict) -> bool:
-        """Whether the label hangs on less than AT_BOUNDARY_PX: the label stone's near edge that
-        close to the cut row, or, where the label stone lies past the next, the stone before it
-        (a few pixels the other way, the label would be the other stone)."""
+        """Whether the label stone's near edge lies within AT_BOUNDARY_PX of the row where the
+        in-view rule calls it cut. Where the label lies past the next stone (label="first_whole"
+        datasets), the stone before it counts too: a few pixels the other way, it would be the label."""
         label_stone = int(scene.get("label_stone", 2))
         stones = (label_stone, label_stone - 1) if label_stone > 2 else (label_stone,)
         return any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in self.near_edge_rows(scene, stones))
