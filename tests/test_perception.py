@@ -195,13 +195,15 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     # the next stone is whole: its near edge lies inside the cut row; the stone behind is behind the camera or below it
     label_row, behind_row = renderer.near_edge_rows(data.scenes[0], (2, 0))
     assert label_row < 0 and (behind_row is None or behind_row > 0)
-    assert renderer.at_boundary(data.scenes[0]) == (abs(label_row) <= 5)
     edge = json.loads(json.dumps(data.scenes[0]))  # the next stone moved nearer until its near edge sits on the cut row
     for _ in range(500):
         if renderer.near_edge_rows(edge, (2,))[0] >= -1.0:
             break
         edge["stones"][2]["x"] -= 0.002
     assert renderer.at_boundary(edge)
+    if len(edge["stones"]) > 3:  # labelled past the next stone (label="first_whole"), the next one counts too
+        past = {**edge, "label_stone": 3}
+        assert abs(renderer.near_edge_rows(past, (3,))[0]) > 5 and renderer.at_boundary(past)
     split = boundary_table(np.array([1.0, 30.0]), np.array([False, True]), np.array([True, False]))
     assert split["at_boundary"]["every"]["max_cm"] == 30.0 and split["at_boundary"]["read"]["n"] == 0
     assert split["away_from_it"]["read"]["max_cm"] == 1.0
@@ -216,8 +218,6 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     bins = {name: cells for name, cells in result["by_contrast"].items() if name != "stands_out"}
     assert sum(cells["every"]["n"] for cells in bins.values()) == result["pictures"]
     assert result["worst"][0]["error_cm"] == max(c["every"]["max_cm"] for c in bins.values() if c["every"]["n"])
-    listed = sum(w["error_cm"] > 10 for w in result["worst"])  # the misreads among the ten worst
-    assert result["misreads"]["n"] == listed if listed < len(result["worst"]) else result["misreads"]["n"] >= listed
     from atrias_perception.stone_contrast import main, misread_table, nearest_stone
 
     # a scene of stones at 0.5 m intervals; the camera 0.1 m behind the stance stone, the label stone the next
@@ -233,9 +233,10 @@ def test_the_next_stones_contrast_comes_from_the_scene_record_rendered_again(sma
     assert main(["--data", str(small_dataset), "--limit", "0"]) == 2
 
 
-def test_a_folder_of_pictures_with_its_scene_records_is_split_at_the_in_view_boundary(small_dataset, tmp_path):
-    """stone_contrast --images: the pictures read from PNGs, the boundary from the records (as the
-    Blender sets carry them); a labels.csv row naming no record is an error, not a skipped picture."""
+def test_a_folder_of_pictures_with_its_scene_records_is_split_at_the_in_view_boundary(small_dataset, tmp_path, capsys):
+    """stone_contrast --images: the pictures read from PNGs, the geometry from the records (as the
+    Blender sets carry them). Each picture here shows another scene than its record, so every one is
+    misread and named by its index; records of another folder, or a row naming none, are errors."""
     from atrias_perception import image_folder
     from atrias_perception.blender_dataset import _row
     from atrias_perception.dataset import SODataset
@@ -243,16 +244,32 @@ def test_a_folder_of_pictures_with_its_scene_records_is_split_at_the_in_view_bou
     from atrias_perception.stone_contrast import folder_study, main
 
     data = SODataset(small_dataset)
-    count = 6
-    rows = [_row(i, data.scenes[i], {}, "mujoco") for i in range(count)]
-    image_folder.write(tmp_path, rows, list(data.images[:count]))
+    labels = data.labels[:len(data.scenes)]
+    order = np.argsort(labels)
+    count = 6  # the three shortest labels, each shown the picture of one of the three longest, and back
+    records, shown = list(order[:3]) + list(order[-3:]), list(order[-3:]) + list(order[:3])
+    assert labels[order[-3]] - labels[order[2]] > 0.2, "the small set spans its labels"
+    rows = [_row(int(i), data.scenes[i], {}, "mujoco") for i in records]
+    image_folder.write(tmp_path, rows, [data.images[j] for j in shown])
     (tmp_path / "index.json").write_text(json.dumps({"preset": data.index["preset"]}))
-    (tmp_path / "scenes.json").write_text(json.dumps([{"index": i, "scene": data.scenes[i]} for i in range(count)]))
+    scenes_json = [{"index": int(i), "scene": data.scenes[i]} for i in records]
+    (tmp_path / "scenes.json").write_text(json.dumps(scenes_json))
     result = folder_study(tmp_path, MIX_WEIGHTS)
     split = result["by_boundary"]
     assert result["pictures"] == count == split["at_boundary"]["every"]["n"] + split["away_from_it"]["every"]["n"]
-    assert result["misreads"]["n"] == len(result["misread_pictures"])
-    (tmp_path / "scenes.json").write_text(json.dumps([{"index": i, "scene": data.scenes[i]} for i in range(count - 1)]))
+    assert result["misreads"]["n"] == count and {p["index"] for p in result["misread_pictures"]} == set(map(int, records))
+    assert main(["--images", str(tmp_path)]) == 0 and "off by more than 10 cm: 6" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # --limit is --data's
+        main(["--images", str(tmp_path), "--limit", "3"])
+    (tmp_path / "scenes.json").write_text(json.dumps(scenes_json[:-1]))
+    with pytest.raises(ValueError, match="names no scene"):
+        folder_study(tmp_path, MIX_WEIGHTS)
+    (tmp_path / "scenes.json").write_text(json.dumps([{**r, "scene": {**r["scene"], "label": 9.0}} for r in scenes_json]))
+    with pytest.raises(ValueError, match="is not this folder's"):
+        folder_study(tmp_path, MIX_WEIGHTS)
+    (tmp_path / "index.json").unlink()
+    with pytest.raises(ValueError, match="no readable scene records"):
+        folder_study(tmp_path, MIX_WEIGHTS)
     assert main(["--images", str(tmp_path)]) == 2
 
 

@@ -57,6 +57,7 @@ class ContrastRenderer:
         """(the next stone's contrast, its pixel count, the picture rendered again with the look's
         noise: equal to the stored one when the record re-renders faithfully)."""
         import cv2
+        import mujoco
 
         from atrias_sim.look import Look, finish_image
         from atrias_sim.world import place_stone
@@ -64,7 +65,8 @@ class ContrastRenderer:
         scene = json.loads(json.dumps(scene))  # apply() writes into the record
         renderer = self.scenes
         renderer.apply(scene)
-        renderer.visibility(scene)  # runs the kinematics: the rig's camera pose for both renderers
+        mujoco.mj_kinematics(renderer.model, renderer.data)  # the rig's camera pose, for both renders
+        mujoco.mj_camlight(renderer.model, renderer.data)
         stone = int(scene.get("label_stone", 2))
         look = Look(**scene["look"])
         quiet = dataclasses.replace(look, noise_std=0.0)
@@ -169,17 +171,18 @@ def misread_table(scenes: list[dict], readings_m: np.ndarray, errors_cm: np.ndar
 
 def _misreads(renderer: ContrastRenderer, scenes: list[dict], pred: np.ndarray, errors_cm: np.ndarray,
               read: np.ndarray, contrast: np.ndarray | None = None) -> tuple[dict, list[dict]]:
-    """misread_table, with how many lie at the in-view boundary, and each misread picture worst first:
-    its reading, the stone nearest it, the near-edge rows of the label stone and of that one."""
+    """misread_table, with how many lie at the in-view boundary (ContrastRenderer.at_boundary, as the
+    split), and each misread picture worst first: its reading, the stone nearest it, the near-edge
+    rows of the label stone and of that one."""
     pictures = []
     for m in np.flatnonzero(errors_cm > MISREAD_CM):
         label_stone = int(scenes[m].get("label_stone", 2))
         offset, off_m = nearest_stone(scenes[m], float(pred[m]))
         rows = renderer.near_edge_rows(scenes[m], (label_stone, label_stone + offset))
         pictures.append({
-            "index": scenes[m].get("index"), "error_cm": round(float(errors_cm[m]), 2), "reading_m": round(float(pred[m]), 3), "nearest_stone": offset,
-            "nearest_off_cm": round(100 * off_m, 1), "label_near_edge_px": rows[0], "read_near_edge_px": rows[1],
-            "at_boundary": any(row is not None and abs(row) <= AT_BOUNDARY_PX for row in rows),
+            "index": scenes[m].get("index"), "error_cm": round(float(errors_cm[m]), 2),
+            "reading_m": round(float(pred[m]), 3), "nearest_stone": offset, "nearest_off_cm": round(100 * off_m, 1),
+            "label_near_edge_px": rows[0], "read_near_edge_px": rows[1], "at_boundary": renderer.at_boundary(scenes[m]),
             "contrast": round(float(contrast[m]), 1) if contrast is not None and np.isfinite(contrast[m]) else None,
             "read": bool(read[m])})
     table = misread_table(scenes, pred, errors_cm)
@@ -205,17 +208,26 @@ def folder_study(directory: Path, weights: Path) -> dict:
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ValueError(f"{directory} has no readable scene records (index.json with its preset, scenes.json): "
                          f"the boundary needs them ({error})") from error
+    renderer = ContrastRenderer(str(preset))  # an unknown preset fails before the pictures are read
     decline = declining.load_decline(weights)
     if decline is None:
         raise WeightsError(f"{weights} has no decline limit: `make calibrate-decline WEIGHTS={weights}`")
     limit_m, measure = decline
     model, meta = load_weights(weights)
     images, labels, poses, rows = image_folder.load(directory, pose_inputs=pose_inputs(model))
-    try:
-        scenes = [records[int(float(row["index"]))] for row in rows]
-    except (KeyError, ValueError) as error:
-        raise ValueError(f"{directory}: a labels.csv row names no scene of scenes.json ({error})") from error
-    renderer = ContrastRenderer(str(preset))
+    if "index" not in rows[0]:
+        raise ValueError(f"{directory / image_folder.LABELS_FILE} has no index column: nothing ties a picture to its "
+                         "scene record")
+    scenes = []
+    for row, label in zip(rows, labels):
+        try:
+            scene = records[int(float(row.get("index") or ""))]
+        except (KeyError, ValueError, OverflowError) as error:
+            raise ValueError(f"{directory}: {row.get('file')} names no scene of scenes.json ({error})") from error
+        if abs(float(scene["label"]) - label) > 1e-4:  # the records of another folder
+            raise ValueError(f"{directory}: {row.get('file')} is labelled {label:.4f} m, its scene record "
+                             f"{float(scene['label']):.4f} m: scenes.json is not this folder's")
+        scenes.append(scene)
     pred, _, spread = declining.readings(model, images, poses, int(meta.get("downsample", 1)), measure)
     errors_cm = 100 * np.abs(pred - labels)
     read = spread <= limit_m
@@ -259,7 +271,7 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
         boundary[k] = renderer.at_boundary(scenes[i])
     read = spread <= limit_m
     worst = np.argsort(-errors_cm)[:10]
-    picture_scenes = [{**scenes[i], "index": int(range(len(data.labels))[test][i])} for i in whole]  # the dataset's
+    picture_scenes = [{**scenes[i], "index": int(test.start + i)} for i in whole]  # the dataset's index
     nearest = {w: nearest_stone(picture_scenes[w], float(pred[w])) for w in worst}
     misreads, misread_pictures = _misreads(renderer, picture_scenes, pred, errors_cm, read, contrast)
     textures = renderer.scenes.textures
@@ -285,6 +297,8 @@ def main(argv=None) -> int:
     parser.add_argument("--images", type=Path, default=None,
                         help="a folder of pictures with its scene records (a Blender set): the boundary split only")
     args = parser.parse_args(argv)
+    if args.images and args.limit is not None:
+        parser.error("--limit is for --data; --images scores every picture of the folder")
     from atrias_perception.dataset import DatasetError
     from atrias_perception.image_folder import ImageFolderError
 
