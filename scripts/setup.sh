@@ -29,8 +29,8 @@ fi
 req_hash=$(sha256sum "$REQ" | cut -d' ' -f1)
 if [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
   echo "[setup] installing the locked requirements (first time: a few minutes)"
-  # The venv takes about 2.4 GB; pip unpacks each wheel beside it. A full disk fails in pip with
-  # "No space left on device", so say it first.
+  # The venv takes about 2.4 GB, and pip unpacks each wheel under $TMPDIR (often the same disk) on
+  # the way. A full disk fails in pip with "No space left on device", so say it first.
   free_kb=$(df -Pk "$ROOT" | awk 'NR==2 {print $4}')
   if [ "${free_kb:-0}" -lt 3500000 ]; then
     echo "[setup] WARNING: $((free_kb / 1024)) MB free under $ROOT; the locked requirements need about 3,500 MB"
