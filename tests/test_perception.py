@@ -1412,3 +1412,20 @@ def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_
     assert validation.main(["--weights", str(MIX_WEIGHTS), "--data", str(small_dataset),
                             "--blender", str(tmp_path / "nowhere")]) == 2
     assert "make dataset" in capsys.readouterr().err
+
+
+def test_the_forward_offset_jitter_moves_that_input_only_and_within_its_bound():
+    """pose_jitter_m: a copy of the poses with the forward offset moved by at most the bound, the
+    height and pitch untouched; nothing to move without poses is an error, not a silent no-op."""
+    from atrias_perception.train import PRESETS, jitter_forward_offset
+
+    poses = np.tile(np.array([[0.05, 1.0, 0.87]], np.float32), (500, 1))
+    moved = jitter_forward_offset(poses, 0.03, np.random.default_rng(0))
+    assert moved is not poses and np.array_equal(poses[:, 0], np.full(500, 0.05, np.float32))
+    shift = moved[:, 0] - poses[:, 0]
+    assert np.abs(shift).max() <= 0.03 + 1e-6 and shift.std() > 0.01  # spread over the bound, not a constant
+    assert np.array_equal(moved[:, 1:], poses[:, 1:])
+    assert jitter_forward_offset(poses, 0.0, np.random.default_rng(0)) is poses
+    with pytest.raises(ValueError, match="pose_inputs"):
+        jitter_forward_offset(None, 0.03, np.random.default_rng(0))
+    assert PRESETS["coord_pitch_more7"]["pose_jitter_m"] == 0.03 and PRESETS["coord_pitch_more7"]["pose_inputs"] == 3

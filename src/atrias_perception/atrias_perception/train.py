@@ -85,6 +85,10 @@ class TrainConfig:
     # error tail, which a mean-squared loss over all pictures barely sees)
     hard_repeat: int = 0
     hard_threshold_cm: float = 2.0
+    # per training picture, the pose's forward offset (camera minus stance toe) moved by up to this
+    # much [m], the label kept: the distance to the next stone does not depend on where the toe is,
+    # and the misread pictures are the ones whose reading follows that input (docs/perception.md)
+    pose_jitter_m: float = 0.0
 
 
 def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
@@ -113,6 +117,17 @@ def mirror_half(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     mirror = rng.random(len(batch)) < 0.5
     batch[mirror] = batch[mirror, :, ::-1]
     return batch
+
+
+def jitter_forward_offset(poses: np.ndarray | None, jitter_m: float, rng: np.random.Generator) -> np.ndarray | None:
+    """A copy of (N, k) poses with column 0, the forward offset [m], moved by uniform(-jitter_m, jitter_m)."""
+    if jitter_m <= 0:
+        return poses
+    if poses is None or poses.shape[1] < 1:
+        raise ValueError("pose_jitter_m needs a network that reads the pose (pose_inputs >= 1)")
+    moved = np.array(poses, dtype=np.float32, copy=True)
+    moved[:, 0] += rng.uniform(-jitter_m, jitter_m, len(moved)).astype(np.float32)
+    return moved
 
 
 def photometric_jitter(images: torch.Tensor, strength: float, rng: np.random.Generator) -> torch.Tensor:
@@ -373,8 +388,10 @@ def train_epoch(model, optimizer, scheduler, training: TrainingData, config: Tra
             mirror_half(batch, rng)
         images = photometric_jitter(to_tensor(batch), config.photometric, rng)
         target = torch.from_numpy(training.train_y[idx] * CM)
+        poses = None if training.train_pose is None else training.train_pose[idx]
+        poses = jitter_forward_offset(poses, config.pose_jitter_m, rng)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
-            out = forward(model, images, None if training.train_pose is None else training.train_pose[idx]).float()
+            out = forward(model, images, poses).float()
         if seeing:
             from atrias_perception.seeing import head_losses
 
@@ -464,6 +481,8 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
     rng = np.random.default_rng(config.seed)
     data = SODataset(dataset_dir)
     training = load_training_data(data, config, limit)
+    if config.pose_jitter_m and not config.pose_inputs:
+        raise ValueError("pose_jitter_m needs a network that reads the pose (pose_inputs >= 1)")
     if config.pose_inputs:
         if config.architecture != "coord":
             raise ValueError("pose inputs exist for the coordinate network only")
@@ -697,6 +716,10 @@ PRESETS = {
     # the epoch's pictures after the slices are repeated, so a misread Blender picture comes 3 x 9 times
     # an epoch, as with 2 it came 3 x 3 (the same weighting as before, scaled)
     "coord_pitch_more6": {**_blender_round("coord_pitch_more5", slices=5, repeat=3), "hard_repeat": 8},
+    # once more on coord_pitch_more5's pictures, its forward-offset input moved by up to 3 cm per
+    # picture (session 32: the pictures it misreads are those whose reading follows that input;
+    # 3 cm stays well inside the 15 cm shortest step, so the next stone is still told from the stance one)
+    "coord_pitch_more7": {**_blender_round("coord_pitch_more5", slices=5, repeat=3), "pose_jitter_m": 0.03},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
