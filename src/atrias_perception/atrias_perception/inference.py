@@ -57,19 +57,21 @@ PREVIOUS_SEEING_WEIGHTS = WEIGHTS_DIR / "seeing_heads_112x75.pt"  # on PREVIOUS_
 POSE_WEIGHTS = WEIGHTS_DIR / "coord_pose_cnn_112x75.pt"
 # The renderer-robust estimator: the coordinate network with the camera pose (forward, up and,
 # since session 24, the pitch) beside the image, trained on sod-6 (a random look on every picture,
-# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_more5`, trained in
-# session 29, shipped in 30: coord_pitch_more4 once more beside a fifth Blender slice): the
-# estimator for other renderers and looks; it declines the pictures whose looks (image, mirror,
-# bent exposures) read too far apart (its limit beside it, `make calibrate-decline`). Measured and
-# shipped beside the walking one (docs/perception.md).
-MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more5_cnn_112x75.pt"
-# the one before (`PRESET=coord_pitch_more4`, shipped in session 29); coord_pitch_more3 (its limit
-# on image and mirror alone), coord_pitch_more2, coord_pitch_more, coord_pitch_hard, coord_pitch_mix and coord_mix5 (session 9,
-# without the pitch) stay in the folder as the chain's steps
-PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more4_cnn_112x75.pt"
+# the widened texture pool) and Blender slices (`make train PRESET=coord_pitch_more7`, session 32:
+# coord_pitch_more5 once more with its forward-offset input jittered by up to 3 cm): the estimator
+# for other renderers and looks, and Table II's; it declines the pictures whose looks (image,
+# mirror, bent exposures) read too far apart (its limit beside it, `make calibrate-decline`).
+# Shipped by the rule fixed before it was trained (docs/figures.md, session 32).
+MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more7_cnn_112x75.pt"
+# the one before (`PRESET=coord_pitch_more5`, shipped in session 30; coord_pitch_more4 before it);
+# coord_pitch_more3 (its limit on image and mirror alone), coord_pitch_more2, coord_pitch_more,
+# coord_pitch_hard, coord_pitch_mix and coord_mix5 (session 9, without the pitch) stay in the
+# folder as the chain's steps
+PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more5_cnn_112x75.pt"
 # The estimator the graph and the Monte Carlo walk with (session 30, by the rule fixed before its
-# walks: docs/figures.md): the renderer-robust network, declining what it cannot read
-DEFAULT_WEIGHTS = MIX_WEIGHTS
+# walks: docs/figures.md): coord_pitch_more5, declining what it cannot read. It stays the walking
+# one until coord_pitch_more7 has been walked by the same rules (not yet: session 32).
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more5_cnn_112x75.pt"
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
