@@ -356,8 +356,9 @@ def main(argv=None) -> int:
     parser.add_argument("--image-sets", type=Path, nargs="*", default=None,
                         help="folders of pictures scored as with --images (default, where present: "
                              "data/sod_blender_test, `make dataset-blender`, and its MuJoCo twin data/sod_blender_test/mujoco)")
-    # the walking network by default: it reads a folder without camera-pose columns (the graph's
-    # default, MIX_WEIGHTS, needs them: --weights it for folders that have them)
+    # the walking network by default: it reads a folder without camera-pose columns (the
+    # renderer-robust MIX_WEIGHTS and the graph's DEFAULT_WEIGHTS need them: --weights either for
+    # folders that have them)
     parser.add_argument("--weights", type=Path, default=WALK_WEIGHTS, help="the model the top-level figures are of")
     default_baselines = [MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS, PREVIOUS_WEIGHTS, POSE_WEIGHTS, BASELINE_WEIGHTS,
                          PAPER_FULL_WEIGHTS, PAPER_SOD6_WEIGHTS]

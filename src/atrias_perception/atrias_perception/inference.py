@@ -19,7 +19,7 @@ CM = 100.0  # the networks work in centimetres
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
 # The walking network of sessions 17-29 (the graph's default until session 30, when the renderer-robust
-# MIX_WEIGHTS below walked the tuning walks better): the coordinate network (network.CoordStepLengthCNN),
+# coord_pitch_more5, DEFAULT_WEIGHTS below, walked the tuning walks better): the coordinate network (network.CoordStepLengthCNN),
 # fine-tuned on fresh scenes of the walks' distribution (`make train PRESET=coord_walk`), then twice more
 # with the pictures it still misread repeated (`PRESET=coord_walk_hard`, then `coord_walk_hard2`, session
 # 16), then on a second draw of those scenes beside the first (`PRESET=coord_walk_more`, session 17). It
