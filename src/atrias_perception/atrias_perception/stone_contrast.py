@@ -32,7 +32,7 @@ STANDS_OUT = 8.0
 # maximum; it reads another stone when that stone's distance lies within half the shortest stone
 MISREAD_CM = 10.0
 SAME_STONE_CM = 5.0
-# a misread scene lies at the in-view rule's boundary when a near edge is this close to the cut row
+# a scene lies at the in-view rule's boundary when its label stone's near edge is this close to the cut row
 AT_BOUNDARY_PX = 5.0
 
 
@@ -87,7 +87,6 @@ class ContrastRenderer:
         difference = np.abs(blur(with_stone) - blur(without)).mean(axis=2)
         return float(difference[mask].mean()), int(mask.sum()), finish_image(raw, look)
 
-
     def near_edge_rows(self, scene: dict, stones: tuple[int, ...]) -> list[float | None]:
         """Per stone of the record, its near edge's image row minus the row the in-view rule cuts
         at (negative: inside the picture) [px], None behind the camera."""
@@ -101,7 +100,6 @@ class ContrastRenderer:
             near = self.scenes.edge_pixels(scene, stone)[0]
             rows.append(None if near is None else float(near[1] - cut_row))
         return rows
-
 
     def at_boundary(self, scene: dict) -> bool:
         """Whether the label stone's near edge lies within AT_BOUNDARY_PX of the row where the
@@ -130,7 +128,7 @@ def boundary_table(errors_cm: np.ndarray, boundary: np.ndarray, read: np.ndarray
 def contrast_table(errors_cm: np.ndarray, contrast: np.ndarray, read: np.ndarray) -> dict:
     """Table II (n, mean, % > 5 cm, max) of every picture and of those read, per contrast bin and
     on the pictures whose stone stands out."""
-    def row(keep):
+    def row(keep):  # Table II of the pictures kept
         return _table_row(errors_cm, keep)
 
     table = {}
@@ -170,10 +168,10 @@ def misread_table(scenes: list[dict], readings_m: np.ndarray, errors_cm: np.ndar
 
 
 def _misreads(renderer: ContrastRenderer, scenes: list[dict], pred: np.ndarray, errors_cm: np.ndarray,
-              read: np.ndarray, contrast: np.ndarray | None = None) -> tuple[dict, list[dict]]:
-    """misread_table, with how many lie at the in-view boundary (ContrastRenderer.at_boundary, as the
-    split), and each misread picture worst first: its reading, the stone nearest it, the near-edge
-    rows of the label stone and of that one."""
+              read: np.ndarray, boundary: np.ndarray, contrast: np.ndarray | None = None) -> tuple[dict, list[dict]]:
+    """misread_table, with how many lie at the in-view boundary (boundary: ContrastRenderer.at_boundary
+    per picture, the split's), and each misread picture worst first: its reading, the stone nearest
+    it, the near-edge rows of the label stone and of that one."""
     pictures = []
     for m in np.flatnonzero(errors_cm > MISREAD_CM):
         label_stone = int(scenes[m].get("label_stone", 2))
@@ -182,7 +180,7 @@ def _misreads(renderer: ContrastRenderer, scenes: list[dict], pred: np.ndarray, 
         pictures.append({
             "index": scenes[m].get("index"), "error_cm": round(float(errors_cm[m]), 2),
             "reading_m": round(float(pred[m]), 3), "nearest_stone": offset, "nearest_off_cm": round(100 * off_m, 1),
-            "label_near_edge_px": rows[0], "read_near_edge_px": rows[1], "at_boundary": renderer.at_boundary(scenes[m]),
+            "label_near_edge_px": rows[0], "read_near_edge_px": rows[1], "at_boundary": bool(boundary[m]),
             "contrast": round(float(contrast[m]), 1) if contrast is not None and np.isfinite(contrast[m]) else None,
             "read": bool(read[m])})
     table = misread_table(scenes, pred, errors_cm)
@@ -232,7 +230,7 @@ def folder_study(directory: Path, weights: Path) -> dict:
     errors_cm = 100 * np.abs(pred - labels)
     read = spread <= limit_m
     boundary = np.array([renderer.at_boundary(scene) for scene in scenes])
-    misreads, misread_pictures = _misreads(renderer, scenes, pred, errors_cm, read)
+    misreads, misread_pictures = _misreads(renderer, scenes, pred, errors_cm, read, boundary)
     return {"dataset": str(directory), "weights": Path(weights).name, "pictures": int(len(scenes)),
             "by_boundary": boundary_table(errors_cm, boundary, read),
             "misreads": misreads, "misread_pictures": misread_pictures}
@@ -273,7 +271,7 @@ def study(data_dir: Path, weights: Path, limit: int | None = None, progress: boo
     worst = np.argsort(-errors_cm)[:10]
     picture_scenes = [{**scenes[i], "index": int(test.start + i)} for i in whole]  # the dataset's index
     nearest = {w: nearest_stone(picture_scenes[w], float(pred[w])) for w in worst}
-    misreads, misread_pictures = _misreads(renderer, picture_scenes, pred, errors_cm, read, contrast)
+    misreads, misread_pictures = _misreads(renderer, picture_scenes, pred, errors_cm, read, boundary, contrast)
     textures = renderer.scenes.textures
     backgrounds, stones = [e["name"] for e in textures.background], [e["name"] for e in textures.stone]
     return {"dataset": str(data_dir), "weights": Path(weights).name, "pictures": int(len(whole)),

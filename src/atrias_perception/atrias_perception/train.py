@@ -479,10 +479,10 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
+    if config.pose_jitter_m and not config.pose_inputs:  # before minutes of loading pictures
+        raise ValueError("pose_jitter_m needs a network that reads the pose (pose_inputs >= 1)")
     data = SODataset(dataset_dir)
     training = load_training_data(data, config, limit)
-    if config.pose_jitter_m and not config.pose_inputs:
-        raise ValueError("pose_jitter_m needs a network that reads the pose (pose_inputs >= 1)")
     if config.pose_inputs:
         if config.architecture != "coord":
             raise ValueError("pose inputs exist for the coordinate network only")
