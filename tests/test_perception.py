@@ -1349,9 +1349,9 @@ def test_the_shipped_renderer_robust_network_carries_its_own_decline_limit():
     assert record["percentile"] == 99.0 and record["dataset_version"] == "sod-6" and record["split"] == "val"
     assert 0.005 < load_limit(MIX_WEIGHTS) < 0.10  # checked against the shipped weights' checksum
     assert record["measure"] == "mirror mixture and exposure shift"  # session 29's measure ships with it
-    # the graph walks with coord_pitch_more5 (session 30), declining on its own limit, until its
-    # successor as MIX_WEIGHTS (session 32) has been walked by the same rules
-    assert DEFAULT_WEIGHTS.name == "coord_pitch_more5_cnn_112x75.pt" != MIX_WEIGHTS.name
+    # the graph walks with the renderer-robust network (coord_pitch_more7 since session 33, after
+    # its tuning walks), declining on its own limit
+    assert DEFAULT_WEIGHTS == MIX_WEIGHTS and DEFAULT_WEIGHTS.name == "coord_pitch_more7_cnn_112x75.pt"
     assert 0.005 < load_limit(DEFAULT_WEIGHTS) < 0.10
     assert load_limit(WALK_WEIGHTS) is None  # the walking network before it reads every picture
 

@@ -71,8 +71,8 @@ def main(argv: list[str] | None = None) -> int:
                              "(estimator.DEFAULT_NEAR_CAMERA)")
     parser.add_argument("--weights", default="",
                         help="the estimator's torso network, a path or a file of the package's weights/ (e.g. "
-                             "coord_pitch_more5_cnn_112x75.pt, the renderer-robust one, which declines what it cannot "
-                             "read); default: the estimator's own")
+                             "coord_walk_more_cnn_112x75.pt, the walking network before session 30, which reads every "
+                             "picture); default: the estimator's own (the renderer-robust one, declining)")
     args = parser.parse_args(argv)
     if args.weights:
         from atrias_perception.estimator_node import weights_path  # the node's own reading of its parameter

@@ -520,7 +520,7 @@ class StoneMap:
 # pooled mean error (docs/choices.md: a stone map; a hidden next stone; a first look that agrees).
 # `..._ahead` (a previous look behind the stance toe, or within the toe guard's 5 cm of it, left
 # out) is for a network that declines what it cannot read: with the walking network it turned a
-# safe stop into a fall (session 28). With coord_pitch_more5, the default network since session 30,
+# safe stop into a fall (session 28). With coord_pitch_more5, the default network of sessions 30-32,
 # it misses the rule on a tie-break (a mean error 0.0015 cm higher on a tuning walk), and on 30
 # held-out seeds it stops 4 times where the default fusion stops 11 (session 31): an option
 DEFAULT_FUSION = "looks_hidden_farther_agree"

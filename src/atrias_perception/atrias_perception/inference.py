@@ -19,7 +19,7 @@ CM = 100.0  # the networks work in centimetres
 
 WEIGHTS_DIR = Path(__file__).with_name("weights")
 # The walking network of sessions 17-29 (the graph's default until session 30, when the renderer-robust
-# coord_pitch_more5, DEFAULT_WEIGHTS below, walked the tuning walks better): the coordinate network (network.CoordStepLengthCNN),
+# coord_pitch_more5 walked the tuning walks better; DEFAULT_WEIGHTS below): the coordinate network (network.CoordStepLengthCNN),
 # fine-tuned on fresh scenes of the walks' distribution (`make train PRESET=coord_walk`), then twice more
 # with the pictures it still misread repeated (`PRESET=coord_walk_hard`, then `coord_walk_hard2`, session
 # 16), then on a second draw of those scenes beside the first (`PRESET=coord_walk_more`, session 17). It
@@ -68,10 +68,10 @@ MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more7_cnn_112x75.pt"
 # coord_pitch_hard, coord_pitch_mix and coord_mix5 (session 9, without the pitch) stay in the
 # folder as the chain's steps
 PREVIOUS_MIX_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more5_cnn_112x75.pt"
-# The estimator the graph and the Monte Carlo walk with (session 30, by the rule fixed before its
-# walks: docs/figures.md): coord_pitch_more5, declining what it cannot read. It stays the walking
-# one until coord_pitch_more7 has been walked by the same rules (not yet: session 32).
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "coord_pitch_more5_cnn_112x75.pt"
+# The estimator the graph and the Monte Carlo walk with, declining what it cannot read: the
+# renderer-robust one itself since session 33, when coord_pitch_more7 passed the tuning walks' rule
+# fixed before its walks (docs/figures.md; coord_pitch_more5 walked from session 30 until then).
+DEFAULT_WEIGHTS = MIX_WEIGHTS
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 

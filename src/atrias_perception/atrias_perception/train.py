@@ -720,6 +720,13 @@ PRESETS = {
     # picture (session 32: the pictures it misreads are those whose reading follows that input;
     # 3 cm stays well inside the 15 cm shortest step, so the next stone is still told from the stance one)
     "coord_pitch_more7": {**_blender_round("coord_pitch_more5", slices=5, repeat=3), "pose_jitter_m": 0.03},
+    # once more from coord_pitch_more7 with the cut next stones of the three sod-6 draws too (26,578
+    # pictures; their label is the stone's centre, as recorded). Session 32: half the pictures read
+    # more than 10 cm off are whole stones a few pixels above the bottom edge, read as the stone
+    # after them, as cut ones are by a network that never saw a cut stone labelled. The hard pass
+    # runs over them too, so the cut pictures coord_pitch_more7 misreads come 3 times an epoch
+    "coord_pitch_more8": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
+                          "visibility": "whole_or_cut"},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,

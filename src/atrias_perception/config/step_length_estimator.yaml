@@ -4,7 +4,7 @@
 atrias_step_length_estimator:
   ros__parameters:
     # networks: a path, or a file name in the package's weights/ folder; "" = none
-    weights: coord_pitch_more5_cnn_112x75.pt         # camera -> next stone (declines what it cannot read)
+    weights: coord_pitch_more7_cnn_112x75.pt         # camera -> next stone (declines what it cannot read)
     seeing_weights: ""                               # in-view and next-but-one heads on its trunk
     second_look_weights: second_look_walk_cnn_112x75.pt  # camera -> the stone after the next
     third_look_weights: ""                           # camera -> the one after that
