@@ -883,10 +883,11 @@ def test_training_mixes_in_a_folder_of_pictures_and_validates_each_source_apart(
         load_training_data(data, TrainConfig(**{**config.__dict__, "extra_val": 6}), None)
 
 
-def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_and_keeps_only_whole_stones(
+def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_with_the_stones_its_visibility_keeps(
         small_dataset, tmp_path):
     """coord_pitch_more's mix: a MuJoCo slice (a dataset of shards) once per epoch, of its
-    positives the run's visibility keeps, beside a picture folder shown twice."""
+    positives the run's visibility keeps (whole ones; whole and cut for coord_pitch_more8), beside a
+    picture folder shown twice."""
     from atrias_perception.dataset import SODataset
     from atrias_perception.train import TrainConfig, load_training_data
 
@@ -902,6 +903,8 @@ def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_and_keeps_
     training = load_training_data(data, config, None)
     assert len(training.train_x) == 2 * whole("train") + 2 * 4
     assert len(training.val_x) == 2 * whole("val") + 2
+    with_cut = load_training_data(data, TrainConfig(**{**config.__dict__, "visibility": "whole_or_cut"}), None)
+    assert len(with_cut.train_x) == 2 * (whole("train") + cut) + 2 * 4
     # the slice loads downsampled shard by shard: the same pictures as the full-size ones resized
     from atrias_perception.inference import downsample_images
     assert np.array_equal(SODataset(small_dataset, downsample=2).images, downsample_images(data.images, 2))
