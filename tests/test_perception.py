@@ -1088,6 +1088,10 @@ def test_training_repeats_the_pictures_its_starting_network_misreads(small_datas
     assert np.array_equal(training.train_y[n:], np.concatenate([plain.train_y[hard]] * 2))
     assert np.array_equal(training.train_pose[n:], np.concatenate([plain.train_pose[hard]] * 2))
     assert np.array_equal(training.val_x, plain.val_x)  # validation untouched
+    # train() drops the dataset's own pictures once they are copied: the same training data
+    released = SODataset(small_dataset)
+    again = load_training_data(released, config, None, release_pictures=True)
+    assert released.images is None and np.array_equal(again.train_x, training.train_x)
     with pytest.raises(ValueError, match="need init_from"):
         load_training_data(data, TrainConfig(**base, hard_repeat=2), None)
     with pytest.raises(ValueError, match="hard_repeat must be >= 0"):

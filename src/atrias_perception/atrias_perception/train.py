@@ -188,7 +188,11 @@ class TrainingData:
 NEXT_STONE_VISIBILITY = {"whole": ("whole",), "whole_or_cut": ("whole", "cut")}
 
 
-def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) -> TrainingData:
+def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
+                       release_pictures: bool = False) -> TrainingData:
+    """release_pictures: drop the dataset's own pictures once its splits are copied (train() does;
+    the dataset is then good for its index and labels only). At full size they are GBs, beside two
+    72,000-picture slices and the hard pass's copy: coord_pitch_more8's load outgrew 24 GB with them."""
     seeing = config.architecture == "coord_seeing"
     if config.visibility != "all" and seeing:
         raise ValueError(f"visibility {config.visibility!r} selects positives by their next stone: it needs a network "
@@ -235,6 +239,9 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None) 
     # the first would not fit in memory (each picture is the same per-image resize either way)
     out.train_x = downsample_images(out.train_x, config.downsample)
     out.val_x = downsample_images(out.val_x, config.downsample)
+    if release_pictures:
+        data.images = data.negative_images = None  # a split kept as a view keeps its own base alive
+        gc.collect()
     if config.extra_folders:
         out = with_extra_folders(out, config)
     if out.val_seeing is not None:
@@ -263,12 +270,21 @@ def with_hard_examples(out: TrainingData, config: TrainConfig) -> TrainingData:
                            for k in range(0, len(out.train_x), chunk)])
     hard = np.flatnonzero(np.abs(pred - out.train_y) * CM > config.hard_threshold_cm)
     repeated = np.tile(hard, config.hard_repeat)
-    out.train_x = np.concatenate([out.train_x, out.train_x[repeated]])
-    out.train_y = np.concatenate([out.train_y, out.train_y[repeated]])
+    out.train_x = _with_repeats(out.train_x, repeated)
+    out.train_y = _with_repeats(out.train_y, repeated)
     if out.train_pose is not None:
-        out.train_pose = np.concatenate([out.train_pose, out.train_pose[repeated]])
+        out.train_pose = _with_repeats(out.train_pose, repeated)
     print(f"{len(hard)} of {len(pred)} training pictures read more than {config.hard_threshold_cm} cm off by "
           f"{Path(config.init_from).name}: each {config.hard_repeat} more times per epoch")
+    return out
+
+
+def _with_repeats(array: np.ndarray, repeated: np.ndarray) -> np.ndarray:
+    """array followed by array[repeated], written straight into one new array (a concatenation
+    of array[repeated] would hold that copy too: GBs for the pictures)."""
+    out = np.empty((len(array) + len(repeated),) + array.shape[1:], array.dtype)
+    out[:len(array)] = array
+    np.take(array, repeated, axis=0, out=out[len(array):])
     return out
 
 
@@ -482,7 +498,8 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, network: dict, 
     if config.pose_jitter_m and not config.pose_inputs:  # before minutes of loading pictures
         raise ValueError("pose_jitter_m needs a network that reads the pose (pose_inputs >= 1)")
     data = SODataset(dataset_dir)
-    training = load_training_data(data, config, limit)
+    # the dataset's pictures are needed past the load only to start a later stone's network
+    training = load_training_data(data, config, limit, release_pictures=config.target == "next")
     if config.pose_inputs:
         if config.architecture != "coord":
             raise ValueError("pose inputs exist for the coordinate network only")
