@@ -223,6 +223,7 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
     elif config.visibility != "all":
         raise ValueError(f"unknown visibility {config.visibility!r}: all, {', '.join(NEXT_STONE_VISIBILITY)}")
     out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose)
+    del train_x, val_x  # else these names keep the full-size pictures alive past the downsample below
     if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
         out.train_x, out.train_in_view, out.train_further = data.seeing_split("train")
