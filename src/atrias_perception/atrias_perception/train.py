@@ -743,6 +743,7 @@ PRESETS = {
     # more than 10 cm off are whole stones a few pixels above the bottom edge, read as the stone
     # after them, as cut ones are by a network that never saw a cut stone labelled. The hard pass
     # runs over them too, so the cut pictures coord_pitch_more7 misreads come 3 times an epoch
+    # (session 33: the border's misreads ended, the whole-picture means doubled; not shipped, docs/perception.md)
     "coord_pitch_more8": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                           "visibility": "whole_or_cut"},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
