@@ -369,13 +369,23 @@ def test_a_step_that_fell_before_its_impact_keeps_its_estimate_but_is_not_counte
                                            (["--seeds", "1", "--near-camera", "off", "--near-noise-scale", "3"],
                                             "--near-camera fill or fuse"),
                                            (["--seeds", "1", "--near-camera", "sonar"], "--near-camera"),
-                                           (["--seeds", "1", "--texture-pool", "photos"], "--texture-pool")])
+                                           (["--seeds", "1", "--texture-pool", "photos"], "--texture-pool"),
+                                           (["--seeds", "1", "--weights", "no_such_cnn.pt"], "--weights")])
 def test_bad_monte_carlo_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.monte_carlo import parse_args
 
     with pytest.raises(SystemExit) as exit_info:
         parse_args(argv)
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_monte_carlo_weights_are_a_path_or_a_file_of_the_estimators_folder():
+    """As the estimator node reads its parameter (and walk --weights): a bare shipped file name."""
+    from atrias_bringup.monte_carlo import parse_args
+    from atrias_perception.inference import DEFAULT_WEIGHTS, PREVIOUS_MIX_WEIGHTS
+
+    assert parse_args(["--seeds", "1", "--weights", PREVIOUS_MIX_WEIGHTS.name]).weights == str(PREVIOUS_MIX_WEIGHTS)
+    assert parse_args(["--seeds", "1"]).weights == str(DEFAULT_WEIGHTS)
 
 
 def test_the_graphs_step_that_fell_before_its_impact_has_its_row(rclpy_context, tmp_path):

@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
@@ -33,7 +32,6 @@ from atrias_perception.estimator import (
     DEFAULT_WEIGHTS,
     MAX_USABLE_SIGMA_M,
     SECOND_LOOK_WEIGHTS,
-    WEIGHTS_DIR,
     StepLengthEstimator,
     WeightsError,
     camera_offset_at_impact,
@@ -41,6 +39,7 @@ from atrias_perception.estimator import (
     estimate_step,
     make_fusion,
 )
+from atrias_perception.inference import weights_path
 from atrias_perception.near_stone import DepthImageError, check_depth
 
 # ---- interface: topics and QoS in atrias_interfaces.graph; parameters -------------------------
@@ -83,16 +82,6 @@ PARAMETERS = {
 }
 SUBSCRIBED = [graph.IMAGE, graph.CAMERA_JOINT_STATES, graph.IMPACT]
 KEEP = 20  # unpaired images / joint states kept (a few steps' worth)
-
-
-def weights_path(value: str) -> Path | None:
-    """A weights parameter as a path: "" is none; a bare file name is one of weights/ where that
-    folder has it (so the defaults do not depend on the working directory), else a path as given."""
-    if not value:
-        return None
-    path = Path(value)
-    shipped = WEIGHTS_DIR / path
-    return shipped if len(path.parts) == 1 and shipped.is_file() else path
 
 
 def depth_to_array(msg: Image) -> np.ndarray:

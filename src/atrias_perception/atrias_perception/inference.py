@@ -75,6 +75,17 @@ DEFAULT_WEIGHTS = MIX_WEIGHTS
 WEIGHTS_FORMAT = "atrias-step-length-cnn-1"
 
 
+def weights_path(value: str) -> Path | None:
+    """A weights argument or parameter as a path: "" is none; a bare file name is one of weights/
+    where that folder has it (so the defaults do not depend on the working directory), else a path
+    as given."""
+    if not value:
+        return None
+    path = Path(value)
+    shipped = WEIGHTS_DIR / path
+    return shipped if len(path.parts) == 1 and shipped.is_file() else path
+
+
 class WeightsError(RuntimeError):
     pass
 
