@@ -517,12 +517,12 @@ def parse_args(argv=None):
         parser.error(f"--workers must be at least 1, got {args.workers}")
     if len(set(args.seeds)) != len(args.seeds):
         parser.error(f"--seeds lists a seed twice: {args.seeds}")
-    from atrias_perception.inference import weights_path  # read as the estimator node reads its parameter
+    from atrias_perception.inference import existing_weights  # read as the estimator node reads its parameter
 
-    weights = weights_path(args.weights)
-    if weights is None or not weights.is_file():
-        parser.error(f"--weights {args.weights!r}: no such file, nor a file of the estimator's weights/ folder")
-    args.weights = str(weights)
+    try:
+        args.weights = str(existing_weights(args.weights))
+    except ValueError as error:
+        parser.error(str(error))
     from atrias_control.gaits.library import GaitLibrary
 
     try:

@@ -75,10 +75,12 @@ def main(argv: list[str] | None = None) -> int:
                              "picture); default: the estimator's own (the renderer-robust one, declining)")
     args = parser.parse_args(argv)
     if args.weights:
-        from atrias_perception.inference import weights_path  # the node's own reading of its parameter
+        from atrias_perception.inference import existing_weights  # the node's own reading of its parameter
 
-        if not weights_path(args.weights).is_file():
-            parser.error(f"--weights {args.weights}: no such file, nor a file of the estimator's weights/ folder")
+        try:
+            existing_weights(args.weights)
+        except ValueError as error:
+            parser.error(str(error))
     if args.policy_ticks < 1:
         parser.error(f"--policy-ticks must be at least 1, got {args.policy_ticks}")
     if args.steps < 1:

@@ -86,6 +86,14 @@ def weights_path(value: str) -> Path | None:
     return shipped if len(path.parts) == 1 and shipped.is_file() else path
 
 
+def existing_weights(value: str) -> Path:
+    """weights_path of a command's --weights, refused (ValueError naming it) where no such file is."""
+    path = weights_path(value)
+    if path is None or not path.is_file():
+        raise ValueError(f"--weights {value!r}: no such file, nor a file of the estimator's weights/ folder")
+    return path
+
+
 class WeightsError(RuntimeError):
     pass
 
