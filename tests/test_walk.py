@@ -309,7 +309,8 @@ def test_a_second_walk_on_a_domain_another_walk_holds_is_refused(tmp_path, capsy
                                            (["--low", "0.1"], "--low 0.1 m lies outside the gait library"),
                                            (["--high", "0.95"], "--high 0.95 m lies outside the gait library"),
                                            (["--low", "0.95", "--high", "1.0"],
-                                            "--low 0.95 m and --high 1.0 m lie outside the gait library")])
+                                            "--low 0.95 m and --high 1.0 m lie outside the gait library"),
+                                           (["--weights", "no_such_cnn.pt"], "--weights 'no_such_cnn.pt': no such file")])
 def test_bad_walk_arguments_name_the_argument(argv, message, capsys):
     from atrias_bringup.walk import main
 
