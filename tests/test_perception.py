@@ -1063,6 +1063,33 @@ def test_a_later_stone_trains_on_the_pictures_whose_next_stone_it_allows(small_d
         load_training_data(data, TrainConfig(**base, visibility="hidden"), None)
 
 
+def test_nearly_cut_stones_train_and_deeply_cut_ones_do_not(small_dataset):
+    """TrainConfig.visibility "whole_or_nearly_cut": the whole next stones, and the cut ones whose
+    near edge lies at most BOUNDARY_ZONE_PX below the cut row; not one cut deeper."""
+    from atrias_perception.dataset import BOUNDARY_ZONE_PX, PRESETS, SceneRenderer, SODataset
+    from atrias_perception.train import _keep_visible
+
+    data = SODataset(small_dataset)
+    renderer = SceneRenderer(PRESETS[data.index["preset"]])
+    train = data.split_slices["train"]
+    whole = next(i for i, sc in enumerate(data.scenes[train]) if sc["visibility"] == "whole")
+    cut_by = {}
+    for want in (2.0, 3 * BOUNDARY_ZONE_PX):  # the next stone moved nearer until cut by about this much
+        scene = json.loads(json.dumps(data.scenes[train.start + whole]))
+        while renderer.near_edge_row(scene, 2) < want:
+            scene["stones"][2]["x"] -= 0.001
+        assert renderer.visibility(scene) == "cut"
+        scene["visibility"] = "cut"
+        cut_by[want] = scene
+    scenes = data.scenes
+    data.scenes = scenes[:train.start] + [cut_by[2.0], cut_by[3 * BOUNDARY_ZONE_PX]] + scenes[train.start + 2:]
+    keep = _keep_visible(data, "train", "whole_or_nearly_cut")
+    assert list(keep[:2]) == [True, False]
+    assert list(_keep_visible(data, "train", "whole_or_cut")[:2]) == [True, True]
+    rest = [sc["visibility"] for sc in data.scenes[train][2:]]
+    assert keep[2:][np.array(rest) == "whole"].all() and not keep[2:][np.array(rest) == "out"].any()
+
+
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):
     """coord_walk_hard's way to the error tail: the training pictures init_from's network misreads
     by more than hard_threshold_cm, added hard_repeat more times; refused without a network."""

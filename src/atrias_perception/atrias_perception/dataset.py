@@ -57,6 +57,9 @@ SPLITS = {"train": 28_900, "val": 5_100, "test": 6_000}
 MAX_STONES = 7  # stance stone, one behind, up to five ahead
 SHARD_SIZE = 1000
 IN_VIEW_MARGIN_PX = 2
+# the in-view boundary's zone: a next stone whose near edge lies this close to the cut row, on
+# either side, is at the boundary (stone_contrast's split) or nearly whole (train's "whole_or_nearly_cut")
+BOUNDARY_ZONE_PX = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,6 +216,14 @@ class SceneRenderer:
                 continue
             pixels.append((k.cx + k.fx * local[0] / -local[2], k.cy - k.fy * local[1] / -local[2]))
         return pixels
+
+    def near_edge_row(self, scene, stone_index: int) -> float | None:
+        """The stone's near edge's image row minus the row the in-view rule cuts at (negative:
+        inside the picture) [px], None behind the camera. Applies the scene (the record gains
+        the light apply() writes into it)."""
+        self.apply(scene)
+        near = self.edge_pixels(scene, stone_index)[0]
+        return None if near is None else float(near[1] - (self.camera.intrinsics.height - IN_VIEW_MARGIN_PX))
 
     def _in_view(self, scene, stone_index: int = 2) -> bool:
         return self.visibility(scene, stone_index) == "whole"

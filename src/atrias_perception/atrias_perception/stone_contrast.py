@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atrias_perception.dataset import BOUNDARY_ZONE_PX
 from atrias_perception.inference import MIX_WEIGHTS, WeightsError, load_weights
 
 BLUR_SIGMA_PX = 2.0
@@ -33,7 +34,7 @@ STANDS_OUT = 8.0
 MISREAD_CM = 10.0
 SAME_STONE_CM = 5.0
 # a scene lies at the in-view rule's boundary when its label stone's near edge is this close to the cut row
-AT_BOUNDARY_PX = 5.0
+AT_BOUNDARY_PX = BOUNDARY_ZONE_PX
 
 
 class ContrastRenderer:
@@ -88,18 +89,9 @@ class ContrastRenderer:
         return float(difference[mask].mean()), int(mask.sum()), finish_image(raw, look)
 
     def near_edge_rows(self, scene: dict, stones: tuple[int, ...]) -> list[float | None]:
-        """Per stone of the record, its near edge's image row minus the row the in-view rule cuts
-        at (negative: inside the picture) [px], None behind the camera."""
-        from atrias_perception.dataset import IN_VIEW_MARGIN_PX
-
+        """Per stone of the record, SceneRenderer.near_edge_row [px]."""
         scene = json.loads(json.dumps(scene))
-        self.scenes.apply(scene)
-        cut_row = self.camera.intrinsics.height - IN_VIEW_MARGIN_PX
-        rows = []
-        for stone in stones:
-            near = self.scenes.edge_pixels(scene, stone)[0]
-            rows.append(None if near is None else float(near[1] - cut_row))
-        return rows
+        return [self.scenes.near_edge_row(scene, stone) for stone in stones]
 
     def at_boundary(self, scene: dict) -> bool:
         """Whether the label stone's near edge lies within AT_BOUNDARY_PX of the row where the

@@ -69,7 +69,8 @@ class TrainConfig:
     pose_inputs: int = 0
     # "whole": train and validate on the positives whose next stone is wholly in view (Table
     # II's subset); "whole_or_cut": those and the ones whose next stone the picture's lower edge
-    # cuts (not those with it below the picture); "all": every positive (sod-5 on). For a later
+    # cuts (not those with it below the picture); "whole_or_nearly_cut": the whole ones and the cut
+    # ones cut by a few pixels (NEXT_STONE_VISIBILITY); "all": every positive (sod-5 on). For a later
     # stone's target, of the pictures where that stone is wholly in view.
     visibility: str = "all"
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
@@ -184,8 +185,12 @@ class TrainingData:
     extra_val_from: int | None = None  # val_x[extra_val_from:] come from the extra folders
 
 
-# TrainConfig.visibility: which positives train, by where their next stone lies in the picture
-NEXT_STONE_VISIBILITY = {"whole": ("whole",), "whole_or_cut": ("whole", "cut")}
+# TrainConfig.visibility: which positives train, by where their next stone lies in the picture.
+# "whole_or_nearly_cut": the whole ones and the cut ones whose near edge lies at most
+# dataset.BOUNDARY_ZONE_PX below the cut row (nearly whole: the centre the picture leaves open
+# by about a hidden sliver, where a deeply cut stone leaves it open by half its length)
+NEXT_STONE_VISIBILITY = {"whole": ("whole",), "whole_or_cut": ("whole", "cut"),
+                         "whole_or_nearly_cut": ("whole", "cut")}
 
 
 def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
@@ -305,7 +310,27 @@ def _keep_visible(slice_: SODataset, split: str, visibility: str) -> np.ndarray:
     scenes = slice_.scenes[slice_.split_slices[split]]
     if visibility not in NEXT_STONE_VISIBILITY:
         return np.ones(len(scenes), dtype=bool)
-    return np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[visibility] for sc in scenes], dtype=bool)
+    keep = np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[visibility] for sc in scenes], dtype=bool)
+    if visibility == "whole_or_nearly_cut":
+        keep &= _nearly_whole(slice_, scenes)
+    return keep
+
+
+def _nearly_whole(slice_: SODataset, scenes: list[dict]) -> np.ndarray:
+    """Per scene, whether its next stone is whole or cut by at most BOUNDARY_ZONE_PX (the
+    dataset's renderer places the record's camera; ~0.2 ms a scene)."""
+    from atrias_perception.dataset import BOUNDARY_ZONE_PX, PRESETS, SceneRenderer
+
+    preset = slice_.index.get("preset")
+    if preset not in PRESETS:
+        raise ValueError(f"{slice_.directory}: dataset preset {preset!r} unknown: the cut depth needs its camera")
+    renderer = SceneRenderer(PRESETS[preset])
+    keep = np.ones(len(scenes), dtype=bool)
+    for i, scene in enumerate(scenes):
+        if scene.get("visibility", "whole") == "cut":
+            row = renderer.near_edge_row(json.loads(json.dumps(scene)), 2)
+            keep[i] = row is not None and row <= BOUNDARY_ZONE_PX
+    return keep
 
 
 def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
@@ -746,6 +771,11 @@ PRESETS = {
     # (session 33: the border's misreads ended, the whole-picture means doubled; not shipped, docs/perception.md)
     "coord_pitch_more8": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                           "visibility": "whole_or_cut"},
+    # session 34: the same with only the nearly whole cut stones (cut by at most 5 px, the boundary
+    # zone's width), whose centre the picture does settle: coord_pitch_more8's deeply cut ones
+    # doubled every whole-picture mean
+    "coord_pitch_more9": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
+                          "visibility": "whole_or_nearly_cut"},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
