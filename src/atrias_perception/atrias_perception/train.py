@@ -776,6 +776,8 @@ PRESETS = {
     # doubled every whole-picture mean
     "coord_pitch_more9": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                           "visibility": "whole_or_nearly_cut"},
+    # the control for coord_pitch_more8 and more9: coord_pitch_more7's recipe once more, from it
+    "coord_pitch_more10": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
