@@ -1088,6 +1088,14 @@ def test_nearly_cut_stones_train_and_deeply_cut_ones_do_not(small_dataset):
     assert list(_keep_visible(data, "train", "whole_or_cut")[:2]) == [True, True]
     rest = [sc["visibility"] for sc in data.scenes[train][2:]]
     assert keep[2:][np.array(rest) == "whole"].all() and not keep[2:][np.array(rest) == "out"].any()
+    # a share of the cut ones, the same draw every time; the whole ones all stay
+    for k, scene in enumerate(data.scenes[train]):
+        scene["visibility"] = "whole" if k < 3 else "cut"
+    some = _keep_visible(data, "train", "whole_or_cut", cut_share=0.5)
+    assert some[:3].all() and 0 < some[3:].sum() < len(some) - 3
+    assert np.array_equal(some, _keep_visible(data, "train", "whole_or_cut", 0.5))
+    with pytest.raises(ValueError, match="cut_share"):
+        _keep_visible(data, "train", "whole_or_cut", cut_share=0.0)
 
 
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):

@@ -73,6 +73,9 @@ class TrainConfig:
     # ones cut by a few pixels (NEXT_STONE_VISIBILITY); "all": every positive (sod-5 on). For a later
     # stone's target, of the pictures where that stone is wholly in view.
     visibility: str = "all"
+    # of the cut next stones `visibility` keeps, this share trains (a fixed draw): how the cut
+    # stones' cure at the border and their cost elsewhere scale with their number
+    cut_share: float = 1.0
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
     # dataset folder (index.json) adds its train split and validates on its val split instead,
@@ -219,7 +222,7 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
     if config.visibility in NEXT_STONE_VISIBILITY:
         keep = {}
         for name in ("train", "val"):
-            seen = _keep_visible(data, name, config.visibility)
+            seen = _keep_visible(data, name, config.visibility, config.cut_share)
             if config.target in LATER_STONES:  # later_stone_split kept the pictures with that stone wholly in view
                 seen = seen[np.isfinite(data.later_stone_labels(name, config.target))]
             keep[name] = seen
@@ -305,14 +308,22 @@ def extra_repeats(config: TrainConfig) -> tuple[int, ...]:
     return repeats
 
 
-def _keep_visible(slice_: SODataset, split: str, visibility: str) -> np.ndarray:
-    """The positives of a dataset slice's split that `visibility` trains on (all where "all")."""
+def _keep_visible(slice_: SODataset, split: str, visibility: str, cut_share: float = 1.0) -> np.ndarray:
+    """The positives of a dataset slice's split that `visibility` trains on (all where "all");
+    of the cut ones it keeps, a fixed draw of `cut_share` (TrainConfig.cut_share)."""
+    if not 0.0 < cut_share <= 1.0:
+        raise ValueError(f"cut_share must lie in (0, 1], got {cut_share}")
     scenes = slice_.scenes[slice_.split_slices[split]]
     if visibility not in NEXT_STONE_VISIBILITY:
         return np.ones(len(scenes), dtype=bool)
     keep = np.array([sc.get("visibility", "whole") in NEXT_STONE_VISIBILITY[visibility] for sc in scenes], dtype=bool)
     if visibility == "whole_or_nearly_cut":
         keep &= _nearly_whole(slice_, scenes)
+    if cut_share < 1.0:
+        # drawn per dataset seed and split, so every run of a preset trains on the same pictures
+        draw = np.random.default_rng([int(slice_.index.get("seed", 0)), ("train", "val", "test").index(split)])
+        cut = np.array([sc.get("visibility", "whole") == "cut" for sc in scenes])
+        keep &= ~cut | (draw.random(len(scenes)) < cut_share)
     return keep
 
 
@@ -347,7 +358,7 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
             slice_ = SODataset(Path(folder), downsample=config.downsample)
             for split, into in (("train", extra_train), ("val", extra_val)):
                 images, labels = slice_.split(split)
-                keep = _keep_visible(slice_, split, config.visibility)
+                keep = _keep_visible(slice_, split, config.visibility, config.cut_share)
                 into.append((images[keep], labels[keep].astype(np.float32), slice_.poses(split)[keep]))
             del slice_, images  # the parts kept are copies
             gc.collect()
@@ -776,6 +787,10 @@ PRESETS = {
     # doubled every whole-picture mean
     "coord_pitch_more9": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                           "visibility": "whole_or_nearly_cut"},
+    # the dose: coord_pitch_more9 with a quarter of its nearly cut stones (session 34: the cost on whole
+    # pictures grew with the count of cut stones, 0.025-0.027 cm per 1,000 at either depth)
+    "coord_pitch_more11": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_share": 0.25},
     # the control for coord_pitch_more8 and more9: coord_pitch_more7's recipe once more, from it
     "coord_pitch_more10": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
