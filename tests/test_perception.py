@@ -1096,6 +1096,13 @@ def test_nearly_cut_stones_train_and_deeply_cut_ones_do_not(small_dataset):
     assert np.array_equal(some, _keep_visible(data, "train", "whole_or_cut", 0.5))
     with pytest.raises(ValueError, match="cut_share"):
         _keep_visible(data, "train", "whole_or_cut", cut_share=0.0)
+    # a share of cut stones where the visibility trains none is refused, not ignored
+    from atrias_perception.train import TrainConfig, load_training_data
+
+    for visibility in ("all", "whole"):
+        with pytest.raises(ValueError, match="cut_share"):
+            load_training_data(data, TrainConfig(architecture="coord", epochs=1, batch_size=8, downsample=1, threads=1,
+                                                 visibility=visibility, cut_share=0.5), None)
 
 
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):

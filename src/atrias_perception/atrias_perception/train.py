@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from atrias_perception.dataset import SODataset
+from atrias_perception.dataset import SPLITS, SODataset
 from atrias_perception.inference import CM, bf16_is_fast, downsample_images, forward, load_weights, predict, to_tensor
 from atrias_perception.network import IMAGE_HEIGHT, IMAGE_WIDTH, build_network, count_parameters
 
@@ -209,6 +209,9 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
         raise ValueError("extra_folders hold next-stone labels: they need target 'next' and a network without the "
                          "seeing heads")
     extra_repeats(config)  # checks the counts before the data loads
+    if config.cut_share != 1.0 and "cut" not in NEXT_STONE_VISIBILITY.get(config.visibility, ()):
+        raise ValueError(f"cut_share {config.cut_share} takes a share of the cut next stones: visibility "
+                         f"{config.visibility!r} trains none (whole_or_cut, whole_or_nearly_cut)")
     if config.extra_val < 0:
         raise ValueError(f"extra_val must be >= 0, got {config.extra_val}")
     train_x, train_y = data.split("train")
@@ -321,7 +324,7 @@ def _keep_visible(slice_: SODataset, split: str, visibility: str, cut_share: flo
         keep &= _nearly_whole(slice_, scenes)
     if cut_share < 1.0:
         # drawn per dataset seed and split, so every run of a preset trains on the same pictures
-        draw = np.random.default_rng([int(slice_.index.get("seed", 0)), ("train", "val", "test").index(split)])
+        draw = np.random.default_rng([int(slice_.index.get("seed", 0)), list(SPLITS).index(split)])
         cut = np.array([sc.get("visibility", "whole") == "cut" for sc in scenes])
         keep &= ~cut | (draw.random(len(scenes)) < cut_share)
     return keep
@@ -787,12 +790,12 @@ PRESETS = {
     # doubled every whole-picture mean
     "coord_pitch_more9": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                           "visibility": "whole_or_nearly_cut"},
+    # the control for coord_pitch_more8 and more9: coord_pitch_more7's recipe once more, from it
+    "coord_pitch_more10": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03},
     # the dose: coord_pitch_more9 with a quarter of its nearly cut stones (session 34: the cost on whole
     # pictures grew with the count of cut stones, 0.025-0.027 cm per 1,000 at either depth)
     "coord_pitch_more11": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_share": 0.25},
-    # the control for coord_pitch_more8 and more9: coord_pitch_more7's recipe once more, from it
-    "coord_pitch_more10": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
