@@ -209,6 +209,7 @@ WEIGHTS_coord_pitch_more8 := coord_pitch_more8_cnn_112x75
 WEIGHTS_coord_pitch_more9 := coord_pitch_more9_cnn_112x75
 WEIGHTS_coord_pitch_more10 := coord_pitch_more10_cnn_112x75
 WEIGHTS_coord_pitch_more11 := coord_pitch_more11_cnn_112x75
+WEIGHTS_coord_pitch_more12 := coord_pitch_more12_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75

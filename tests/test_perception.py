@@ -49,6 +49,28 @@ def test_mse_plus_nll_leaves_the_mean_gradient_to_the_mse():
         loss_terms(out, target, "huber")
 
 
+def test_a_bounded_pictures_mean_term_pulls_no_harder_than_its_huber_width():
+    """TrainConfig.cut_huber_cm: a cut stone read 30 cm off pulls the mean like one read 2 cm off;
+    the other pictures' terms stay squared, and the variance head still fits the true error."""
+    from atrias_perception.train import loss_terms
+
+    target = torch.tensor([50.0, 50.0, 50.0, 50.0])
+    start = torch.tensor([[80.0, 1.0], [80.0, 1.0], [49.0, 0.5], [20.0, 0.0]])
+    bounded = torch.tensor([True, False, True, True])
+    grads = {}
+    for name, mask in (("plain", None), ("bounded", bounded)):
+        out = start.clone().requires_grad_(True)
+        loss_terms(out, target, "mse+nll", mask, 2.0).backward()
+        grads[name] = out.grad
+    error = start[:, 0] - target
+    assert torch.allclose(grads["plain"][:, 0], 2 * error / 4)
+    # bounded and beyond the width: the slope at the width (2 * 2 cm), signed; within it, squared
+    assert torch.allclose(grads["bounded"][:, 0], torch.tensor([4.0, 60.0, -2.0, -4.0]) / 4)
+    assert torch.allclose(grads["bounded"][:, 1], grads["plain"][:, 1])
+    with pytest.raises(ValueError, match="mse or mse\\+nll"):
+        loss_terms(start.clone(), target, "gaussian_nll", bounded, 2.0)
+
+
 @pytest.mark.parametrize("image, message", [
     (np.zeros((223, 149, 3), np.float32), "uint8"),
     (np.zeros((149, 223, 3), np.uint8), "223 x 149 x 3"),
@@ -905,6 +927,8 @@ def test_a_dataset_slice_joins_training_once_beside_a_folder_repeated_with_the_s
     assert len(training.val_x) == 2 * whole("val") + 2
     with_cut = load_training_data(data, TrainConfig(**{**config.__dict__, "visibility": "whole_or_cut"}), None)
     assert len(with_cut.train_x) == 2 * (whole("train") + cut) + 2 * 4
+    # the cut flags (TrainConfig.cut_huber_cm): the slice's cut ones, as many as the dataset's, none of the folder's
+    assert with_cut.train_cut.sum() == 2 * cut and not with_cut.train_cut[-2 * 4:].any()
     # the slice loads downsampled shard by shard: the same pictures as the full-size ones resized
     from atrias_perception.inference import downsample_images
     assert np.array_equal(SODataset(small_dataset, downsample=2).images, downsample_images(data.images, 2))
@@ -1103,6 +1127,14 @@ def test_nearly_cut_stones_train_and_deeply_cut_ones_do_not(small_dataset):
         with pytest.raises(ValueError, match="cut_share"):
             load_training_data(data, TrainConfig(architecture="coord", epochs=1, batch_size=8, downsample=1, threads=1,
                                                  visibility=visibility, cut_share=0.5), None)
+    # the cut flags follow the kept pictures (cut_huber_cm bounds their loss); refused where none trains
+    base = dict(architecture="coord", epochs=1, batch_size=8, downsample=1, threads=1)
+    training = load_training_data(data, TrainConfig(**base, visibility="whole_or_cut", cut_huber_cm=2.0), None)
+    assert training.train_cut.tolist() == [False] * 3 + [True] * (len(training.train_y) - 3)
+    assert len(load_training_data(data, TrainConfig(**base), 5).train_cut) == 5
+    for visibility in ("all", "whole"):
+        with pytest.raises(ValueError, match="cut_huber_cm"):
+            load_training_data(data, TrainConfig(**base, visibility=visibility, cut_huber_cm=2.0), None)
 
 
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):
@@ -1129,6 +1161,7 @@ def test_training_repeats_the_pictures_its_starting_network_misreads(small_datas
     assert np.array_equal(training.train_x[n:], np.concatenate([plain.train_x[hard]] * 2))
     assert np.array_equal(training.train_y[n:], np.concatenate([plain.train_y[hard]] * 2))
     assert np.array_equal(training.train_pose[n:], np.concatenate([plain.train_pose[hard]] * 2))
+    assert np.array_equal(training.train_cut[n:], np.concatenate([plain.train_cut[hard]] * 2))
     assert np.array_equal(training.val_x, plain.val_x)  # validation untouched
     # train() drops the dataset's own pictures once they are copied: the same training data
     released = SODataset(small_dataset)

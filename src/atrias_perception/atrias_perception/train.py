@@ -76,6 +76,10 @@ class TrainConfig:
     # of the cut next stones `visibility` keeps, this share trains (a fixed draw): how the cut
     # stones' cure at the border and their cost elsewhere scale with their number
     cut_share: float = 1.0
+    # > 0: the cut next stones' mean term is a Huber loss of this width [cm] (squared within it,
+    # linear beyond), every other picture's stays squared. A network that never saw a cut stone reads
+    # one ~30 cm off, and squared, that one picture outweighs the rest of its batch
+    cut_huber_cm: float = 0.0
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
     # dataset folder (index.json) adds its train split and validates on its val split instead,
@@ -104,15 +108,26 @@ def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
             "max_cm": float(err.max()), "signed_mean_cm": float(signed.mean()), "n": int(len(err))}
 
 
-def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str, bounded: torch.Tensor | None = None,
+               huber_cm: float = 0.0) -> torch.Tensor:
+    """bounded (bool per picture) and huber_cm > 0: those pictures' mean term is a Huber loss of
+    that width (TrainConfig.cut_huber_cm); a variance head still fits their true squared error."""
+    error = out[:, 0] - target
+    squared = error ** 2
+    mean_term = squared
+    if bounded is not None and huber_cm > 0:
+        # equal to the square within huber_cm and linear beyond, with the slope it has there
+        huber = torch.where(error.abs() <= huber_cm, squared, 2 * huber_cm * error.abs() - huber_cm ** 2)
+        mean_term = torch.where(bounded, huber, squared)
     if kind == "mse":
-        return torch.mean((out[:, 0] - target) ** 2)
+        return mean_term.mean()
     log_var = out[:, 1].clamp(-8, 10)
     if kind == "gaussian_nll":
-        return 0.5 * (torch.exp(-log_var) * (out[:, 0] - target) ** 2 + log_var).mean()
+        if mean_term is not squared:
+            raise ValueError("a bounded mean term needs a mean fitted by its own loss: mse or mse+nll")
+        return 0.5 * (torch.exp(-log_var) * squared + log_var).mean()
     if kind == "mse+nll":
-        squared = (out[:, 0] - target) ** 2
-        return squared.mean() + 0.5 * (torch.exp(-log_var) * squared.detach() + log_var).mean()
+        return mean_term.mean() + 0.5 * (torch.exp(-log_var) * squared.detach() + log_var).mean()
     raise ValueError(f"unknown loss {kind!r}")
 
 
@@ -186,6 +201,8 @@ class TrainingData:
     negative_weight: float = 1.0
     val_seeing: tuple | None = None
     extra_val_from: int | None = None  # val_x[extra_val_from:] come from the extra folders
+    # per train_x, whether its next stone is cut by the picture's lower edge (TrainConfig.cut_huber_cm)
+    train_cut: np.ndarray | None = None
 
 
 # TrainConfig.visibility: which positives train, by where their next stone lies in the picture.
@@ -214,9 +231,15 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
                          f"{config.visibility!r} trains none (whole_or_cut, whole_or_nearly_cut)")
     if config.extra_val < 0:
         raise ValueError(f"extra_val must be >= 0, got {config.extra_val}")
+    if config.cut_huber_cm < 0 or (config.cut_huber_cm > 0 and (
+            "cut" not in NEXT_STONE_VISIBILITY.get(config.visibility, ()) or config.target != "next")):
+        raise ValueError(f"cut_huber_cm {config.cut_huber_cm} bounds the loss of the cut next stones: it must be >= 0, "
+                         f"and > 0 needs target 'next' and a visibility that trains them (whole_or_cut, "
+                         f"whole_or_nearly_cut), not {config.target!r} / {config.visibility!r}")
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     train_pose, val_pose = data.poses("train"), data.poses("val")
+    train_cut = _next_stone_cut(data, "train")
     if config.target in LATER_STONES:
         (train_x, train_y, train_pose), (val_x, val_y, val_pose) = (
             data.later_stone_split(name, config.target, with_poses=True) for name in ("train", "val"))
@@ -230,10 +253,12 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
                 seen = seen[np.isfinite(data.later_stone_labels(name, config.target))]
             keep[name] = seen
         train_x, train_y, train_pose = train_x[keep["train"]], train_y[keep["train"]], train_pose[keep["train"]]
+        train_cut = train_cut[keep["train"]]
         val_x, val_y, val_pose = val_x[keep["val"]], val_y[keep["val"]], val_pose[keep["val"]]
     elif config.visibility != "all":
         raise ValueError(f"unknown visibility {config.visibility!r}: all, {', '.join(NEXT_STONE_VISIBILITY)}")
-    out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose)
+    out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose,
+                       train_cut=train_cut if len(train_cut) == len(train_y) else np.zeros(len(train_y), bool))
     del train_x, val_x  # else these names keep the full-size pictures alive past the downsample below
     if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
@@ -242,8 +267,9 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
         out.negative_weight = float(out.train_in_view.sum() / max((~out.train_in_view).sum(), 1))
         out.val_seeing = data.seeing_split("val")
         out.train_pose = out.val_pose = None  # the negatives carry none; this network reads none
+        out.train_cut = np.zeros(len(out.train_x), bool)
     if limit:
-        out.train_x, out.train_y = out.train_x[:limit], out.train_y[:limit]
+        out.train_x, out.train_y, out.train_cut = out.train_x[:limit], out.train_y[:limit], out.train_cut[:limit]
         out.train_pose = None if out.train_pose is None else out.train_pose[:limit]
         if out.train_in_view is not None:
             out.train_in_view, out.train_further = out.train_in_view[:limit], out.train_further[:limit]
@@ -284,6 +310,7 @@ def with_hard_examples(out: TrainingData, config: TrainConfig) -> TrainingData:
     repeated = np.tile(hard, config.hard_repeat)
     out.train_x = _with_repeats(out.train_x, repeated)
     out.train_y = _with_repeats(out.train_y, repeated)
+    out.train_cut = _with_repeats(out.train_cut, repeated)
     if out.train_pose is not None:
         out.train_pose = _with_repeats(out.train_pose, repeated)
     print(f"{len(hard)} of {len(pred)} training pictures read more than {config.hard_threshold_cm} cm off by "
@@ -330,6 +357,11 @@ def _keep_visible(slice_: SODataset, split: str, visibility: str, cut_share: flo
     return keep
 
 
+def _next_stone_cut(slice_: SODataset, split: str) -> np.ndarray:
+    """Per scene of the split, whether the picture's lower edge cuts its next stone."""
+    return np.array([sc.get("visibility", "whole") == "cut" for sc in slice_.scenes[slice_.split_slices[split]]], bool)
+
+
 def _nearly_whole(slice_: SODataset, scenes: list[dict]) -> np.ndarray:
     """Per scene, whether its next stone is whole or cut by at most BOUNDARY_ZONE_PX (the
     dataset's renderer places the record's camera; ~0.2 ms a scene)."""
@@ -362,7 +394,8 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
             for split, into in (("train", extra_train), ("val", extra_val)):
                 images, labels = slice_.split(split)
                 keep = _keep_visible(slice_, split, config.visibility, config.cut_share)
-                into.append((images[keep], labels[keep].astype(np.float32), slice_.poses(split)[keep]))
+                into.append((images[keep], labels[keep].astype(np.float32), slice_.poses(split)[keep],
+                             _next_stone_cut(slice_, split)[keep]))
             del slice_, images  # the parts kept are copies
             gc.collect()
             continue
@@ -375,19 +408,21 @@ def with_extra_folders(out: TrainingData, config: TrainConfig) -> TrainingData:
         if len(labels) <= config.extra_val:
             raise ValueError(f"{folder}: {len(labels)} pictures, fewer than extra_val {config.extra_val} + 1")
         cut = len(labels) - config.extra_val
-        extra_train.append((images[:cut], labels[:cut].astype(np.float32), poses[:cut]))
-        extra_val.append((images[cut:], labels[cut:].astype(np.float32), poses[cut:]))
+        # a folder says nothing of cut stones (the Blender slices hold whole ones only): squared, as before
+        extra_train.append((images[:cut], labels[:cut].astype(np.float32), poses[:cut], np.zeros(cut, bool)))
+        extra_val.append((images[cut:], labels[cut:].astype(np.float32), poses[cut:], None))
     repeats = extra_repeats(config)
     shown = [part for part, repeat in zip(extra_train, repeats) for _ in range(repeat)]
-    out.train_x = np.concatenate([out.train_x] + [x for x, _, _ in shown])
-    out.train_y = np.concatenate([out.train_y] + [y for _, y, _ in shown])
-    out.train_pose = np.concatenate([out.train_pose] + [p for _, _, p in shown])
+    out.train_x = np.concatenate([out.train_x] + [x for x, _, _, _ in shown])
+    out.train_y = np.concatenate([out.train_y] + [y for _, y, _, _ in shown])
+    out.train_pose = np.concatenate([out.train_pose] + [p for _, _, p, _ in shown])
+    out.train_cut = np.concatenate([out.train_cut] + [c for _, _, _, c in shown])
     out.extra_val_from = len(out.val_x)
-    out.val_x = np.concatenate([out.val_x] + [x for x, _, _ in extra_val])
-    out.val_y = np.concatenate([out.val_y] + [y for _, y, _ in extra_val])
-    out.val_pose = np.concatenate([out.val_pose] + [p for _, _, p in extra_val])
-    added = ", ".join(f"{len(y)} x {r} from {f}" for (_, y, _), r, f in zip(extra_train, repeats, config.extra_folders))
-    print(f"added {added}; {sum(len(y) for _, y, _ in extra_val)} of theirs validate")
+    out.val_x = np.concatenate([out.val_x] + [x for x, _, _, _ in extra_val])
+    out.val_y = np.concatenate([out.val_y] + [y for _, y, _, _ in extra_val])
+    out.val_pose = np.concatenate([out.val_pose] + [p for _, _, p, _ in extra_val])
+    added = ", ".join(f"{len(y)} x {r} from {f}" for (_, y, _, _), r, f in zip(extra_train, repeats, config.extra_folders))
+    print(f"added {added}; {sum(len(y) for _, y, _, _ in extra_val)} of theirs validate")
     return out
 
 
@@ -456,7 +491,8 @@ def train_epoch(model, optimizer, scheduler, training: TrainingData, config: Tra
                                             torch.from_numpy(training.train_further[idx] * CM), training.negative_weight)
             loss = loss_terms(out[known], target[known], config.loss) + classify + 0.01 * further
         else:
-            loss = loss_terms(out, target, config.loss)
+            cut = None if training.train_cut is None else torch.from_numpy(training.train_cut[idx])
+            loss = loss_terms(out, target, config.loss, cut, config.cut_huber_cm)
         reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
         optimizer.zero_grad(set_to_none=True)
         (loss + reg).backward()
@@ -796,6 +832,11 @@ PRESETS = {
     # pictures grew with the count of cut stones, 0.025-0.027 cm per 1,000 at either depth)
     "coord_pitch_more11": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_share": 0.25},
+    # session 35: coord_pitch_more9 with the nearly cut stones' loss bounded (Huber, 2 cm wide). At
+    # coord_pitch_more7's weights they are read ~30 cm off, so squared, the one or two of them in a
+    # batch of 64 outweigh the rest: the cost on whole pictures may be that pull, not their number
+    "coord_pitch_more12": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
