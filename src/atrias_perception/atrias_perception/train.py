@@ -668,8 +668,9 @@ BLENDER_SHARE_REPEATS = (1, 3, 8)  # `make share-study`: the Blender slice's rep
 def _blender_round(init_from: str, slices: int, repeat: int) -> dict:
     """One more round of the renderer-robust network from `init_from`'s weights: 3 cosine epochs at
     1e-4 beside both 61,000-scene sod-6 draws (once an epoch) and the first `slices` Blender slices
-    (`repeat` times each), the pictures it misreads by more than 2 cm twice more."""
-    blender = ("data/sod_blender_train",) + tuple(f"data/sod_blender_train{n}" for n in range(2, slices + 1))
+    (`repeat` times each), the pictures it misreads by more than 2 cm twice more. slices=0: the sod-6
+    draws alone (a comparison that needs no Blender render)."""
+    blender = tuple(f"data/sod_blender_train{n if n > 1 else ''}" for n in range(1, slices + 1))
     return {**_COORD, "pose_inputs": 3, "lr": 1e-4, "epochs": 3, "photometric": 0.2, "bn_recalibrate": True,
             "visibility": "whole", "init_from": str(_WEIGHTS / f"{init_from}_cnn_112x75.pt"),
             "extra_folders": ("data/sod_more", "data/sod_more2") + blender,
@@ -836,6 +837,12 @@ PRESETS = {
     # coord_pitch_more7's weights they are read ~30 cm off, so squared, the one or two of them in a
     # batch of 64 outweigh the rest: the cost on whole pictures may be that pull, not their number
     "coord_pitch_more12": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0},
+    # the same pair on the three sod-6 draws alone (no Blender slice: a new machine renders the five
+    # slices in ~2 h): coord_pitch_more9 and coord_pitch_more12 without them, judged on the MuJoCo sets
+    "coord_pitch_more13": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut"},
+    "coord_pitch_more14": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
