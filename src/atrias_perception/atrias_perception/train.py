@@ -239,7 +239,8 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     train_pose, val_pose = data.poses("train"), data.poses("val")
-    train_cut = _next_stone_cut(data, "train")
+    # a later stone's split keeps other pictures; cut_huber_cm is refused for it above
+    train_cut = _next_stone_cut(data, "train") if config.target == "next" else None
     if config.target in LATER_STONES:
         (train_x, train_y, train_pose), (val_x, val_y, val_pose) = (
             data.later_stone_split(name, config.target, with_poses=True) for name in ("train", "val"))
@@ -253,12 +254,12 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
                 seen = seen[np.isfinite(data.later_stone_labels(name, config.target))]
             keep[name] = seen
         train_x, train_y, train_pose = train_x[keep["train"]], train_y[keep["train"]], train_pose[keep["train"]]
-        train_cut = train_cut[keep["train"]]
+        train_cut = None if train_cut is None else train_cut[keep["train"]]
         val_x, val_y, val_pose = val_x[keep["val"]], val_y[keep["val"]], val_pose[keep["val"]]
     elif config.visibility != "all":
         raise ValueError(f"unknown visibility {config.visibility!r}: all, {', '.join(NEXT_STONE_VISIBILITY)}")
     out = TrainingData(train_x, train_y, val_x, val_y, train_pose, val_pose,
-                       train_cut=train_cut if len(train_cut) == len(train_y) else np.zeros(len(train_y), bool))
+                       train_cut=np.zeros(len(train_y), bool) if train_cut is None else train_cut)
     del train_x, val_x  # else these names keep the full-size pictures alive past the downsample below
     if config.architecture == "coord_seeing":
         # positives and the out-of-view negatives; the next-stone label only where it is in view
