@@ -268,9 +268,10 @@ calibrate-decline: setup
 	@$(ENV) python -m atrias_perception.declining --data data/sod $(if $(WEIGHTS),--weights $(WEIGHTS)) $(ARGS)
 
 # The renderer-robust networks' ship rule: mirror-averaged validation means on sod-6's validation
-# split and each Blender slice's held-out 400, on the same pictures (validation.py)
+# split and each Blender slice's held-out 400, on the same pictures (validation.py); ARGS="--blender" scores
+# sod-6 alone (a machine whose slices are not rendered yet)
 validate-mix: setup
-	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more5_cnn_112x75.pt coord_pitch_more7_cnn_112x75.pt))
+	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more5_cnn_112x75.pt coord_pitch_more7_cnn_112x75.pt)) $(ARGS)
 
 # How much each test picture's next stone stands out (rendered again with and without it), and the
 # renderer-robust network's Table II by that contrast; DATA=data/sod_held_out for the held-out textures;
