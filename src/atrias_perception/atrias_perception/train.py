@@ -77,8 +77,8 @@ class TrainConfig:
     # stones' cure at the border and their cost elsewhere scale with their number
     cut_share: float = 1.0
     # > 0: the cut next stones' mean term is a Huber loss of this width [cm] (squared within it,
-    # linear beyond), every other picture's stays squared. A network that never saw a cut stone reads
-    # one ~30 cm off, and squared, that one picture outweighs the rest of its batch
+    # linear beyond), every other picture's stays squared. coord_pitch_more7, which never saw a cut
+    # stone, reads the nearly cut ones 11.6 cm off on average: squared, 98 % of the loss (session 35)
     cut_huber_cm: float = 0.0
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
@@ -835,8 +835,9 @@ PRESETS = {
     "coord_pitch_more11": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_share": 0.25},
     # session 35: coord_pitch_more9 with the nearly cut stones' loss bounded (Huber, 2 cm wide). At
-    # coord_pitch_more7's weights they are read ~30 cm off, so squared, the one or two of them in a
-    # batch of 64 outweigh the rest: the cost on whole pictures may be that pull, not their number
+    # coord_pitch_more7's weights they are read 11.6 cm off on average, so squared, the one or two of
+    # them in a batch of 64 outweigh the rest: the cost on whole pictures may be that pull (the pair
+    # below halved it on the sod-6 draws alone; docs/perception.md)
     "coord_pitch_more12": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0},
     # the same pair on the three sod-6 draws alone (no Blender slice: a new machine renders the five
