@@ -846,6 +846,9 @@ PRESETS = {
                            "visibility": "whole_or_nearly_cut"},
     "coord_pitch_more14": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0},
+    # and a narrower bound (0.5 cm: no more pull than a whole picture's mean error): does the rest of the cost go?
+    "coord_pitch_more15": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_huber_cm": 0.5},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
