@@ -71,6 +71,25 @@ def test_a_bounded_pictures_mean_term_pulls_no_harder_than_its_huber_width():
         loss_terms(start.clone(), target, "gaussian_nll", bounded, 2.0)
 
 
+def test_a_bounded_picture_can_be_left_out_of_the_variance_heads_term():
+    """TrainConfig.cut_fits_variance False: the cut stones train the mean as before but give the
+    variance head no pull, and the rest of the batch's variance term is averaged over the rest."""
+    from atrias_perception.train import loss_terms
+
+    target = torch.tensor([50.0, 50.0, 50.0, 50.0])
+    start = torch.tensor([[80.0, 1.0], [80.0, 1.0], [49.0, 0.5], [20.0, 0.0]])
+    bounded = torch.tensor([True, False, True, False])
+    grads = {}
+    for fits in (True, False):
+        out = start.clone().requires_grad_(True)
+        loss_terms(out, target, "mse+nll", bounded, 2.0, fits).backward()
+        grads[fits] = out.grad
+    assert torch.allclose(grads[False][:, 0], grads[True][:, 0])  # the mean term is unchanged
+    assert torch.all(grads[False][bounded, 1] == 0) and torch.all(grads[True][bounded, 1] != 0)
+    # two of four pictures left in: each pulls the variance head twice as hard as among four
+    assert torch.allclose(grads[False][~bounded, 1], 2 * grads[True][~bounded, 1])
+
+
 @pytest.mark.parametrize("image, message", [
     (np.zeros((223, 149, 3), np.float32), "uint8"),
     (np.zeros((149, 223, 3), np.uint8), "223 x 149 x 3"),
@@ -1135,6 +1154,11 @@ def test_nearly_cut_stones_train_and_deeply_cut_ones_do_not(small_dataset):
     for visibility in ("all", "whole"):
         with pytest.raises(ValueError, match="cut_huber_cm"):
             load_training_data(data, TrainConfig(**base, visibility=visibility, cut_huber_cm=2.0), None)
+    # cut_fits_variance False needs a variance head fitted beside the mean and cut stones to leave out
+    for settings in ({"visibility": "whole"}, {"visibility": "whole_or_cut", "loss": "mse"},
+                     {"visibility": "whole_or_cut", "loss": "gaussian_nll"}):
+        with pytest.raises(ValueError, match="cut_fits_variance"):
+            load_training_data(data, TrainConfig(**base, **settings, cut_fits_variance=False), None)
 
 
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):

@@ -80,6 +80,10 @@ class TrainConfig:
     # linear beyond), every other picture's stays squared. coord_pitch_more7, which never saw a cut
     # stone, reads the nearly cut ones 11.6 cm off on average: squared, 98 % of the loss (session 35)
     cut_huber_cm: float = 0.0
+    # False: the cut next stones' pictures train the mean alone, not the variance head (loss
+    # mse+nll). Their large errors taught it a wide spread at the bottom border, where the whole
+    # stones beside them then took the widest 1 % that sets the decline limit (session 36)
+    cut_fits_variance: bool = True
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
     # dataset folder (index.json) adds its train split and validates on its val split instead,
@@ -109,9 +113,11 @@ def error_table(pred_m: np.ndarray, true_m: np.ndarray) -> dict:
 
 
 def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str, bounded: torch.Tensor | None = None,
-               huber_cm: float = 0.0) -> torch.Tensor:
+               huber_cm: float = 0.0, bounded_fit_variance: bool = True) -> torch.Tensor:
     """bounded (bool per picture) and huber_cm > 0: those pictures' mean term is a Huber loss of
-    that width (TrainConfig.cut_huber_cm); a variance head still fits their true squared error."""
+    that width (TrainConfig.cut_huber_cm); a variance head still fits their true squared error
+    unless bounded_fit_variance is False (TrainConfig.cut_fits_variance), when their variance
+    term is left out and the rest of the batch's averaged."""
     error = out[:, 0] - target
     squared = error ** 2
     mean_term = squared
@@ -127,7 +133,11 @@ def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str, bounded: torc
             raise ValueError("a bounded mean term needs a mean fitted by its own loss: mse or mse+nll")
         return 0.5 * (torch.exp(-log_var) * squared + log_var).mean()
     if kind == "mse+nll":
-        return mean_term.mean() + 0.5 * (torch.exp(-log_var) * squared.detach() + log_var).mean()
+        variance_term = 0.5 * (torch.exp(-log_var) * squared.detach() + log_var)
+        if bounded is not None and not bounded_fit_variance:
+            fits = ~bounded
+            variance_term = torch.where(fits, variance_term, torch.zeros_like(variance_term)).sum() / fits.sum().clamp(min=1)
+        return mean_term.mean() + variance_term.mean()
     raise ValueError(f"unknown loss {kind!r}")
 
 
@@ -236,6 +246,11 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
         raise ValueError(f"cut_huber_cm {config.cut_huber_cm} bounds the loss of the cut next stones: it must be >= 0, "
                          f"and > 0 needs target 'next' and a visibility that trains them (whole_or_cut, "
                          f"whole_or_nearly_cut), not {config.target!r} / {config.visibility!r}")
+    if not config.cut_fits_variance and (config.loss != "mse+nll" or config.target != "next"
+                                         or "cut" not in NEXT_STONE_VISIBILITY.get(config.visibility, ())):
+        raise ValueError(f"cut_fits_variance False leaves the cut next stones out of the variance head's term: it "
+                         f"needs loss 'mse+nll', target 'next' and a visibility that trains them, not "
+                         f"{config.loss!r} / {config.target!r} / {config.visibility!r}")
     train_x, train_y = data.split("train")
     val_x, val_y = data.split("val")
     train_pose, val_pose = data.poses("train"), data.poses("val")
@@ -493,7 +508,7 @@ def train_epoch(model, optimizer, scheduler, training: TrainingData, config: Tra
             loss = loss_terms(out[known], target[known], config.loss) + classify + 0.01 * further
         else:
             cut = None if training.train_cut is None else torch.from_numpy(training.train_cut[idx])
-            loss = loss_terms(out, target, config.loss, cut, config.cut_huber_cm)
+            loss = loss_terms(out, target, config.loss, cut, config.cut_huber_cm, config.cut_fits_variance)
         reg = config.l2_dense * sum((w.float() ** 2).sum() for w in model.dense_weights())
         optimizer.zero_grad(set_to_none=True)
         (loss + reg).backward()
@@ -849,6 +864,10 @@ PRESETS = {
     # and a narrower bound (0.5 cm: no more pull than a whole picture's mean error): does the rest of the cost go?
     "coord_pitch_more15": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 0.5},
+    # session 36: coord_pitch_more14 with the cut stones out of the variance head's term, which
+    # they had widened at the bottom border until the whole stones there set the decline limit
+    "coord_pitch_more16": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0, "cut_fits_variance": False},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
