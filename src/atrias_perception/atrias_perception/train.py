@@ -368,8 +368,7 @@ def _keep_visible(slice_: SODataset, split: str, visibility: str, cut_share: flo
     if cut_share < 1.0:
         # drawn per dataset seed and split, so every run of a preset trains on the same pictures
         draw = np.random.default_rng([int(slice_.index.get("seed", 0)), list(SPLITS).index(split)])
-        cut = np.array([sc.get("visibility", "whole") == "cut" for sc in scenes])
-        keep &= ~cut | (draw.random(len(scenes)) < cut_share)
+        keep &= ~_next_stone_cut(slice_, split) | (draw.random(len(scenes)) < cut_share)
     return keep
 
 
