@@ -867,6 +867,10 @@ PRESETS = {
     # they had widened at the bottom border until the whole stones there set the decline limit
     "coord_pitch_more16": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0, "cut_fits_variance": False},
+    # and over 6 epochs rather than 3: is the rest of the cost the short schedule's transient?
+    "coord_pitch_more17": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0, "cut_fits_variance": False,
+                           "epochs": 6},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
