@@ -81,8 +81,8 @@ class TrainConfig:
     # stone, reads the nearly cut ones 11.6 cm off on average: squared, 98 % of the loss (session 35)
     cut_huber_cm: float = 0.0
     # False: the cut next stones' pictures train the mean alone, not the variance head (loss
-    # mse+nll). Their large errors taught it a wide spread at the bottom border, where the whole
-    # stones beside them then took the widest 1 % that sets the decline limit (session 36)
+    # mse+nll). Their large errors widened its range on every picture, not only at the border,
+    # and the decline limit with it: 2.6 cm to 5 (session 36)
     cut_fits_variance: bool = True
     # image folders (image_folder's format, e.g. the Blender slice) added to the training set,
     # each picture `extra_repeat` times per epoch; their last `extra_val` pictures validate. A
@@ -863,8 +863,8 @@ PRESETS = {
     # and a narrower bound (0.5 cm: no more pull than a whole picture's mean error): does the rest of the cost go?
     "coord_pitch_more15": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 0.5},
-    # session 36: coord_pitch_more14 with the cut stones out of the variance head's term, which
-    # they had widened at the bottom border until the whole stones there set the decline limit
+    # session 36: coord_pitch_more14 with the cut stones out of the variance head's term: they had
+    # widened its range, and so the decline limit, on the whole pictures too
     "coord_pitch_more16": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0, "cut_fits_variance": False},
     # and over 6 epochs rather than 3: is the rest of the cost the short schedule's transient?
