@@ -215,6 +215,7 @@ WEIGHTS_coord_pitch_more14 := coord_pitch_more14_cnn_112x75
 WEIGHTS_coord_pitch_more15 := coord_pitch_more15_cnn_112x75
 WEIGHTS_coord_pitch_more16 := coord_pitch_more16_cnn_112x75
 WEIGHTS_coord_pitch_more17 := coord_pitch_more17_cnn_112x75
+WEIGHTS_coord_pitch_more18 := coord_pitch_more18_cnn_112x75
 WEIGHTS_second_look_looks := second_look_looks_cnn_112x75
 WEIGHTS_second_look_pose := second_look_pose_cnn_112x75
 WEIGHTS_coord_walk := coord_walk_cnn_112x75

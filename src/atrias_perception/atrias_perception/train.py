@@ -871,6 +871,11 @@ PRESETS = {
     "coord_pitch_more17": {**_blender_round("coord_pitch_more7", slices=0, repeat=3), "pose_jitter_m": 0.03,
                            "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0, "cut_fits_variance": False,
                            "epochs": 6},
+    # the same with the five Blender slices (coord_pitch_more12's pictures): the round the ship rule
+    # can judge, for a machine that has rendered them (not trained yet)
+    "coord_pitch_more18": {**_blender_round("coord_pitch_more7", slices=5, repeat=3), "pose_jitter_m": 0.03,
+                           "visibility": "whole_or_nearly_cut", "cut_huber_cm": 2.0, "cut_fits_variance": False,
+                           "epochs": 6},
     # the second look on sod-6: the shipped second look fine-tuned on sod-6's random looks and
     # widened texture pool (the walks' pictures get a random look when the estimator is coord_mix)
     "second_look_looks": {**_COORD, "target": "next_but_one", "lr": 3e-4, "epochs": 5, "photometric": 0.2,
