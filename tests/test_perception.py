@@ -90,6 +90,34 @@ def test_a_bounded_picture_can_be_left_out_of_the_variance_heads_term():
     assert torch.allclose(grads[False][~bounded, 1], 2 * grads[True][~bounded, 1])
 
 
+def test_a_training_epoch_hands_the_cut_flags_and_their_settings_to_the_loss(monkeypatch):
+    """train_epoch passes each batch's cut flags, cut_huber_cm and cut_fits_variance to loss_terms:
+    dropped, the defaults would silently train every picture alike."""
+    from atrias_perception import train as train_module
+    from atrias_perception.network import CoordNetConfig, CoordStepLengthCNN
+    from atrias_perception.train import TrainConfig, TrainingData, make_scheduler, train_epoch
+
+    seen = []
+    real = train_module.loss_terms
+
+    def recording(out, target, kind, bounded=None, huber_cm=0.0, bounded_fit_variance=True):
+        seen.append((kind, None if bounded is None else bounded.tolist(), huber_cm, bounded_fit_variance))
+        return real(out, target, kind, bounded, huber_cm, bounded_fit_variance)
+
+    monkeypatch.setattr(train_module, "loss_terms", recording)
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 255, (4, 18, 28, 3), np.uint8)
+    cut = np.array([False, True, False, True])
+    training = TrainingData(images, np.full(4, 0.5, np.float32), images[:2], np.full(2, 0.5, np.float32),
+                            train_cut=cut)
+    config = TrainConfig(architecture="coord", epochs=1, batch_size=4, threads=1, loss="mse+nll",
+                         visibility="whole_or_cut", cut_huber_cm=2.0, cut_fits_variance=False, flip=False)
+    model = CoordStepLengthCNN(CoordNetConfig(), 18, 28)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+    train_epoch(model, optimizer, make_scheduler(optimizer, config, 1), training, config, rng, 0)
+    assert seen == [("mse+nll", cut.tolist(), 2.0, False)]
+
+
 @pytest.mark.parametrize("image, message", [
     (np.zeros((223, 149, 3), np.float32), "uint8"),
     (np.zeros((149, 223, 3), np.uint8), "223 x 149 x 3"),
@@ -1154,11 +1182,18 @@ def test_nearly_cut_stones_train_and_deeply_cut_ones_do_not(small_dataset):
     for visibility in ("all", "whole"):
         with pytest.raises(ValueError, match="cut_huber_cm"):
             load_training_data(data, TrainConfig(**base, visibility=visibility, cut_huber_cm=2.0), None)
-    # cut_fits_variance False needs a variance head fitted beside the mean and cut stones to leave out
-    for settings in ({"visibility": "whole"}, {"visibility": "whole_or_cut", "loss": "mse"},
-                     {"visibility": "whole_or_cut", "loss": "gaussian_nll"}):
+    # cut_fits_variance False needs a variance head fitted beside the mean and cut stones to leave out;
+    # each refusal below breaks one condition alone
+    fitted = dict(base, loss="mse+nll", visibility="whole_or_cut")
+    leaves_out = load_training_data(data, TrainConfig(**fitted, cut_fits_variance=False), None)
+    assert leaves_out.train_cut.any() and not leaves_out.train_cut.all()
+    for settings in ({"visibility": "whole"}, {"loss": "mse"}, {"loss": "gaussian_nll"},
+                     {"target": "next_but_one"}, {"architecture": "coord_seeing", "visibility": "all"}):
         with pytest.raises(ValueError, match="cut_fits_variance"):
-            load_training_data(data, TrainConfig(**base, **settings, cut_fits_variance=False), None)
+            load_training_data(data, TrainConfig(**{**fitted, **settings}, cut_fits_variance=False), None)
+    with pytest.raises(ValueError, match="cut_huber_cm"):
+        load_training_data(data, TrainConfig(**{**fitted, "architecture": "coord_seeing", "visibility": "all"},
+                                             cut_huber_cm=2.0), None)
 
 
 def test_training_repeats_the_pictures_its_starting_network_misreads(small_dataset):

@@ -131,6 +131,8 @@ def loss_terms(out: torch.Tensor, target: torch.Tensor, kind: str, bounded: torc
     if kind == "gaussian_nll":
         if mean_term is not squared:
             raise ValueError("a bounded mean term needs a mean fitted by its own loss: mse or mse+nll")
+        if bounded is not None and not bounded_fit_variance:
+            raise ValueError("leaving pictures out of the variance term needs a mean fitted by its own loss: mse+nll")
         return 0.5 * (torch.exp(-log_var) * squared + log_var).mean()
     if kind == "mse+nll":
         variance_term = 0.5 * (torch.exp(-log_var) * squared.detach() + log_var)
@@ -211,7 +213,8 @@ class TrainingData:
     negative_weight: float = 1.0
     val_seeing: tuple | None = None
     extra_val_from: int | None = None  # val_x[extra_val_from:] come from the extra folders
-    # per train_x, whether its next stone is cut by the picture's lower edge (TrainConfig.cut_huber_cm)
+    # per train_x, whether its next stone is cut by the picture's lower edge (TrainConfig.cut_huber_cm
+    # bounds their mean term, TrainConfig.cut_fits_variance leaves them out of the variance term)
     train_cut: np.ndarray | None = None
 
 
@@ -241,13 +244,13 @@ def load_training_data(data: SODataset, config: TrainConfig, limit: int | None,
                          f"{config.visibility!r} trains none (whole_or_cut, whole_or_nearly_cut)")
     if config.extra_val < 0:
         raise ValueError(f"extra_val must be >= 0, got {config.extra_val}")
-    if config.cut_huber_cm < 0 or (config.cut_huber_cm > 0 and (
-            "cut" not in NEXT_STONE_VISIBILITY.get(config.visibility, ()) or config.target != "next")):
+    # the seeing heads' loss takes no cut flags: refused there rather than dropped
+    trains_cut = "cut" in NEXT_STONE_VISIBILITY.get(config.visibility, ()) and config.target == "next" and not seeing
+    if config.cut_huber_cm < 0 or (config.cut_huber_cm > 0 and not trains_cut):
         raise ValueError(f"cut_huber_cm {config.cut_huber_cm} bounds the loss of the cut next stones: it must be >= 0, "
                          f"and > 0 needs target 'next' and a visibility that trains them (whole_or_cut, "
                          f"whole_or_nearly_cut), not {config.target!r} / {config.visibility!r}")
-    if not config.cut_fits_variance and (config.loss != "mse+nll" or config.target != "next"
-                                         or "cut" not in NEXT_STONE_VISIBILITY.get(config.visibility, ())):
+    if not config.cut_fits_variance and (config.loss != "mse+nll" or not trains_cut):
         raise ValueError(f"cut_fits_variance False leaves the cut next stones out of the variance head's term: it "
                          f"needs loss 'mse+nll', target 'next' and a visibility that trains them, not "
                          f"{config.loss!r} / {config.target!r} / {config.visibility!r}")
