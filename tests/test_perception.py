@@ -1549,6 +1549,19 @@ def test_the_ship_rule_scores_every_network_on_the_same_held_out_pictures(small_
         limit = calibrate(copy, small_dataset, measure=measure)["limit_sigma_m"]
         assert row["decline"][measure]["limit_cm"] == pytest.approx(100 * limit, rel=1e-5)
         assert 0 < row["decline"][measure]["sod6_pct_declined"] <= 50
+    # the nearly cut pictures are reported beside the rule's figures: none in so small a split here,
+    # so taken as the whole ones, they must give the whole ones' figures
+    from atrias_perception import train as train_module
+
+    assert row["n_sod6_nearly_cut"] == int(train_module.nearly_cut(SODataset(small_dataset), "val").sum())
+    monkeypatch.setattr(train_module, "nearly_cut", lambda data, split: whole_validation(data))
+    as_cut = validation.compare([MIX_WEIGHTS], small_dataset, [folder])["weights"][MIX_WEIGHTS.stem]
+    assert as_cut["sod6_val_nearly_cut_cm"] == pytest.approx(row["sod6_val_whole_cm"])
+    assert as_cut["sod6_val_nearly_cut_max_cm"] == pytest.approx(row["sod6_val_whole_max_cm"])
+    for measure in (MIRROR, MIRROR_AND_EXPOSURE):
+        figures = as_cut["decline"][measure]
+        assert figures["sod6_nearly_cut_pct_declined"] == pytest.approx(figures["sod6_pct_declined"])
+        assert figures["sod6_nearly_cut_read_max_cm"] == pytest.approx(figures["sod6_read_max_cm"])
     # a slice no larger than what it holds out, or a missing one, is an error, not a figure
     monkeypatch.setattr(validation, "HELD_OUT", len(labels))
     with pytest.raises(ValueError, match="held out"):

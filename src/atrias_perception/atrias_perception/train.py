@@ -380,6 +380,12 @@ def _next_stone_cut(slice_: SODataset, split: str) -> np.ndarray:
     return np.array([sc.get("visibility", "whole") == "cut" for sc in slice_.scenes[slice_.split_slices[split]]], bool)
 
 
+def nearly_cut(slice_: SODataset, split: str) -> np.ndarray:
+    """Per scene of the split, whether its next stone is cut, by at most BOUNDARY_ZONE_PX: the
+    pictures visibility "whole_or_nearly_cut" adds to the whole ones."""
+    return _keep_visible(slice_, split, "whole_or_nearly_cut") & _next_stone_cut(slice_, split)
+
+
 def _nearly_whole(slice_: SODataset, scenes: list[dict]) -> np.ndarray:
     """Per scene, whether its next stone is whole or cut by at most BOUNDARY_ZONE_PX (the
     dataset's renderer places the record's camera; ~0.2 ms a scene)."""

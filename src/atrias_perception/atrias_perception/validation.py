@@ -2,7 +2,8 @@
 validation split (next stone wholly in view) and on each Blender training slice's last 400 pictures
 (the ones the presets hold out, `extra_val`), for every weights file given, on the same pictures;
 and, per decline measure (declining.py), what a limit at the 99th percentile on sod-6's split
-declines and leaves on both.
+declines and leaves on both. Beside them, outside the rule: sod-6's validation pictures whose next
+stone is nearly cut (train.nearly_cut), their mean, and what the limit declines of them.
 
     python -m atrias_perception.validation --weights A.pt B.pt [--data data/sod] [--blender DIR ...]
 
@@ -28,12 +29,15 @@ HELD_OUT = 400  # the presets' extra_val: a picture folder's last 400 validate (
 
 
 def _sod_validation(data_dir: Path, downsample: int):
+    """sod-6's validation pictures whose next stone is whole, and those whose next stone is nearly
+    cut (the ones the cut-stone rounds train on, reported beside the rule's figures, not in them)."""
     from atrias_perception.dataset import SODataset
+    from atrias_perception.train import nearly_cut
 
     data = SODataset(data_dir, downsample=downsample)
     images, labels = data.split("val")
-    whole = whole_validation(data)
-    return images[whole], labels[whole], data.poses("val")[whole]
+    poses = data.poses("val")
+    return tuple((images[keep], labels[keep], poses[keep]) for keep in (whole_validation(data), nearly_cut(data, "val")))
 
 
 def _slice_validation(folder: Path, pose_count: int, downsample: int):
@@ -52,13 +56,15 @@ def _readings(model, images, labels, poses) -> dict:
     return {"error_cm": 100 * np.abs(pred - labels), "measures": measures}
 
 
-def _declined(sod: dict, blender: list[dict]) -> dict:
-    """Per measure: the limit at DECLINE_PERCENTILE on sod-6's split, and what it declines and leaves."""
+def _declined(sod: dict, blender: list[dict], sod_nearly_cut: dict | None = None) -> dict:
+    """Per measure: the limit at DECLINE_PERCENTILE on sod-6's whole split, and what it declines and
+    leaves there, on the Blender slices and on sod-6's nearly cut pictures."""
     out = {}
     for measure in MEASURE_GAMMAS:
         limit = float(np.percentile(sod["measures"][measure], DECLINE_PERCENTILE))
         row = {"limit_cm": 100 * limit}
-        sources = [("sod6", [sod])] + ([("blender", blender)] if blender else [])
+        sources = ([("sod6", [sod])] + ([("blender", blender)] if blender else [])
+                   + ([("sod6_nearly_cut", [sod_nearly_cut])] if sod_nearly_cut else []))
         for name, parts in sources:
             error = np.concatenate([p["error_cm"] for p in parts])
             read = np.concatenate([p["measures"][measure] for p in parts]) <= limit
@@ -78,10 +84,16 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
         key = ("sod", downsample)
         if key not in cache:
             cache[key] = _sod_validation(data_dir, downsample)
-        sod = _readings(model, *cache[key])
-        row = {"sod6_val_whole_cm": float(sod["error_cm"].mean()), "n_sod6": int(len(cache[key][1])),
+        whole, cut = cache[key]
+        sod = _readings(model, *whole)
+        row = {"sod6_val_whole_cm": float(sod["error_cm"].mean()), "n_sod6": int(len(whole[1])),
                "sod6_val_whole_above_5cm": int((sod["error_cm"] > 5).sum()),
-               "sod6_val_whole_max_cm": float(sod["error_cm"].max())}
+               "sod6_val_whole_max_cm": float(sod["error_cm"].max()), "n_sod6_nearly_cut": int(len(cut[1]))}
+        sod_cut = _readings(model, *cut) if len(cut[1]) else None
+        if sod_cut:  # labelled with the stone's centre, which the hidden sliver leaves nearly determined
+            row["sod6_val_nearly_cut_cm"] = float(sod_cut["error_cm"].mean())
+            row["sod6_val_nearly_cut_above_5cm"] = int((sod_cut["error_cm"] > 5).sum())
+            row["sod6_val_nearly_cut_max_cm"] = float(sod_cut["error_cm"].max())
         per_slice = []
         for folder in slices:
             key = (str(folder), pose_count, downsample)
@@ -96,7 +108,7 @@ def compare(weights: list[Path], data_dir: Path, slices: list[Path]) -> dict:
             row["blender_all_cm"] = float(np.mean(means))
             every = np.concatenate([p["error_cm"] for p in per_slice])  # every picture, declined or not
             row["blender_above_5cm"], row["blender_max_cm"] = int((every > 5).sum()), float(every.max())
-        row["decline"] = _declined(sod, per_slice)
+        row["decline"] = _declined(sod, per_slice, sod_cut)
         results[Path(path).stem] = row
         print(Path(path).stem, " ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}"
                                         for k, v in row.items() if k.endswith(("_cm", "_5cm"))), flush=True)
