@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 SEEDS ?= 0 1 2
 
-.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-blender-train4 dataset-blender-train5 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline validate-mix eval-cnn eval-contrast pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
+.PHONY: setup lock test walk walk-free bench-video eval-walk eval-mc fusion-study tolerance sensitivity bench-graph lint gaits eval-control bench-control eval-blind bench-sim dataset dataset-looks dataset-held-out blender dataset-blender dataset-blender-train dataset-blender-train2 dataset-blender-train3 dataset-blender-train4 dataset-blender-train5 dataset-more dataset-more2 bench-blender dataset-sod4-test dataset-sod4 dataset-walk dataset-walk2 dataset-walk3 dataset-walk-wide dataset-walk-snow dataset-walk-back train train-seeing share-study calibrate-decline validate-mix ship-check eval-cnn eval-contrast pose-study eval-near-test eval-tail eval-second-look bench-cnn bench-train hparam-study
 
 setup:
 	@bash scripts/setup.sh
@@ -276,6 +276,14 @@ calibrate-decline: setup
 # sod-6 alone (a machine whose slices are not rendered yet)
 validate-mix: setup
 	@$(ENV) python -m atrias_perception.validation --data data/sod --weights $(or $(WEIGHTS),$(addprefix $(WEIGHTS_DIR)/,coord_pitch_more5_cnn_112x75.pt coord_pitch_more7_cnn_112x75.pt)) $(ARGS)
+
+# The ship rule's steps on pictures, a candidate beside the network it would replace (ship_check.py;
+# docs/perception.md): validate-mix, calibrate-decline where it has no limit, eval-contrast on sod-6
+# test, the held-out textures and the Blender test split for both, and the verdict of both paths.
+# CANDIDATE=weights.pt [BASELINE=weights.pt, default the renderer-robust MIX_WEIGHTS]
+ship-check: setup
+	@$(if $(CANDIDATE),,$(error CANDIDATE=path/to/weights.pt is needed))$(ENV) python -m atrias_perception.ship_check \
+	  --candidate $(CANDIDATE) $(if $(BASELINE),--baseline $(BASELINE)) $(ARGS)
 
 # How much each test picture's next stone stands out (rendered again with and without it), and the
 # renderer-robust network's Table II by that contrast; DATA=data/sod_held_out for the held-out textures;

@@ -1586,3 +1586,73 @@ def test_the_forward_offset_jitter_moves_that_input_only_and_within_its_bound():
     with pytest.raises(ValueError, match="pose_inputs"):
         jitter_forward_offset(None, 0.03, np.random.default_rng(0))
     assert PRESETS["coord_pitch_more7"]["pose_jitter_m"] == 0.03 and PRESETS["coord_pitch_more7"]["pose_inputs"] == 3
+
+
+def _figures(sod6, blender, above, every_max, read_max, at_boundary, away):
+    """ship_check.figures' shape: the same every-picture figures on each test set."""
+    test_set = {"pictures": 100, "every_max_cm": every_max, "read_max_cm": read_max,
+                "misread_at_boundary": at_boundary, "misread_away": away}
+    return {"validation": {"sod6_cm": sod6, "blender_cm": blender, "above_5cm": above},
+            "sod6_test": test_set, "held_out": dict(test_set), "blender_test": dict(test_set)}
+
+
+def test_the_ship_rule_takes_path_b_only_where_path_a_fails_on_its_means_alone():
+    from atrias_perception.ship_check import verdict
+
+    baseline = _figures(0.534, 0.857, 41, 48.9, 6.9, 3, 5)
+    # better everywhere: path A
+    assert verdict(_figures(0.52, 0.85, 40, 30.0, 6.0, 0, 4), baseline)["walks_due"] == "path A"
+    # means above the baseline's, well within the targets, the maxima lower: path B
+    b = verdict(_figures(0.58, 0.90, 40, 30.0, 9.0, 0, 5), baseline)
+    assert not b["path_a"] and b["path_b_applies"] and b["path_b"] and b["walks_due"] == "path B"
+    # each of path B's checks alone stops it
+    for broken in (dict(sod6=0.76), dict(blender=1.13), dict(every_max=48.9), dict(at_boundary=1),
+                   dict(away=6), dict(read_max=10.5), dict(read_max=None)):
+        settings = dict(sod6=0.58, blender=0.90, above=40, every_max=30.0, read_max=9.0, at_boundary=0, away=5)
+        settings.update(broken)
+        out = verdict(_figures(**settings), baseline)
+        assert out["path_b_applies"] and not out["path_b"] and out["walks_due"] is None, broken
+    # the count fails (41 is not below 41): path A fails on more than its means, path B does not apply
+    out = verdict(_figures(0.58, 0.90, 41, 30.0, 9.0, 0, 5), baseline)
+    assert not out["path_b_applies"] and out["walks_due"] is None
+
+
+def test_the_ship_check_scores_both_networks_on_the_same_pictures(small_dataset, tmp_path, monkeypatch, capsys):
+    """ship_check end to end on small sets: the candidate calibrated where it has no limit, its
+    validation figures those of validate-mix, each test set's those of eval-contrast."""
+    from atrias_perception import image_folder, ship_check, stone_contrast, validation
+    from atrias_perception.blender_dataset import _row
+    from atrias_perception.dataset import SODataset
+    from atrias_perception.declining import limit_path
+    from atrias_perception.inference import MIX_WEIGHTS, PREVIOUS_MIX_WEIGHTS
+
+    _, _, _, slice_folder = _test_split_as_folder(small_dataset, tmp_path / "slice")
+    monkeypatch.setattr(validation, "HELD_OUT", 3)
+    data = SODataset(small_dataset)
+    blender = tmp_path / "blender_test"
+    records = list(range(6))
+    image_folder.write(blender, [_row(i, data.scenes[i], {}, "mujoco") for i in records], [data.images[i] for i in records])
+    (blender / "index.json").write_text(json.dumps({"preset": data.index["preset"]}))
+    (blender / "scenes.json").write_text(json.dumps([{"index": i, "scene": data.scenes[i]} for i in records]))
+    (tmp_path / "candidate").mkdir()
+    candidate = _copied_weights(PREVIOUS_MIX_WEIGHTS, tmp_path / "candidate")
+    assert not limit_path(candidate).exists()
+    args = ["--candidate", str(candidate), "--baseline", str(MIX_WEIGHTS), "--data", str(small_dataset),
+            "--held-out", str(small_dataset), "--blender-test", str(blender), "--blender", str(slice_folder)]
+    assert ship_check.main(args) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert limit_path(candidate).exists()  # calibrated first, as make calibrate-decline
+    rows = validation.compare([MIX_WEIGHTS, candidate], small_dataset, [slice_folder])["weights"]
+    assert result["candidate"]["validation"]["sod6_cm"] == pytest.approx(rows[candidate.stem]["sod6_val_whole_cm"])
+    assert result["baseline"]["validation"]["blender_cm"] == pytest.approx(rows[MIX_WEIGHTS.stem]["blender_all_cm"])
+    contrast = stone_contrast.study(small_dataset, candidate, progress=False)
+    every = max(c["every"]["max_cm"] for c in contrast["by_boundary"].values() if c["every"]["max_cm"] is not None)
+    assert result["candidate"]["sod6_test"]["every_max_cm"] == pytest.approx(every)
+    assert result["candidate"]["blender_test"]["pictures"] == len(records)
+    assert result["verdict"] == ship_check.verdict(result["candidate"], result["baseline"])
+    # a missing set names the make target that renders it; one network twice is an error
+    nowhere = [str(tmp_path / "nowhere") if a == str(blender) else a for a in args]
+    assert ship_check.main(nowhere) == 2
+    assert capsys.readouterr().err == f"missing: {tmp_path / 'nowhere' / 'scenes.json'} (make dataset-blender)\n"
+    assert ship_check.main(["--candidate", str(MIX_WEIGHTS), *args[2:]]) == 2
+    assert "two different" in capsys.readouterr().err
