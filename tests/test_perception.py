@@ -1588,32 +1588,46 @@ def test_the_forward_offset_jitter_moves_that_input_only_and_within_its_bound():
     assert PRESETS["coord_pitch_more7"]["pose_jitter_m"] == 0.03 and PRESETS["coord_pitch_more7"]["pose_inputs"] == 3
 
 
-def _figures(sod6, blender, above, every_max, read_max, at_boundary, away):
-    """ship_check.figures' shape: the same every-picture figures on each test set."""
-    test_set = {"pictures": 100, "every_max_cm": every_max, "read_max_cm": read_max,
-                "misread_at_boundary": at_boundary, "misread_away": away}
+def _figures(sod6=0.58, blender=0.90, above=40, sets=None):
+    """ship_check.figures' shape; each test set its own figures, by default within path B's bounds."""
+    passing = {"sod6_test": (30.0, 9.0, 0, 5), "held_out": (20.0, 12.0, 0, 4), "blender_test": (15.0, 8.0, 0, 4)}
+    test_sets = {**passing, **(sets or {})}
     return {"validation": {"sod6_cm": sod6, "blender_cm": blender, "above_5cm": above},
-            "sod6_test": test_set, "held_out": dict(test_set), "blender_test": dict(test_set)}
+            **{name: {"pictures": 100, "every_max_cm": m, "read_max_cm": r, "misread_at_boundary": b, "misread_away": a}
+               for name, (m, r, b, a) in test_sets.items()}}
 
 
 def test_the_ship_rule_takes_path_b_only_where_path_a_fails_on_its_means_alone():
+    """ship_check.verdict against the rule's numbers as written (coord_pitch_more7's: 0.534 / 0.857 cm,
+    41 above 5 cm, 13 misread away, maxima 48.9 / 25.6 / 22.8 cm), each bound probed at its edge."""
     from atrias_perception.ship_check import verdict
 
-    baseline = _figures(0.534, 0.857, 41, 48.9, 6.9, 3, 5)
-    # better everywhere: path A
-    assert verdict(_figures(0.52, 0.85, 40, 30.0, 6.0, 0, 4), baseline)["walks_due"] == "path A"
-    # means above the baseline's, well within the targets, the maxima lower: path B
-    b = verdict(_figures(0.58, 0.90, 40, 30.0, 9.0, 0, 5), baseline)
-    assert not b["path_a"] and b["path_b_applies"] and b["path_b"] and b["walks_due"] == "path B"
-    # each of path B's checks alone stops it
-    for broken in (dict(sod6=0.76), dict(blender=1.13), dict(every_max=48.9), dict(at_boundary=1),
-                   dict(away=6), dict(read_max=10.5), dict(read_max=None)):
-        settings = dict(sod6=0.58, blender=0.90, above=40, every_max=30.0, read_max=9.0, at_boundary=0, away=5)
-        settings.update(broken)
-        out = verdict(_figures(**settings), baseline)
+    # better everywhere: path A, whatever path B would say
+    assert verdict(_figures(0.52, 0.85, 40))["walks_due"] == "path A"
+    for sod6, blender in ((0.534, 0.85), (0.52, 0.857), (0.52, 0.90), (0.60, 0.85)):  # one mean not below: not A
+        assert not verdict(_figures(sod6, blender, 40))["path_a"], (sod6, blender)
+    # means above the rule's, within three quarters of the targets, the maxima lower: path B, at each edge too
+    for figures in (_figures(), _figures(0.75, 1.125, 40),
+                    _figures(sets={"sod6_test": (48.8, 10.0, 1, 5), "blender_test": (22.7, 10.0, 1, 4)})):
+        out = verdict(figures)
+        assert not out["path_a"] and out["path_b_applies"] and out["path_b"] and out["walks_due"] == "path B"
+    # each bound, broken alone on one set, stops it
+    for broken, check in (({"sod6": 0.751}, "means_within_targets"), ({"blender": 1.126}, "means_within_targets"),
+                          ({"sets": {"held_out": (25.6, 12.0, 0, 4)}}, "every_max_below"),
+                          ({"sets": {"blender_test": (22.8, 8.0, 0, 4)}}, "every_max_below"),
+                          ({"sets": {"sod6_test": (48.9, 9.0, 0, 5)}}, "every_max_below"),
+                          ({"sets": {"held_out": (20.0, 12.0, 3, 4)}}, "boundary_misreads"),
+                          ({"sets": {"blender_test": (15.0, 8.0, 0, 5)}}, "away_misreads_no_more"),
+                          ({"sets": {"blender_test": (15.0, 10.01, 0, 4)}}, "read_max"),
+                          ({"sets": {"sod6_test": (30.0, 10.01, 0, 5)}}, "read_max"),
+                          ({"sets": {"sod6_test": (30.0, None, 0, 5)}}, "read_max")):
+        out = verdict(_figures(**broken))
         assert out["path_b_applies"] and not out["path_b"] and out["walks_due"] is None, broken
-    # the count fails (41 is not below 41): path A fails on more than its means, path B does not apply
-    out = verdict(_figures(0.58, 0.90, 41, 30.0, 9.0, 0, 5), baseline)
+        assert [name for name, held in out["path_b_checks"].items() if not held] == [check], broken
+    # the held-out textures' read maximum is not bounded (that target is on the mean)
+    assert verdict(_figures(sets={"held_out": (20.0, 19.0, 0, 4)}))["path_b"]
+    # the count not below 41: path A fails on more than its means, path B does not apply
+    out = verdict(_figures(above=41))
     assert not out["path_b_applies"] and out["walks_due"] is None
 
 
@@ -1649,10 +1663,20 @@ def test_the_ship_check_scores_both_networks_on_the_same_pictures(small_dataset,
     every = max(c["every"]["max_cm"] for c in contrast["by_boundary"].values() if c["every"]["max_cm"] is not None)
     assert result["candidate"]["sod6_test"]["every_max_cm"] == pytest.approx(every)
     assert result["candidate"]["blender_test"]["pictures"] == len(records)
-    assert result["verdict"] == ship_check.verdict(result["candidate"], result["baseline"])
+    from atrias_perception.declining import DEFAULT_MEASURE, load_decline
+
+    assert result["candidate"]["decline_measure"] == DEFAULT_MEASURE
+    assert result["candidate"]["decline_limit_cm"] == pytest.approx(100 * load_decline(candidate)[0])
+    verdict = ship_check.verdict(result["candidate"])
+    assert result["verdict"] == {**verdict, "on_the_rules_slices": False, "walks_due": None}  # one small slice here
+    assert result["baseline_as_written"]["weights"]  # the shipped MIX_WEIGHTS is the rule's network
     # a missing set names the make target that renders it; one network twice is an error
     nowhere = [str(tmp_path / "nowhere") if a == str(blender) else a for a in args]
     assert ship_check.main(nowhere) == 2
     assert capsys.readouterr().err == f"missing: {tmp_path / 'nowhere' / 'scenes.json'} (make dataset-blender)\n"
     assert ship_check.main(["--candidate", str(MIX_WEIGHTS), *args[2:]]) == 2
-    assert "two different" in capsys.readouterr().err
+    assert "different names" in capsys.readouterr().err
+    from atrias_perception.declining import MIRROR, calibrate
+
+    calibrate(candidate, small_dataset, measure=MIRROR)  # a limit on another measure than the rule reads
+    assert ship_check.main(args) == 2 and "make calibrate-decline" in capsys.readouterr().err

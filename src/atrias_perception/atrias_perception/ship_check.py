@@ -6,15 +6,16 @@ this says whether they are due and by which path.
     python -m atrias_perception.ship_check --candidate C.pt [--baseline B.pt] [--data data/sod]
         [--held-out data/sod_held_out] [--blender-test data/sod_blender_test]
 
-Path A (session 33's rule): both validation means (sod-6's whole pictures, the Blender slices'
-held-out 2,000; validation.py) below the baseline's, and fewer pictures above 5 cm.
-Path B (session 37), only where A fails on its means alone: both means within three quarters of the
-issue's targets, no more pictures above 5 cm than the baseline; on each test set (sod-6 test, the
-held-out textures, the Blender test split; stone_contrast.py) the every-picture maximum below the
-baseline's, at most BOUNDARY_MISREADS pictures more than 10 cm off at the in-view boundary and no more
-away from it than the baseline; and the maxima of what it reads on sod-6 and Blender at most
-READ_MAX_CM. A candidate without a decline limit is calibrated first (`make calibrate-decline`).
-The last line is one JSON object."""
+The candidate is judged by the rule's numbers as written (RULE_BASELINE, coord_pitch_more7's figures);
+the baseline is measured on the same pictures and reported beside them, with whether it still gives
+them. Path A (session 33's rule): both validation means (sod-6's whole pictures, the five Blender
+slices' held-out 2,000; validation.py) below the rule's, and fewer pictures above 5 cm. Path B
+(session 37), only where A fails on its means alone: both means within three quarters of the issue's
+targets, no more pictures above 5 cm; on each test set (sod-6 test, the held-out textures, the Blender
+test split; stone_contrast.py) the every-picture maximum below the rule's, at most BOUNDARY_MISREADS
+pictures more than 10 cm off at the in-view boundary over the three and no more away from it than the
+rule's; and the maxima of what it reads on sod-6 and Blender at most READ_MAX_CM. A network without a
+decline limit is calibrated first (`make calibrate-decline`). The last line is one JSON object."""
 
 from __future__ import annotations
 
@@ -30,6 +31,12 @@ MEAN_SHARE = 0.75  # path B: the means within three quarters of them
 BOUNDARY_MISREADS = 2  # path B: at most this many pictures > 10 cm off at the boundary, over the three sets
 READ_MAX_CM = 10.0  # path B: the issue's max target, on what the candidate reads (sod-6 and Blender)
 TEST_SETS = ("sod6_test", "held_out", "blender_test")
+# The rule's numbers as written: coord_pitch_more7's figures of sessions 32-34. The candidate is judged
+# by these; the baseline measured now is reported beside them (`baseline_as_written`), since a
+# baseline measured otherwise would move the rule without a word.
+RULE_BASELINE = {"weights": "coord_pitch_more7_cnn_112x75.pt", "sod6_cm": 0.534, "blender_cm": 0.857,
+                 "above_5cm": 41, "misread_away": 13,
+                 "every_max_cm": {"sod6_test": 48.9, "held_out": 25.6, "blender_test": 22.8}}
 
 
 def _test_set_figures(result: dict) -> dict:
@@ -51,20 +58,19 @@ def _validation_figures(row: dict) -> dict:
             "above_5cm": row["sod6_val_whole_above_5cm"] + row["blender_above_5cm"]}
 
 
-def verdict(candidate: dict, baseline: dict) -> dict:
-    """Both paths' verdicts from the figures of `figures()` for the two networks."""
-    cand, base = candidate["validation"], baseline["validation"]
-    means_below = cand["sod6_cm"] < base["sod6_cm"] and cand["blender_cm"] < base["blender_cm"]
-    count_below = cand["above_5cm"] < base["above_5cm"]
+def verdict(candidate: dict, rule: dict = RULE_BASELINE) -> dict:
+    """Both paths' verdicts for a candidate's figures (`figures()`), against the rule's numbers."""
+    cand = candidate["validation"]
+    means_below = cand["sod6_cm"] < rule["sod6_cm"] and cand["blender_cm"] < rule["blender_cm"]
+    count_below = cand["above_5cm"] < rule["above_5cm"]
     path_a = means_below and count_below
     checks = {
         "means_within_targets": (cand["sod6_cm"] <= MEAN_SHARE * TARGET_MEAN_CM["sod6"]
                                  and cand["blender_cm"] <= MEAN_SHARE * TARGET_MEAN_CM["blender"]),
-        "above_5cm_no_more": cand["above_5cm"] <= base["above_5cm"],
-        "every_max_below": all(candidate[s]["every_max_cm"] < baseline[s]["every_max_cm"] for s in TEST_SETS),
+        "above_5cm_no_more": cand["above_5cm"] <= rule["above_5cm"],
+        "every_max_below": all(candidate[s]["every_max_cm"] < rule["every_max_cm"][s] for s in TEST_SETS),
         "boundary_misreads": sum(candidate[s]["misread_at_boundary"] for s in TEST_SETS) <= BOUNDARY_MISREADS,
-        "away_misreads_no_more": (sum(candidate[s]["misread_away"] for s in TEST_SETS)
-                                  <= sum(baseline[s]["misread_away"] for s in TEST_SETS)),
+        "away_misreads_no_more": sum(candidate[s]["misread_away"] for s in TEST_SETS) <= rule["misread_away"],
         "read_max": all(candidate[s]["read_max_cm"] is not None and candidate[s]["read_max_cm"] <= READ_MAX_CM
                         for s in ("sod6_test", "blender_test")),
     }
@@ -75,10 +81,23 @@ def verdict(candidate: dict, baseline: dict) -> dict:
             "walks_due": "path A" if path_a else "path B" if path_b else None}
 
 
-def figures(weights: Path, validation_row: dict, data_dir: Path, held_out_dir: Path, blender_test_dir: Path) -> dict:
-    from atrias_perception import stone_contrast
+def as_written(baseline: dict, rule: dict = RULE_BASELINE) -> dict:
+    """Whether the baseline measured now gives the rule's numbers (to their rounding): where it does
+    not, the pictures or the network differ from those the rule was written on."""
+    base = baseline["validation"]
+    return {"weights": baseline["weights"] == rule["weights"],
+            "means": round(base["sod6_cm"], 3) == rule["sod6_cm"] and round(base["blender_cm"], 3) == rule["blender_cm"],
+            "above_5cm": base["above_5cm"] == rule["above_5cm"],
+            "misread_away": sum(baseline[s]["misread_away"] for s in TEST_SETS) == rule["misread_away"],
+            "every_max": all(round(baseline[s]["every_max_cm"], 1) == rule["every_max_cm"][s] for s in TEST_SETS)}
 
-    out = {"weights": Path(weights).name, "validation": _validation_figures(validation_row)}
+
+def figures(weights: Path, validation_row: dict, data_dir: Path, held_out_dir: Path, blender_test_dir: Path) -> dict:
+    from atrias_perception import declining, stone_contrast
+
+    limit_m, measure = declining.load_decline(weights)
+    out = {"weights": Path(weights).name, "decline_limit_cm": 100 * limit_m, "decline_measure": measure,
+           "validation": _validation_figures(validation_row)}
     out["sod6_test"] = _test_set_figures(stone_contrast.study(data_dir, weights, progress=False))
     out["held_out"] = _test_set_figures(stone_contrast.study(held_out_dir, weights, progress=False))
     out["blender_test"] = _test_set_figures(stone_contrast.folder_study(blender_test_dir, weights))
@@ -88,19 +107,31 @@ def figures(weights: Path, validation_row: dict, data_dir: Path, held_out_dir: P
 def check(candidate: Path, baseline: Path, data_dir: Path, held_out_dir: Path, blender_test_dir: Path,
           slices: list[Path]) -> dict:
     from atrias_perception import declining, validation
+    from atrias_perception.validation import BLENDER_SLICES
 
     for weights in (candidate, baseline):
         if not Path(weights).exists():
             raise FileNotFoundError(f"{weights} not found")
-        if declining.load_decline(weights) is None:
+    if Path(candidate).stem == Path(baseline).stem:  # validate-mix keys its figures by the file's name
+        raise ValueError(f"the candidate and the baseline need files of different names, not {Path(candidate).name} twice")
+    for weights in (candidate, baseline):
+        decline = declining.load_decline(weights)
+        if decline is None:
             print(f"{Path(weights).name}: no decline limit, calibrating it (as make calibrate-decline)", flush=True)
             declining.calibrate(weights, data_dir)
+        elif decline[1] != declining.DEFAULT_MEASURE:
+            raise ValueError(f"{Path(weights).name}'s decline limit is on the {decline[1]!r} measure; the rule reads "
+                             f"its own limit on the default one: make calibrate-decline WEIGHTS={weights}")
     rows = validation.compare([baseline, candidate], data_dir, slices)["weights"]
-    if len(rows) != 2:
-        raise ValueError("the candidate and the baseline must be two different weights files")
     result = {name: figures(weights, rows[Path(weights).stem], data_dir, held_out_dir, blender_test_dir)
               for name, weights in (("baseline", baseline), ("candidate", candidate))}
-    result["verdict"] = verdict(result["candidate"], result["baseline"])
+    result["verdict"] = verdict(result["candidate"])
+    # the rule's 41 and its Blender mean are of the five slices' held-out 2,000: other slices, no verdict
+    result["verdict"]["on_the_rules_slices"] = [Path(s).name for s in slices] == [Path(s).name for s in BLENDER_SLICES]
+    if not result["verdict"]["on_the_rules_slices"]:
+        result["verdict"]["walks_due"] = None
+    result["baseline_as_written"] = as_written(result["baseline"])
+    result["rule"] = RULE_BASELINE
     result["slices"] = [str(s) for s in slices]
     return result
 
@@ -139,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         for test_set in TEST_SETS:
             print(f"  {test_set}: {row[test_set]}")
     print(f"verdict: {result['verdict']}")
+    print(f"the baseline measured now against the rule's numbers: {result['baseline_as_written']}")
     print(json.dumps(result))
     return 0
 
