@@ -1653,6 +1653,9 @@ def test_the_ship_check_scores_both_networks_on_the_same_pictures(small_dataset,
     assert not limit_path(candidate).exists()
     args = ["--candidate", str(candidate), "--baseline", str(MIX_WEIGHTS), "--data", str(small_dataset),
             "--held-out", str(small_dataset), "--blender-test", str(blender), "--blender", str(slice_folder)]
+    assert ship_check.main(args) == 2  # a slice still rendering (no index.json yet) is missing, not scored
+    assert "slice" in capsys.readouterr().err
+    (slice_folder / "index.json").write_text("{}")
     assert ship_check.main(args) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert limit_path(candidate).exists()  # calibrated first, as make calibrate-decline

@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     slices = args.blender if args.blender is not None else [Path(s) for s in BLENDER_SLICES]
     needed = {args.data / "index.json": "make dataset", args.held_out / "index.json": "make dataset-held-out",
               args.blender_test / "scenes.json": "make dataset-blender",
-              **{s: "make dataset-blender-train ... dataset-blender-train5" for s in slices}}
+              # index.json is written last: a slice still rendering has none
+              **{Path(s) / "index.json": "make dataset-blender-train ... dataset-blender-train5" for s in slices}}
     missing = [f"{path} ({how})" for path, how in needed.items() if not Path(path).exists()]
     if missing:
         print(f"missing: {', '.join(missing)}", file=sys.stderr)
