@@ -1662,6 +1662,7 @@ def test_the_ship_check_scores_both_networks_on_the_same_pictures(small_dataset,
     rows = validation.compare([MIX_WEIGHTS, candidate], small_dataset, [slice_folder])["weights"]
     assert result["candidate"]["validation"]["sod6_cm"] == pytest.approx(rows[candidate.stem]["sod6_val_whole_cm"])
     assert result["baseline"]["validation"]["blender_cm"] == pytest.approx(rows[MIX_WEIGHTS.stem]["blender_all_cm"])
+    assert result["candidate"]["nearly_cut"]["n"] == rows[candidate.stem]["n_sod6_nearly_cut"]
     contrast = stone_contrast.study(small_dataset, candidate, progress=False)
     every = max(c["every"]["max_cm"] for c in contrast["by_boundary"].values() if c["every"]["max_cm"] is not None)
     assert result["candidate"]["sod6_test"]["every_max_cm"] == pytest.approx(every)

@@ -97,7 +97,11 @@ def figures(weights: Path, validation_row: dict, data_dir: Path, held_out_dir: P
 
     limit_m, measure = declining.load_decline(weights)
     out = {"weights": Path(weights).name, "decline_limit_cm": 100 * limit_m, "decline_measure": measure,
-           "validation": _validation_figures(validation_row)}
+           "validation": _validation_figures(validation_row),
+           # beside the rule, not in it: sod-6's nearly cut validation pictures, and what the limit declines of them
+           "nearly_cut": {"n": validation_row["n_sod6_nearly_cut"],
+                          **{k: v for k, v in validation_row.items() if k.startswith("sod6_val_nearly_cut")},
+                          **{k: v for k, v in validation_row["decline"][measure].items() if k.startswith("sod6_nearly_cut")}}}
     out["sod6_test"] = _test_set_figures(stone_contrast.study(data_dir, weights, progress=False))
     out["held_out"] = _test_set_figures(stone_contrast.study(held_out_dir, weights, progress=False))
     out["blender_test"] = _test_set_figures(stone_contrast.folder_study(blender_test_dir, weights))
