@@ -1677,7 +1677,7 @@ def test_the_ship_check_scores_both_networks_on_the_same_pictures(small_dataset,
     # a missing set names the make target that renders it; one network twice is an error
     nowhere = [str(tmp_path / "nowhere") if a == str(blender) else a for a in args]
     assert ship_check.main(nowhere) == 2
-    assert capsys.readouterr().err == f"missing: {tmp_path / 'nowhere' / 'scenes.json'} (make dataset-blender)\n"
+    assert capsys.readouterr().err == f"missing: {tmp_path / 'nowhere' / 'index.json'} (make dataset-blender)\n"
     assert ship_check.main(["--candidate", str(MIX_WEIGHTS), *args[2:]]) == 2
     assert "different names" in capsys.readouterr().err
     from atrias_perception.declining import MIRROR, calibrate

@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
 
     slices = args.blender if args.blender is not None else [Path(s) for s in BLENDER_SLICES]
     needed = {args.data / "index.json": "make dataset", args.held_out / "index.json": "make dataset-held-out",
-              args.blender_test / "scenes.json": "make dataset-blender",
+              args.blender_test / "index.json": "make dataset-blender",
               # index.json is written last: a slice still rendering has none
               **{Path(s) / "index.json": "make dataset-blender-train ... dataset-blender-train5" for s in slices}}
     missing = [f"{path} ({how})" for path, how in needed.items() if not Path(path).exists()]
@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         result = check(args.candidate, args.baseline, args.data, args.held_out, args.blender_test, slices)
-    except (WeightsError, DatasetError, ImageFolderError, ValueError, FileNotFoundError) as error:
+    except (WeightsError, DatasetError, ImageFolderError, ValueError, OSError) as error:  # OSError: a limit unwritable
         print(f"error: {error}", file=sys.stderr)
         return 2
     for name in ("baseline", "candidate"):
